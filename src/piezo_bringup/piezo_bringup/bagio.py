@@ -1,0 +1,396 @@
+"""Rosbag2 recording and loading of ``piezo_msgs/msg/Waveform`` streams.
+
+Pure Python on top of :mod:`rosbags` (no rclpy), so the same code writes bags from
+a recorder node and reads them in offline analysis or CI.  CDR bytes produced by
+``rclpy.serialization.serialize_message`` and by ``rosbags`` are interchangeable.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from types import TracebackType
+
+import numpy as np
+from rosbags.interfaces import Connection, Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
+from rosbags.rosbag2 import Reader, StoragePlugin, Writer
+from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+from rosbags.typesys.store import Typestore
+
+__all__ = [
+    "WAVEFORM_MSGTYPE",
+    "TRACKING_REPORT_MSGTYPE",
+    "WAVEFORM_MSG",
+    "BagWriter",
+    "WaveformSeries",
+    "bag_summary",
+    "load_waveforms",
+    "qos_from_spec",
+    "waveform_typestore",
+]
+
+WAVEFORM_MSGTYPE = "piezo_msgs/msg/Waveform"
+TRACKING_REPORT_MSGTYPE = "piezo_msgs/msg/TrackingReport"
+
+#: Fallback definition, used only when ``piezo_msgs/msg/Waveform.msg`` cannot be found.
+WAVEFORM_MSG = """\
+std_msgs/Header header      # stamp = time of the first sample
+uint64 first_sample         # index of samples[0] on the shared sample clock
+float64 sample_rate         # Hz
+string quantity             # position, voltage, charge
+string unit                 # um, V, C
+float64[] samples
+"""
+
+#: Default offered QoS: the recorder must not lose blocks, so reliable and keep-all.
+DEFAULT_QOS_SPEC = "reliable,keep_all"
+
+
+def _msg_candidates(name: str) -> list[Path]:
+    """Locations of ``piezo_msgs/msg/<name>.msg``: installed share dirs first, then the source tree."""
+    paths = [
+        Path(prefix) / "share" / "piezo_msgs" / "msg" / f"{name}.msg"
+        for prefix in os.environ.get("AMENT_PREFIX_PATH", "").split(os.pathsep)
+        if prefix
+    ]
+    # Source layout: src/piezo_bringup/piezo_bringup/bagio.py -> src/piezo_msgs/msg.
+    paths.append(Path(__file__).resolve().parents[2] / "piezo_msgs" / "msg" / f"{name}.msg")
+    return paths
+
+
+def _read_msg(name: str) -> str | None:
+    """Return the text of ``piezo_msgs/msg/<name>.msg`` or None if not found."""
+    for path in _msg_candidates(name):
+        if path.is_file():
+            return path.read_text(encoding="utf8")
+    return None
+
+
+def waveform_typestore(store: Stores = Stores.ROS2_JAZZY) -> Typestore:
+    """Return a typestore with the piezo_msgs types registered.
+
+    Parameters
+    ----------
+    store
+        Base rosbags typestore (provides ``std_msgs/msg/Header`` etc.).
+
+    Returns
+    -------
+    Typestore
+        Typestore knowing ``piezo_msgs/msg/Waveform`` and, if its ``.msg`` file is
+        found, ``piezo_msgs/msg/TrackingReport``.
+
+    """
+    typestore = get_typestore(store)
+    types = dict(get_types_from_msg(_read_msg("Waveform") or WAVEFORM_MSG, WAVEFORM_MSGTYPE))
+    report = _read_msg("TrackingReport")
+    if report is not None:
+        types.update(get_types_from_msg(report, TRACKING_REPORT_MSGTYPE))
+    typestore.register(types)
+    return typestore
+
+
+def qos_from_spec(spec: str) -> Qos:
+    """Build a rosbags :class:`Qos` from a compact string.
+
+    Parameters
+    ----------
+    spec
+        Comma-separated tokens: ``reliable`` | ``best_effort``, ``keep_all`` |
+        ``keep_last:<depth>``, optionally ``transient_local`` | ``volatile``.
+        Example: ``"reliable,keep_last:100"``.
+
+    Returns
+    -------
+    Qos
+        Profile written to ``offered_qos_profiles`` in metadata.yaml.
+
+    """
+    reliability, history, depth, durability = QosReliability.RELIABLE, QosHistory.KEEP_ALL, 0, QosDurability.VOLATILE
+    for raw in spec.split(","):
+        token = raw.strip().lower()
+        if token == "reliable":
+            reliability = QosReliability.RELIABLE
+        elif token == "best_effort":
+            reliability = QosReliability.BEST_EFFORT
+        elif token == "keep_all":
+            history, depth = QosHistory.KEEP_ALL, 0
+        elif token.startswith("keep_last:"):
+            history, depth = QosHistory.KEEP_LAST, int(token.split(":", 1)[1])
+        elif token in ("transient_local", "volatile"):
+            durability = QosDurability[token.upper()]
+        elif token:
+            raise ValueError(f"unknown QoS token {token!r} in {spec!r}")
+    # RMW_DURATION_INFINITE as Jazzy's rosbag2 records it for deadline/lifespan/lease.
+    infinite = QosTime(sec=9223372036, nsec=854775807)
+    return Qos(
+        history=history,
+        depth=depth,
+        reliability=reliability,
+        durability=durability,
+        deadline=infinite,
+        lifespan=infinite,
+        liveliness=QosLiveliness.AUTOMATIC,
+        liveliness_lease_duration=infinite,
+        avoid_ros_namespace_conventions=False,
+    )
+
+
+class BagWriter:
+    """Context manager writing serialized messages into a new rosbag2 bag.
+
+    Parameters
+    ----------
+    path
+        Bag directory to create (must not exist).
+    storage
+        ``"mcap"`` or ``"sqlite3"``.
+    topics
+        Topic name -> message type, registered on open.  More can be added with
+        :meth:`add_topic`.
+    offered_qos
+        Optional topic name -> QoS spec string (see :func:`qos_from_spec`); topics
+        not listed get :data:`DEFAULT_QOS_SPEC`.
+    typestore
+        Typestore providing message definitions; default :func:`waveform_typestore`.
+    version
+        rosbag2 metadata version; 8 is what Jazzy's rosbag2 writes and reads.
+
+    Attributes
+    ----------
+    counts : dict[str, int]
+        Messages written per topic.
+    offered_qos : dict[str, str]
+        QoS spec string recorded per topic.
+
+    """
+
+    def __init__(
+        self,
+        path: str | Path,
+        storage: str = "mcap",
+        topics: Mapping[str, str] | None = None,
+        offered_qos: Mapping[str, str] | None = None,
+        typestore: Typestore | None = None,
+        version: int = 8,
+    ) -> None:
+        plugins = {"mcap": StoragePlugin.MCAP, "sqlite3": StoragePlugin.SQLITE3}
+        if storage not in plugins:
+            raise ValueError(f"storage must be one of {sorted(plugins)}, got {storage!r}")
+        self.path = Path(path)
+        self.storage = storage
+        self.typestore = typestore if typestore is not None else waveform_typestore()
+        self.counts: dict[str, int] = {}
+        self.offered_qos: dict[str, str] = {}
+        self._qos_requested = dict(offered_qos or {})
+        self._initial_topics = dict(topics or {})
+        self._connections: dict[str, Connection] = {}
+        self._writer = Writer(self.path, version=version, storage_plugin=plugins[storage])  # type: ignore[arg-type]
+        self._open = False
+
+    def open(self) -> BagWriter:
+        """Create the bag directory and register the initial topics."""
+        self._writer.open()
+        self._open = True
+        for topic, msgtype in self._initial_topics.items():
+            self.add_topic(topic, msgtype, self._qos_requested.get(topic))
+        return self
+
+    def add_topic(self, topic: str, msgtype: str, offered_qos: str | None = None) -> None:
+        """Register a topic (one connection per topic).
+
+        Parameters
+        ----------
+        topic
+            Topic name.
+        msgtype
+            ROS 2 message type, e.g. ``"piezo_msgs/msg/Waveform"``.
+        offered_qos
+            QoS spec string; default :data:`DEFAULT_QOS_SPEC`.
+
+        """
+        if topic in self._connections:
+            raise ValueError(f"topic {topic!r} already registered")
+        spec = offered_qos or DEFAULT_QOS_SPEC
+        conn = self._writer.add_connection(
+            topic, msgtype, typestore=self.typestore, offered_qos_profiles=[qos_from_spec(spec)]
+        )
+        self._connections[topic] = conn
+        self.counts[topic] = 0
+        self.offered_qos[topic] = spec
+
+    def write_raw(self, topic: str, cdr_bytes: bytes | memoryview, timestamp_ns: int) -> None:
+        """Write one already-serialized (CDR) message.
+
+        Parameters
+        ----------
+        topic
+            Registered topic.
+        cdr_bytes
+            CDR payload incl. encapsulation header, e.g. from ``serialize_message``.
+        timestamp_ns
+            Receive (log) time in ns.
+
+        """
+        self._writer.write(self._connections[topic], int(timestamp_ns), cdr_bytes)
+        self.counts[topic] += 1
+
+    def write_message(self, topic: str, msg: object, timestamp_ns: int) -> None:
+        """Serialize a rosbags message object with the typestore and write it."""
+        conn = self._connections[topic]
+        self.write_raw(topic, self.typestore.serialize_cdr(msg, conn.msgtype), timestamp_ns)
+
+    def close(self) -> None:
+        """Finalise storage and write metadata.yaml (idempotent)."""
+        if self._open:
+            self._open = False
+            self._writer.close()
+
+    def __enter__(self) -> BagWriter:
+        return self.open()
+
+    def __exit__(
+        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
+    ) -> None:
+        # Finalise even on error: a recorder crash must keep what was already recorded.
+        self.close()
+
+
+@dataclass
+class WaveformSeries:
+    """A Waveform topic reassembled onto the shared sample clock.
+
+    Attributes
+    ----------
+    first_sample : int
+        Sample index of ``samples[0]`` (first sample of the earliest block).
+    samples : numpy.ndarray
+        float64, contiguous from ``first_sample``; NaN where no block covered the index.
+    sample_rate : float
+        Hz.
+    quantity, unit : str
+        As in the messages.
+    n_blocks : int
+        Distinct blocks used (duplicates dropped).
+    gaps : list[tuple[int, int]]
+        ``(start_sample, length)`` of each index range no block covered.
+    stamps_ns : numpy.ndarray
+        int64 header stamp of each block, in first_sample order.
+    block_first_samples : numpy.ndarray
+        int64 first_sample of each block, same order as ``stamps_ns``.
+    duplicates : int
+        Blocks dropped because their first_sample was already seen.
+
+    """
+
+    first_sample: int
+    samples: np.ndarray
+    sample_rate: float
+    quantity: str
+    unit: str
+    n_blocks: int
+    gaps: list[tuple[int, int]] = field(default_factory=list)
+    stamps_ns: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
+    block_first_samples: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
+    duplicates: int = 0
+
+    @property
+    def end_sample(self) -> int:
+        """One past the last sample index."""
+        return self.first_sample + len(self.samples)
+
+    def times_s(self) -> np.ndarray:
+        """Sample-clock time of each sample in s (index / sample_rate)."""
+        return (self.first_sample + np.arange(len(self.samples))) / self.sample_rate
+
+
+def _assemble(blocks: list[tuple[int, np.ndarray, int]], meta: tuple[float, str, str]) -> WaveformSeries:
+    """Place blocks ``(first_sample, samples, stamp_ns)`` on one index axis."""
+    blocks.sort(key=lambda b: b[0])  # stable: the first received copy of a duplicate wins
+    unique: list[tuple[int, np.ndarray, int]] = []
+    for block in blocks:
+        if unique and block[0] == unique[-1][0]:
+            continue
+        unique.append(block)
+    start = unique[0][0]
+    end = max(b[0] + len(b[1]) for b in unique)
+    samples = np.full(end - start, np.nan)
+    covered = np.zeros(end - start, bool)
+    for first, data, _ in unique:
+        sl = slice(first - start, first - start + len(data))
+        # Overlaps (should not happen with contiguous blocks): keep the earlier block's samples.
+        fresh = ~covered[sl]
+        samples[sl][fresh] = data[fresh]
+        covered[sl] = True
+    edges = np.flatnonzero(np.diff(np.concatenate(([1], covered.astype(np.int8), [1]))))
+    gaps = [(start + int(a), int(b - a)) for a, b in zip(edges[::2], edges[1::2])]
+    return WaveformSeries(
+        first_sample=start,
+        samples=samples,
+        sample_rate=meta[0],
+        quantity=meta[1],
+        unit=meta[2],
+        n_blocks=len(unique),
+        gaps=gaps,
+        stamps_ns=np.array([b[2] for b in unique], np.int64),
+        block_first_samples=np.array([b[0] for b in unique], np.int64),
+        duplicates=len(blocks) - len(unique),
+    )
+
+
+def load_waveforms(
+    bag_path: str | Path, topics: Sequence[str] | None = None, typestore: Typestore | None = None
+) -> dict[str, WaveformSeries]:
+    """Load Waveform topics of a bag as gap-marked contiguous series.
+
+    Parameters
+    ----------
+    bag_path
+        Bag directory (or a single .mcap/.db3 file).
+    topics
+        Topics to load; default all topics of type ``piezo_msgs/msg/Waveform``.
+    typestore
+        Default :func:`waveform_typestore`.
+
+    Returns
+    -------
+    dict[str, WaveformSeries]
+        Only topics that have at least one message.
+
+    Raises
+    ------
+    ValueError
+        If sample_rate, quantity or unit change within a topic.
+
+    """
+    typestore = typestore if typestore is not None else waveform_typestore()
+    blocks: dict[str, list[tuple[int, np.ndarray, int]]] = {}
+    meta: dict[str, tuple[float, str, str]] = {}
+    with Reader(bag_path) as reader:
+        conns = [
+            c
+            for c in reader.connections
+            if (c.topic in topics if topics is not None else c.msgtype == WAVEFORM_MSGTYPE)
+        ]
+        for conn, _, raw in reader.messages(connections=conns):
+            msg = typestore.deserialize_cdr(raw, conn.msgtype)
+            this = (float(msg.sample_rate), str(msg.quantity), str(msg.unit))  # type: ignore[attr-defined]
+            if meta.setdefault(conn.topic, this) != this:
+                raise ValueError(f"{conn.topic}: stream metadata changed from {meta[conn.topic]} to {this}")
+            stamp = msg.header.stamp  # type: ignore[attr-defined]
+            blocks.setdefault(conn.topic, []).append(
+                (
+                    int(msg.first_sample),  # type: ignore[attr-defined]
+                    np.asarray(msg.samples, dtype=np.float64),  # type: ignore[attr-defined]
+                    int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec),
+                )
+            )
+    return {topic: _assemble(b, meta[topic]) for topic, b in blocks.items()}
+
+
+def bag_summary(path: str | Path) -> dict[str, dict[str, object]]:
+    """Return ``{topic: {"count": int, "msgtype": str}}`` as reported by rosbags' Reader."""
+    with Reader(path) as reader:
+        return {name: {"count": info.msgcount, "msgtype": info.msgtype} for name, info in reader.topics.items()}

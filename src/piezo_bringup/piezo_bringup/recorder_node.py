@@ -1,0 +1,105 @@
+"""``recorder``: writes rosbag2 bags (MCAP by default, or sqlite3) of the topics you name.
+
+Messages are stored exactly as they travel (serialized CDR from a raw subscription), so
+``ros2 bag info`` / ``ros2 bag play`` read the bag on a real ROS 2 install, and
+:func:`piezo_bringup.bagio.load_waveforms` turns it back into arrays. The subscriptions
+use the waveform QoS (reliable, deep history), so every published block is in the bag.
+Ctrl-C closes the bag cleanly and prints how many messages per topic were written.
+"""
+
+from __future__ import annotations
+
+import importlib
+import sys
+import time
+from pathlib import Path
+
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray
+from rclpy.node import Node
+
+from piezo_bringup.bagio import BagWriter
+from piezo_msgs.msg import TrackingReport, Waveform
+from piezo_waveform.ros_glue import declare_parameters, waveform_qos
+
+KNOWN_TYPES = {
+    "desired_position": "piezo_msgs/msg/Waveform",
+    "amplifier_input": "piezo_msgs/msg/Waveform",
+    "drive": "piezo_msgs/msg/Waveform",
+    "measured_position": "piezo_msgs/msg/Waveform",
+    "tracking": "piezo_msgs/msg/TrackingReport",
+    "/diagnostics": "diagnostic_msgs/msg/DiagnosticArray",
+}
+CLASSES = {"piezo_msgs/msg/Waveform": Waveform, "piezo_msgs/msg/TrackingReport": TrackingReport,
+           "diagnostic_msgs/msg/DiagnosticArray": DiagnosticArray}
+
+PARAMETERS = {
+    "topics": (["desired_position", "amplifier_input", "drive", "measured_position", "tracking"],
+               "Topics to record (relative names resolve in the node's namespace)"),
+    "output": ("", "Bag directory to create; '' makes piezo_<date>_<time> in the working directory"),
+    "storage": ("mcap", "Storage plug-in: mcap or sqlite3"),
+}
+
+
+def message_class(msgtype: str):
+    """``pkg/msg/Name`` to the generated Python class."""
+    pkg, _, name = msgtype.split("/")
+    return getattr(importlib.import_module(f"{pkg}.msg"), name)
+
+
+class Recorder(Node):
+    """Records raw (serialized) messages into a rosbag2 bag."""
+
+    def __init__(self):
+        super().__init__("recorder")
+        self.p = declare_parameters(self, PARAMETERS)
+        if self.p["storage"] not in ("mcap", "sqlite3"):
+            raise ValueError(f"storage must be mcap or sqlite3, got {self.p['storage']!r}")
+        out = self.p["output"] or time.strftime("piezo_%Y%m%d_%H%M%S")
+        self.path = Path(out).expanduser().resolve()
+        self.writer = BagWriter(self.path, storage=self.p["storage"])
+        self.writer.open()
+        for topic in self.p["topics"]:
+            name = self.resolve_topic_name(topic)
+            msgtype = KNOWN_TYPES.get(topic) or KNOWN_TYPES.get(name.rsplit("/", 1)[-1])
+            if msgtype is None:
+                raise ValueError(f"topic {topic!r}: unknown message type (known: {sorted(KNOWN_TYPES)})")
+            cls = CLASSES.get(msgtype) or message_class(msgtype)
+            self.writer.add_topic(name, msgtype)
+            qos = waveform_qos() if msgtype == "piezo_msgs/msg/Waveform" else 100
+            self.create_subscription(cls, name, lambda data, n=name: self._on_raw(n, data), qos, raw=True)
+        self.get_logger().info(f"recording {len(self.p['topics'])} topics to {self.path} ({self.p['storage']})")
+
+    def _on_raw(self, topic: str, data: bytes) -> None:
+        self.writer.write_raw(topic, data, self.get_clock().now().nanoseconds)
+
+    def close(self) -> dict:
+        self.writer.close()
+        return dict(self.writer.counts)
+
+
+def main(args=None) -> int:
+    rclpy.init(args=args)
+    node = None
+    status = 0
+    try:
+        node = Recorder()
+        rclpy.spin(node)
+    except KeyboardInterrupt:
+        pass
+    except (ValueError, OSError, rclpy.exceptions.ParameterException) as exc:
+        print(f"recorder: {exc}", file=sys.stderr, flush=True)
+        status = 2
+    finally:
+        if node is not None:
+            counts = node.close()
+            summary = ", ".join(f"{t}: {c}" for t, c in sorted(counts.items()))
+            print(f"recorder: closed {node.path} ({summary})", flush=True)
+            node.destroy_node()
+        if rclpy.ok():
+            rclpy.shutdown()
+    return status
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,34 @@
+"""ament_python package piezo_bringup: executables install to lib/piezo_bringup so that `ros2 run` finds them."""
+
+from glob import glob
+
+from setuptools import find_packages, setup
+
+package_name = "piezo_bringup"
+
+setup(
+    name=package_name,
+    version="0.1.0",
+    packages=find_packages(exclude=["test"]),
+    data_files=[
+        ("share/ament_index/resource_index/packages", ["resource/" + package_name]),
+        ("share/" + package_name, ["package.xml"]),
+        ("share/" + package_name + "/launch", glob("launch/*.launch.py")),
+        ("share/" + package_name + "/config", glob("config/*.yaml")),
+        ("bin", ["scripts/piezo-experiment"]),
+    ],
+    install_requires=["setuptools"],
+    zip_safe=False,
+    maintainer="Piezo positioning maintainers",
+    maintainer_email="maintainers@piezo-positioning.org",
+    description="Launch, parameters, tracking monitor, rosbag2 recorder and the paper's experiments for the piezo positioning stack.",
+    license="Apache-2.0",
+    entry_points={
+        "console_scripts": [
+            "tracking_monitor = piezo_bringup.monitor_node:main",
+            "recorder = piezo_bringup.recorder_node:main",
+            "experiment = piezo_bringup.experiment:main",
+            "launcher = piezo_bringup.launcher:main",
+        ],
+    },
+)

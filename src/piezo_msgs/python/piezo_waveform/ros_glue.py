@@ -1,0 +1,143 @@
+"""The thin ROS side of the block-stream contract: messages, QoS, parameters, diagnostics.
+
+This is the only module of ``piezo_waveform`` that imports rclpy; the rest is pure.
+"""
+
+from __future__ import annotations
+
+import array
+import time
+
+import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+from piezo_msgs.msg import Waveform
+
+__all__ = [
+    "DiagnosticsReporter", "declare_parameters", "samples_of", "waveform_msg", "waveform_qos",
+    "WAVEFORM_QOS_DEPTH",
+]
+
+# Reliable, volatile, deep history: a subscriber that falls behind for a few seconds
+# (start-up, a GC pause, a busy core) still receives every block, and a node that
+# restarts does not get stale history replayed at it.
+WAVEFORM_QOS_DEPTH = 1000
+
+
+def waveform_qos(depth: int = WAVEFORM_QOS_DEPTH) -> QoSProfile:
+    """QoS of every waveform topic (desired_position, amplifier_input, drive, measured_position)."""
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=int(depth),
+                      reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
+
+
+def waveform_msg(first_sample: int, samples: np.ndarray, sample_rate: float, quantity: str, unit: str,
+                 stamp=None, frame_id: str = "") -> Waveform:
+    """Build a Waveform; the float64 array is copied in one memcpy, never through a list."""
+    msg = Waveform()
+    if stamp is not None:
+        msg.header.stamp = stamp
+    msg.header.frame_id = frame_id
+    msg.first_sample = int(first_sample)
+    msg.sample_rate = float(sample_rate)
+    msg.quantity = quantity
+    msg.unit = unit
+    buf = array.array("d")
+    buf.frombytes(np.ascontiguousarray(samples, dtype=np.float64).tobytes())
+    msg.samples = buf
+    return msg
+
+
+def samples_of(msg: Waveform) -> np.ndarray:
+    """The samples of a Waveform as a read-only float64 array (zero copy)."""
+    return np.frombuffer(msg.samples, dtype=np.float64)
+
+
+def declare_parameters(node, specs: dict) -> dict:
+    """Declare parameters up front with descriptors; return their values.
+
+    ``specs`` maps name -> (default, description) or (default, description, (low, high)).
+    Ranges go into the descriptor, so rclpy itself refuses out-of-range values at start-up
+    (from a params file) and at run time (``ros2 param set``), with the range as the reason.
+    """
+    values = {}
+    for name, spec in specs.items():
+        default, description = spec[0], spec[1]
+        bounds = spec[2] if len(spec) > 2 else None
+        descriptor = ParameterDescriptor(description=description)
+        if bounds is not None:
+            low, high = bounds
+            if isinstance(default, bool):
+                pass
+            elif isinstance(default, int):
+                descriptor.integer_range = [IntegerRange(from_value=int(low), to_value=int(high), step=0)]
+            elif isinstance(default, float):
+                descriptor.floating_point_range = [FloatingPointRange(from_value=float(low), to_value=float(high),
+                                                                      step=0.0)]
+        param = node.declare_parameter(name, default, descriptor)
+        values[name] = param.value
+    return values
+
+
+def choice_validator(choices: dict):
+    """An on-set-parameters callback refusing values outside ``choices`` (name -> allowed set)."""
+
+    def validate(params):
+        for p in params:
+            if p.name in choices and p.value not in choices[p.name]:
+                return SetParametersResult(successful=False,
+                                           reason=f"{p.name} must be one of {sorted(choices[p.name])}, got {p.value!r}")
+        return SetParametersResult(successful=True)
+
+    return validate
+
+
+class DiagnosticsReporter:
+    """Publishes this node's health on ``/diagnostics`` (diagnostic_msgs/DiagnosticArray).
+
+    Events (a gap, a saturation, a rejected block) are counted and the latest message
+    kept; a status is published at most every ``period_s`` and immediately on an error,
+    so a burst of bad blocks cannot flood the topic.
+    """
+
+    def __init__(self, node, name: str, period_s: float = 1.0, hardware_id: str = ""):
+        self.node = node
+        self.name = name
+        self.hardware_id = hardware_id
+        self.period_s = period_s
+        self.pub = node.create_publisher(DiagnosticArray, "/diagnostics", 100)
+        self.counts: dict[str, int] = {}
+        self.values: dict[str, str] = {}
+        self.level = DiagnosticStatus.OK
+        self.message = "ok"
+        self._last = 0.0
+
+    def event(self, kind: str, message: str, level: int = DiagnosticStatus.WARN, count: int = 1) -> None:
+        """Count an event of ``kind``, log it, and publish (immediately if it is an error)."""
+        self.counts[kind] = self.counts.get(kind, 0) + int(count)
+        self.level = max(self.level, level)
+        self.message = f"{kind}: {message}"
+        log = self.node.get_logger()
+        (log.error if level >= DiagnosticStatus.ERROR else log.warning)(
+            f"{kind}: {message}", throttle_duration_sec=1.0)
+        self.publish(force=level >= DiagnosticStatus.WARN)
+
+    def set_value(self, key: str, value) -> None:
+        self.values[key] = str(value)
+
+    def publish(self, force: bool = False) -> None:
+        now = time.monotonic()
+        if not force and now - self._last < self.period_s:
+            return
+        self._last = now
+        status = DiagnosticStatus(level=self.level, name=f"{self.node.get_fully_qualified_name()}: {self.name}",
+                                  message=self.message, hardware_id=self.hardware_id)
+        status.values = [KeyValue(key=k, value=str(v)) for k, v in sorted(self.counts.items())]
+        status.values += [KeyValue(key=k, value=v) for k, v in sorted(self.values.items())]
+        arr = DiagnosticArray()
+        arr.header.stamp = self.node.get_clock().now().to_msg()
+        arr.status = [status]
+        self.pub.publish(arr)
+        # After reporting, fall back to OK until the next event.
+        self.level = DiagnosticStatus.OK

@@ -1,0 +1,1 @@
+"""Pure-Python core of the piezo tube simulator: PI hysteresis, tube dynamics, inductive sensor."""
