@@ -20,6 +20,7 @@
     harmonics: 3
     realtime: false
     wait_for_subscribers: 2      # feedforward and tracking_monitor
+    wait_for_topics: [amplifier_input, drive]
 
 /**/feedforward:
   ros__parameters:

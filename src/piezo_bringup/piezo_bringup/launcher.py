@@ -210,8 +210,9 @@ class GraphProcesses:
 class LifecycleClient:
     """Takes managed nodes to *active* over ``<node>/change_state`` (lifecycle_msgs)."""
 
-    def __init__(self, node):
+    def __init__(self, node, executor=None):
         self.node = node
+        self.executor = executor
 
     def _call(self, service_type, name: str, request, timeout_s: float):
         import rclpy
@@ -221,7 +222,10 @@ class LifecycleClient:
             if not client.wait_for_service(timeout_sec=timeout_s):
                 raise GraphError(f"{name} not available after {timeout_s:.0f} s")
             future = client.call_async(request)
-            rclpy.spin_until_future_complete(self.node, future, timeout_sec=timeout_s)
+            if self.executor is not None:
+                self.executor.spin_until_future_complete(future, timeout_sec=timeout_s)
+            else:
+                rclpy.spin_until_future_complete(self.node, future, timeout_sec=timeout_s)
             if not future.done():
                 raise GraphError(f"{name}: no answer after {timeout_s:.0f} s")
             return future.result()

@@ -20,7 +20,6 @@ import dataclasses
 from importlib import resources
 from pathlib import Path
 
-import control
 import numpy as np
 import scipy.linalg
 import scipy.signal
@@ -136,10 +135,11 @@ class PlantModel:
         Path(path).write_text(yaml.safe_dump(self.to_dict(), sort_keys=False))
 
     # ------------------------------------------------------------- LTI objects
-    def transfer_function(self) -> control.TransferFunction:
+    def transfer_function(self) -> "control.TransferFunction":
         """G_i(s) of eq. 9 as a continuous-time python-control object."""
         num = self.gain * np.real(np.poly(self.zeros)) if len(self.zeros) else np.array([self.gain])
         den = np.real(np.poly(self.poles))
+        import control  # imported on use: it adds ~1 s to every node start
         return control.tf(num, den)
 
     def dc_gain(self) -> float:

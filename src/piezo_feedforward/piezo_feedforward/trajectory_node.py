@@ -51,6 +51,8 @@ PARAMETERS = {
     "max_blocks_ahead": (32, "Batch mode: blocks in flight ahead of the last measured_position block "
                          "(0: no flow control)", (0, 1 << 20)),
     "wait_for_subscribers": (1, "Do not start before desired_position has this many subscribers", (0, 100)),
+    "wait_for_topics": (["amplifier_input"], "Do not start before each of these topics has a subscriber (the chain "
+                        "downstream is up; a DAQ driver subscribes amplifier_input)"),
     "transition_s": (0.01, "Cross-fade time when the trajectory is changed at run time [s]", (0.0, 10.0)),
     "frame_id": ("", "Axis name put in each header's frame_id"),
 }
@@ -157,6 +159,8 @@ class TrajectoryGenerator(Node):
         if self.started:
             return True
         if self.pub.get_subscription_count() < self.p["wait_for_subscribers"]:
+            return False
+        if any(self.count_subscribers(t) < 1 for t in self.p["wait_for_topics"] if t):
             return False
         if self.t0 is None:  # matched: give the other side's discovery a moment to complete
             self.t0 = time.monotonic() + 0.3
