@@ -26,8 +26,10 @@ from piezo_bringup import paper
 
 __all__ = ["main"]
 
+SUBCOMMAND_MODULES = ("piezo_bringup.exp_characterise", "piezo_bringup.exp_table3", "piezo_bringup.exp_learning")
 
-def _params_path(name: str | None) -> list[Path]:
+
+def params_path(name: str | None) -> list[Path]:
     if not name:
         return []
     path = Path(name)
@@ -47,7 +49,7 @@ def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--domain-id", type=int, default=None, help="ROS_DOMAIN_ID for the run's graph")
 
 
-def _print_json(obj: dict) -> None:
+def print_json(obj: dict) -> None:
     print(json.dumps(obj, sort_keys=False), flush=True)
 
 
@@ -57,7 +59,7 @@ def cmd_run(args) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     cfg = RunConfig(drive=args.drive, feedforward=args.feedforward, frequency_hz=args.freq, periods=args.periods,
-                    params_files=_params_path(args.params),
+                    params_files=params_path(args.params),
                     bag_dir=Path(args.bag) if args.bag else out / f"bag_{args.drive}_{args.feedforward}_{args.freq:g}Hz")
     session = GraphSession(args.domain_id)
     try:
@@ -72,7 +74,7 @@ def cmd_run(args) -> int:
           f"{b['drive']}, measured_position {b['measured_position']} received "
           f"(the feedforward's preview keeps the last {b['desired_position'] - b['amplifier_input']} in flight)")
     (out / "run.json").write_text(json.dumps(result, indent=2))
-    _print_json(result)
+    print_json(result)
     return 0
 
 
@@ -81,7 +83,7 @@ def cmd_demo(args) -> int:
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    params = _params_path(args.params or "paper.yaml")
+    params = params_path(args.params or "paper.yaml")
     session = GraphSession(args.domain_id)
     results = {}
     try:
@@ -109,7 +111,7 @@ def cmd_demo(args) -> int:
     except ImportError:
         pass
     (out / "demo.json").write_text(json.dumps({"summary": summary, "runs": results}, indent=2))
-    _print_json(summary)
+    print_json(summary)
     return 0
 
 
@@ -131,6 +133,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--periods", type=int, default=5)
     _common(p)
     p.set_defaults(func=cmd_demo)
+
+    # Further subcommands live in their own modules, each with register(subparsers, common).
+    import importlib
+
+    for name in SUBCOMMAND_MODULES:
+        try:
+            module = importlib.import_module(name)
+        except ModuleNotFoundError as exc:
+            if exc.name != name:
+                raise
+            continue
+        module.register(sub, _common)
     return parser
 
 

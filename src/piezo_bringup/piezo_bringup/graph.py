@@ -65,7 +65,8 @@ def default_params_file() -> Path:
 
 def positioning_graph(drive_mode: str = "voltage", feedforward_mode: str = "dc_gain",
                       overrides: dict | None = None, with_monitor: bool = True,
-                      with_recorder: bool = False, recorder_parameters: dict | None = None) -> list[NodeSpec]:
+                      with_recorder: bool = False, recorder_parameters: dict | None = None,
+                      extra_subscribers: dict | None = None) -> list[NodeSpec]:
     """The five nodes (plus optionally the recorder) with the parameters the modes imply.
 
     Parameters
@@ -76,15 +77,33 @@ def positioning_graph(drive_mode: str = "voltage", feedforward_mode: str = "dc_g
         Feedforward mode.
     overrides : dict, optional
         ``{node_name: {param: value}}`` applied on top of the params file.
+    extra_subscribers : dict, optional
+        ``{topic: n}`` subscriptions outside the graph (a test probe) that the producers
+        should wait for before their first block.
     """
     if drive_mode not in DRIVE_MODES:
         raise ValueError(f"drive_mode must be one of {DRIVE_MODES}, got {drive_mode!r}")
     if feedforward_mode not in FEEDFORWARD_MODES:
         raise ValueError(f"feedforward_mode must be one of {FEEDFORWARD_MODES}, got {feedforward_mode!r}")
     overrides = overrides or {}
+    extra = extra_subscribers or {}
+    rec = 1 if with_recorder else 0
+    mon = 1 if with_monitor else 0
+    # Every producer holds its first blocks until all of the graph's readers are matched.
+    gen = overrides.get("trajectory_generator", {})
+    # The generator's own measured_position subscription (batch-mode flow control).
+    flow_control = 0 if gen.get("realtime", False) or gen.get("max_blocks_ahead", 1) == 0 else 1
+    waits = {
+        "trajectory_generator": 1 + mon + rec + extra.get("desired_position", 0),
+        "feedforward": 1 + rec + extra.get("amplifier_input", 0),
+        "amplifier": 1 + rec + extra.get("drive", 0),
+        "tube_sim": mon + rec + flow_control + extra.get("measured_position", 0),
+    }
 
     def params(name: str, base: dict) -> dict:
         merged = dict(base)
+        if name in waits:
+            merged["wait_for_subscribers"] = waits[name]
         merged.update(overrides.get(name, {}))
         return merged
 

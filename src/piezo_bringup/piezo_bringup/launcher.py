@@ -124,20 +124,15 @@ class GraphProcesses:
         that takes a managed node to *active* (see :class:`LifecycleClient`); without it,
         managed nodes are left unconfigured.
         """
-        managed = [s for s in self.specs if s.lifecycle]
-        others = [s for s in self.specs if not s.lifecycle]
-        # Everything but the trajectory source starts at once (start-up dominates run time).
-        source = [s for s in others if s.executable == "trajectory_generator"]
-        rest = [s for s in others if s.executable != "trajectory_generator"]
-        for spec in managed + rest:
+        # All at once: start-up dominates a short run, and every producer holds its first
+        # blocks until its readers are matched (managed nodes subscribe only when active).
+        for spec in self.specs:
             self.start_node(spec)
         if lifecycle_manager is not None:
-            for spec in managed:
-                self.check_alive()
-                lifecycle_manager(f"{self.namespace.rstrip('/')}/{spec.name}", activate_timeout_s)
-        for spec in source:
-            self.check_alive()
-            self.start_node(spec)
+            for spec in self.specs:
+                if spec.lifecycle:
+                    self.check_alive()
+                    lifecycle_manager(f"{self.namespace.rstrip('/')}/{spec.name}", activate_timeout_s)
 
     # -------------------------------------------------------------- supervise
     def dead(self) -> dict[str, int]:
@@ -214,21 +209,27 @@ class LifecycleClient:
         self.node = node
         self.executor = executor
 
-    def _call(self, service_type, name: str, request, timeout_s: float):
+    def _call(self, service_type, name: str, request, timeout_s: float, attempt_s: float = 2.0):
+        """Call a service, retrying: a request sent right after discovery can be lost."""
         import rclpy
 
         client = self.node.create_client(service_type, name)
+        deadline = time.monotonic() + timeout_s
         try:
             if not client.wait_for_service(timeout_sec=timeout_s):
                 raise GraphError(f"{name} not available after {timeout_s:.0f} s")
-            future = client.call_async(request)
-            if self.executor is not None:
-                self.executor.spin_until_future_complete(future, timeout_sec=timeout_s)
-            else:
-                rclpy.spin_until_future_complete(self.node, future, timeout_sec=timeout_s)
-            if not future.done():
-                raise GraphError(f"{name}: no answer after {timeout_s:.0f} s")
-            return future.result()
+            while True:
+                future = client.call_async(request)
+                wait = min(attempt_s, max(0.1, deadline - time.monotonic()))
+                if self.executor is not None:
+                    self.executor.spin_until_future_complete(future, timeout_sec=wait)
+                else:
+                    rclpy.spin_until_future_complete(self.node, future, timeout_sec=wait)
+                if future.done():
+                    return future.result()
+                client.remove_pending_request(future)
+                if time.monotonic() >= deadline:
+                    raise GraphError(f"{name}: no answer after {timeout_s:.0f} s")
         finally:
             self.node.destroy_client(client)
 
@@ -247,14 +248,23 @@ class LifecycleClient:
             raise GraphError(f"{fqn}: lifecycle transition {transition_id} refused (see the node's log for why)")
 
     def activate(self, fqn: str, timeout_s: float = 30.0) -> None:
+        """configure (if unconfigured) then activate; re-reads the state if a reply was lost."""
         from lifecycle_msgs.msg import Transition
 
-        state = self.state(fqn, timeout_s)
-        if state == "unconfigured":
-            self.transition(fqn, Transition.TRANSITION_CONFIGURE, timeout_s)
-            state = "inactive"
-        if state == "inactive":
-            self.transition(fqn, Transition.TRANSITION_ACTIVATE, timeout_s)
+        steps = {"unconfigured": Transition.TRANSITION_CONFIGURE, "inactive": Transition.TRANSITION_ACTIVATE}
+        deadline = time.monotonic() + timeout_s
+        while True:
+            state = self.state(fqn, timeout_s)
+            if state == "active":
+                return
+            if state not in steps or time.monotonic() > deadline:
+                raise GraphError(f"{fqn} is {state!r}, cannot be made active (see its log)")
+            try:
+                self.transition(fqn, steps[state], max(1.0, deadline - time.monotonic()))
+            except GraphError:
+                # A refused transition is final unless the state moved on meanwhile.
+                if self.state(fqn, timeout_s) == state:
+                    raise
 
 
 def run_graph(specs: list[NodeSpec], namespace: str, params_files, env: dict | None = None) -> int:

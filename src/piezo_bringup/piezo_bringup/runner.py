@@ -129,8 +129,7 @@ def run_experiment(cfg: RunConfig, session: GraphSession, namespace: str = "/pie
     # Enough signal for the discarded and measured periods plus the feedforward's preview.
     measured_s = (cfg.discard_periods + cfg.periods) / cfg.frequency_hz
     duration_s = measured_s + 0.25 + 2 * BLOCK_SIZE / fs
-    traj = {"frequency_hz": cfg.frequency_hz, "duration_s": duration_s, "wait_for_subscribers": 3,
-            "start_sample": 0}
+    traj = {"frequency_hz": cfg.frequency_hz, "duration_s": duration_s, "start_sample": 0}
     traj.update(cfg.trajectory)
     overrides = _merge(
         {"trajectory_generator": traj,
@@ -139,7 +138,8 @@ def run_experiment(cfg: RunConfig, session: GraphSession, namespace: str = "/pie
          "tube_sim": {"realtime": False}},
         cfg.overrides)
     specs = positioning_graph(drive, ff, overrides, with_recorder=True,
-                              recorder_parameters={"output": str(bag_dir), "topics": RECORDED})
+                              recorder_parameters={"output": str(bag_dir), "topics": RECORDED},
+                              extra_subscribers={"measured_position": 1})
     from piezo_bringup.graph import default_params_file
 
     params_files = [default_params_file()] + [Path(p) for p in cfg.params_files]

@@ -22,7 +22,9 @@ from piezo_charge_amp.amplifiers import DRIVE_MODES, AmplifierLimits, make_ampli
 from piezo_feedforward.lti_model import load_model
 from piezo_msgs.msg import Waveform
 from piezo_waveform import BlockSequencer
-from piezo_waveform.ros_glue import DiagnosticsReporter, declare_parameters, samples_of, waveform_msg, waveform_qos
+from piezo_waveform.ros_glue import (
+    DiagnosticsReporter, MatchedPublisher, declare_parameters, samples_of, waveform_msg, waveform_qos,
+)
 
 MODEL_FOR_DRIVE = {"voltage": "table1_voltage", "charge": "table2_charge", "charge_dc_accurate": "table2_charge"}
 
@@ -38,6 +40,7 @@ PARAMETERS = {
     "time_constant_mismatch": (0.0, "DC-accurate amplifier: C_s R_s / (C_L R_L) - 1 (eq. 4; 0 gives eq. 5)",
                                (-0.99, 100.0)),
     "max_block_samples": (1 << 20, "Larger input blocks are refused", (1, 1 << 26)),
+    "wait_for_subscribers": (1, "Hold the first blocks until drive has this many subscriptions", (0, 100)),
 }
 
 
@@ -61,8 +64,9 @@ class Amplifier(LifecycleNode):
         except (ValueError, OSError) as exc:
             self.get_logger().error(f"configure refused: {exc}")
             return TransitionCallbackReturn.FAILURE
-        self.pub = self.create_lifecycle_publisher(Waveform, "drive", waveform_qos())
-        self.sub = self.create_subscription(Waveform, "amplifier_input", self._on_input, waveform_qos())
+        self.lifecycle_pub = self.create_lifecycle_publisher(Waveform, "drive", waveform_qos())
+        self.pub = MatchedPublisher(self.lifecycle_pub, self.p["wait_for_subscribers"])
+        self.flush_timer = self.create_timer(0.05, self.pub.flush)
         self.get_logger().info(f"configured: {self.p['drive_mode']} from {self.model_name}, "
                                f"limits {self.p['output_voltage_limit']} V / {self.p['output_current_limit']} A")
         return super().on_configure(state)
@@ -70,6 +74,8 @@ class Amplifier(LifecycleNode):
     def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
         self.active = True
         self.seq.reset()
+        # Subscribed only while active: upstream matches us (and starts sending) only then.
+        self.sub = self.create_subscription(Waveform, "amplifier_input", self._on_input, waveform_qos())
         return super().on_activate(state)
 
     def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
@@ -80,6 +86,9 @@ class Amplifier(LifecycleNode):
                 self.pub.publish(self._msg(self.seq.expected, ramp))
                 self.seq.expected += len(ramp)
         self.active = False
+        if self.sub is not None:
+            self.destroy_subscription(self.sub)
+            self.sub = None
         return super().on_deactivate(state)
 
     def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
@@ -95,7 +104,8 @@ class Amplifier(LifecycleNode):
             self.destroy_subscription(self.sub)
             self.sub = None
         if self.pub is not None:
-            self.destroy_lifecycle_publisher(self.pub)
+            self.destroy_timer(self.flush_timer)
+            self.destroy_lifecycle_publisher(self.lifecycle_pub)
             self.pub = None
         self.active = False
 

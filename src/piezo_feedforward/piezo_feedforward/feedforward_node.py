@@ -32,7 +32,9 @@ from piezo_feedforward.lti_model import load_model
 from piezo_feedforward.stream import FeedforwardStream
 from piezo_msgs.msg import Waveform
 from piezo_waveform import BlockSequencer
-from piezo_waveform.ros_glue import DiagnosticsReporter, declare_parameters, samples_of, waveform_msg, waveform_qos
+from piezo_waveform.ros_glue import (
+    DiagnosticsReporter, MatchedPublisher, declare_parameters, samples_of, waveform_msg, waveform_qos,
+)
 
 MODES = ("dc_gain", "exact_inverse", "optimal_inverse")
 
@@ -54,6 +56,8 @@ PARAMETERS = {
     "limit_check_samples": (65536, "Output history checked against the amplifier limits [samples]",
                             (1024, 1 << 24)),
     "max_block_samples": (1 << 20, "Larger input blocks are refused", (1, 1 << 26)),
+    "wait_for_subscribers": (1, "Hold the first blocks until amplifier_input has this many subscriptions",
+                             (0, 100)),
 }
 FILTER_PARAMS = ("mode", "model_file", "error_weight_q", "input_weight_r", "r_corner_hz", "r_order",
                  "preview_samples", "tail_samples")
@@ -86,7 +90,9 @@ class Feedforward(Node):
         self.seq = BlockSequencer(self.p["sample_rate_hz"], {"position": {"um"}},
                                   max_block_samples=self.p["max_block_samples"])
         self.diag = DiagnosticsReporter(self, "feedforward")
-        self.pub = self.create_publisher(Waveform, "amplifier_input", waveform_qos())
+        self.pub = MatchedPublisher(self.create_publisher(Waveform, "amplifier_input", waveform_qos()),
+                                    self.p["wait_for_subscribers"])
+        self.create_timer(0.05, self.pub.flush)
         self.create_subscription(Waveform, "desired_position", self._on_desired, waveform_qos())
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self.recent = np.zeros(0)

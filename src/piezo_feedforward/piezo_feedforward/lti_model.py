@@ -22,7 +22,6 @@ from pathlib import Path
 
 import numpy as np
 import scipy.linalg
-import scipy.signal
 import yaml
 
 __all__ = ["PlantModel", "load_model", "shipped_models", "zoh_sos", "zoh_zpk"]
@@ -157,7 +156,8 @@ class PlantModel:
         """Response of the ZOH-discretised model at e^{j 2 pi f / fs}."""
         z, p, k = zoh_zpk(self.zeros, self.poles, self.gain, sample_rate)
         w = 2 * np.pi * np.atleast_1d(np.asarray(f_hz, dtype=float)) / sample_rate
-        _, h = scipy.signal.freqz_zpk(z, p, k, worN=w)
+        zw = np.exp(1j * w)
+        h = k * np.prod(zw[:, None] - z[None, :], axis=1) / np.prod(zw[:, None] - p[None, :], axis=1)
         return h
 
     def sos(self, sample_rate: float) -> np.ndarray:
@@ -303,6 +303,8 @@ def zoh_sos(zeros, poles, gain, sample_rate: float) -> np.ndarray:
     sections, so ``sosfilt`` reproduces :func:`zoh_zpk` sample for sample.
     """
     z, p, k = zoh_zpk(zeros, poles, gain, sample_rate)
+    import scipy.signal  # on use: it costs ~0.5 s of start-up to nodes that never filter
+
     sos = scipy.signal.zpk2sos(z, p, k)
     delay = len(p) - len(z)
     rows = [sos] + [np.array([[0.0, 0.0, 1.0, 1.0, 0.0, 0.0]])] * (delay // 2)

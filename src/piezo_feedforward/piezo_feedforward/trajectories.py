@@ -18,7 +18,6 @@ import math
 from pathlib import Path
 
 import numpy as np
-import scipy.signal
 
 __all__ = [
     "DEFAULT_SAMPLE_RATE_HZ",
@@ -281,6 +280,8 @@ class Chirp(_TableTrajectory):
         self.method = methods[method]
         self.period_samples = int(p)
         t = np.arange(p) / fs
+        import scipy.signal  # on use: scipy.signal costs ~0.5 s of every node's start-up
+
         table = scipy.signal.chirp(t, f0_hz, p / fs, f1_hz, method=self.method, phi=-90.0)
         self._table = _check_finite("amplitude_um", amplitude_um) * table + _check_finite("offset_um", offset_um)
         self.f0_hz, self.f1_hz, self.duration_s = f0_hz, f1_hz, p / fs

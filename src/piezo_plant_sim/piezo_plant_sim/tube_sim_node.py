@@ -36,7 +36,9 @@ from piezo_msgs.msg import Waveform
 from piezo_plant_sim.sensor import InductiveSensor
 from piezo_plant_sim.tube import TubeActuator
 from piezo_waveform import BlockSequencer
-from piezo_waveform.ros_glue import DiagnosticsReporter, declare_parameters, samples_of, waveform_msg, waveform_qos
+from piezo_waveform.ros_glue import (
+    DiagnosticsReporter, MatchedPublisher, declare_parameters, samples_of, waveform_msg, waveform_qos,
+)
 
 TRUTH_FOR_QUANTITY = {"voltage": "table1_voltage", "charge": "table2_charge"}
 UNIT_FOR_QUANTITY = {"voltage": "V", "charge": "C"}
@@ -62,6 +64,8 @@ PARAMETERS = {
     "block_period_samples": (1024, "Real-time mode: samples consumed per tick (the DAQ's transfer size)",
                              (16, 1 << 20)),
     "max_block_samples": (1 << 20, "Larger drive blocks are refused", (1, 1 << 26)),
+    "wait_for_subscribers": (1, "Hold the first blocks until measured_position has this many subscriptions",
+                             (0, 100)),
     "fifo_blocks": (4096, "Real-time mode: FIFO capacity in blocks (overflow drops the newest, reported)",
                     (1, 1 << 20)),
 }
@@ -101,8 +105,9 @@ class TubeSim(LifecycleNode):
         except (ValueError, OSError, KeyError) as exc:
             self.get_logger().error(f"configure refused: {exc}")
             return TransitionCallbackReturn.FAILURE
-        self.pub = self.create_lifecycle_publisher(Waveform, "measured_position", waveform_qos())
-        self.sub = self.create_subscription(Waveform, "drive", self._on_drive, waveform_qos())
+        self.lifecycle_pub = self.create_lifecycle_publisher(Waveform, "measured_position", waveform_qos())
+        self.pub = MatchedPublisher(self.lifecycle_pub, self.p["wait_for_subscribers"])
+        self.flush_timer = self.create_timer(0.05, self.pub.flush)
         self.configured = True
         self.get_logger().info(
             f"configured: hysteresis {'on' if self.p['hysteresis_enabled'] else 'off'}, sensor noise "
@@ -112,6 +117,8 @@ class TubeSim(LifecycleNode):
     def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
         self.active = True
         self.seq.reset()
+        # Subscribed only while active: upstream matches us (and starts sending) only then.
+        self.sub = self.create_subscription(Waveform, "drive", self._on_drive, waveform_qos())
         if self.p["realtime"]:
             self.block_period_s = self.p["block_period_samples"] / self.p["sample_rate_hz"]
             self.next_due = None
@@ -120,6 +127,9 @@ class TubeSim(LifecycleNode):
 
     def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
         self.active = False
+        if self.sub is not None:
+            self.destroy_subscription(self.sub)
+            self.sub = None
         if self.timer is not None:
             self.destroy_timer(self.timer)
             self.timer = None
@@ -139,7 +149,8 @@ class TubeSim(LifecycleNode):
             self.destroy_subscription(self.sub)
             self.sub = None
         if self.pub is not None:
-            self.destroy_lifecycle_publisher(self.pub)
+            self.destroy_timer(self.flush_timer)
+            self.destroy_lifecycle_publisher(self.lifecycle_pub)
             self.pub = None
         if self.timer is not None:
             self.destroy_timer(self.timer)

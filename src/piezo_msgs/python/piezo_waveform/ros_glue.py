@@ -16,7 +16,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from piezo_msgs.msg import Waveform
 
 __all__ = [
-    "DiagnosticsReporter", "declare_parameters", "samples_of", "waveform_msg", "waveform_qos",
+    "DiagnosticsReporter", "MatchedPublisher", "declare_parameters", "samples_of", "waveform_msg", "waveform_qos",
     "WAVEFORM_QOS_DEPTH",
 ]
 
@@ -78,6 +78,43 @@ def declare_parameters(node, specs: dict) -> dict:
         param = node.declare_parameter(name, default, descriptor)
         values[name] = param.value
     return values
+
+
+class MatchedPublisher:
+    """Holds messages until the publisher has matched ``min_subscribers`` subscriptions.
+
+    Waveform topics are volatile (a restarted node must not be fed stale history), so a
+    block published before a subscriber is matched is lost to it. At start-up the graph's
+    entities appear in any order; a producer therefore keeps its first blocks (up to
+    ``max_queue``) until its own publisher reports enough matched readers, then sends
+    them in order. Call :meth:`flush` from a timer so a short stream is not stranded.
+    """
+
+    def __init__(self, publisher, min_subscribers: int = 1, max_queue: int = 4096):
+        self.publisher = publisher
+        self.min_subscribers = int(min_subscribers)
+        self.max_queue = int(max_queue)
+        self.queue: list = []
+        self.dropped = 0
+        self._open = self.min_subscribers <= 0
+
+    def publish(self, msg) -> None:
+        if not self._open:
+            self.queue.append(msg)
+            if len(self.queue) > self.max_queue:
+                self.queue.pop(0)
+                self.dropped += 1
+            self.flush()
+            return
+        self.publisher.publish(msg)
+
+    def flush(self) -> None:
+        if not self._open and self.publisher.get_subscription_count() >= self.min_subscribers:
+            self._open = True
+        if self._open and self.queue:
+            queue, self.queue = self.queue, []
+            for msg in queue:
+                self.publisher.publish(msg)
 
 
 def choice_validator(choices: dict):
