@@ -24,7 +24,7 @@ $(VENV_STAMP): requirements.txt
 build: $(BUILD_STAMP)
 $(BUILD_STAMP): $(VENV_STAMP) $(SOURCES)
 	@echo "== overlay: colcon build (src/ -> install/)"
-	CMAKE_PREFIX_PATH=$(VENV) ./env.sh colcon build --event-handlers console_direct- \
+	CMAKE_PREFIX_PATH=$(VENV) ./env.sh colcon build --symlink-install --event-handlers console_direct- \
 	  --cmake-args -DPython3_EXECUTABLE=$(VENV)/bin/python -DBUILD_TESTING=OFF
 	@touch $@
 

@@ -29,6 +29,7 @@ setup(
             "recorder = piezo_bringup.recorder_node:main",
             "experiment = piezo_bringup.experiment:main",
             "launcher = piezo_bringup.launcher:main",
+            "relay = piezo_bringup.relay_node:main",
         ],
     },
 )

@@ -1,0 +1,49 @@
+"""``relay``: republishes every Waveform from ``input`` to ``output`` unchanged.
+
+A chain of relays with the same message type and hop count as the positioning graph
+measures the transport's own limit (``make bench`` compares the two side by side).
+"""
+
+from __future__ import annotations
+
+import rclpy
+from rclpy.node import Node
+
+from piezo_msgs.msg import Waveform
+from piezo_waveform.ros_glue import MatchedPublisher, declare_parameters, waveform_qos
+
+PARAMETERS = {
+    "wait_for_subscribers": (1, "Hold the first messages until output has this many subscriptions", (0, 100)),
+}
+
+
+class Relay(Node):
+    """input -> output, nothing else."""
+
+    def __init__(self):
+        super().__init__("relay")
+        self.p = declare_parameters(self, PARAMETERS)
+        self.pub = MatchedPublisher(self.create_publisher(Waveform, "output", waveform_qos()),
+                                    self.p["wait_for_subscribers"])
+        self.create_timer(0.05, self.pub.flush)
+        self.create_subscription(Waveform, "input", self.pub.publish, waveform_qos())
+
+
+def main(args=None) -> int:
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = Relay()
+        rclpy.spin(node)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        if rclpy.ok():
+            rclpy.shutdown()
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
