@@ -88,7 +88,7 @@ class TrackingStats:
 
 
 def branch_crossings(
-    desired: np.ndarray, measured: np.ndarray, offset_um: float = 0.0
+    desired: np.ndarray, measured: np.ndarray, offset_um: float = 0.0, fit_half_width: int = 1
 ) -> tuple[np.ndarray, np.ndarray]:
     """Measured output where the desired signal crosses ``offset_um``.
 
@@ -98,11 +98,17 @@ def branch_crossings(
         Aligned float arrays (um); NaN marks missing samples.
     offset_um
         Crossing level (mid-range of the trajectory).
+    fit_half_width
+        Samples on each side of a crossing used to fit straight lines to desired and
+        measured (least squares over up to ``2 * fit_half_width`` finite samples inside
+        the arrays); the crossing is where the desired line meets ``offset_um``. Averaging
+        over the neighbourhood keeps sensor noise out of the width (a two-sample
+        interpolation carries the full noise of two samples). 1 gives plain interpolation.
 
     Returns
     -------
     rising, falling : numpy.ndarray
-        Linearly interpolated measured values at each rising / falling crossing.
+        Measured values at each rising / falling crossing.
         Pairs with any missing sample are skipped.
 
     """
@@ -112,10 +118,26 @@ def branch_crossings(
     # Half-open tests so a sample exactly at offset yields one crossing, not two.
     rising = ok & (d0 <= offset_um) & (d1 > offset_um)
     falling = ok & (d0 >= offset_um) & (d1 < offset_um)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        t = (offset_um - d0) / (d1 - d0)
-    y = m0 + t * (m1 - m0)
-    return y[rising], y[falling]
+    k = max(1, int(fit_half_width))
+    n = len(desired)
+
+    def at(indices: np.ndarray) -> np.ndarray:
+        out = np.empty(len(indices))
+        for j, i in enumerate(indices):
+            lo, hi = max(0, i - k + 1), min(n, i + k + 1)
+            t = np.arange(lo, hi, dtype=float) - i
+            dd, mm = desired[lo:hi], measured[lo:hi]
+            good = np.isfinite(dd) & np.isfinite(mm)
+            t, dd, mm = t[good], dd[good], mm[good]
+            tc = t - t.mean()
+            den = float(np.dot(tc, tc))
+            b_d = float(np.dot(tc, dd - dd.mean())) / den
+            b_m = float(np.dot(tc, mm - mm.mean())) / den
+            t_star = t.mean() + (offset_um - dd.mean()) / b_d
+            out[j] = mm.mean() + b_m * (t_star - t.mean())
+        return out
+
+    return at(np.flatnonzero(rising)), at(np.flatnonzero(falling))
 
 
 def _window_stats(
@@ -126,6 +148,7 @@ def _window_stats(
     range_um: float,
     offset_um: float,
     periods: int,
+    fit_half_width: int = 1,
 ) -> TrackingStats:
     """Stats of one window; ``lookback`` is (desired, measured) at ``first_sample - 1`` or NaNs."""
     n = len(desired)
@@ -139,7 +162,8 @@ def _window_stats(
     else:
         rms_um = max_um = math.nan
     rising, falling = branch_crossings(
-        np.concatenate(([lookback[0]], desired)), np.concatenate(([lookback[1]], measured)), offset_um
+        np.concatenate(([lookback[0]], desired)), np.concatenate(([lookback[1]], measured)), offset_um,
+        fit_half_width,
     )
     signed = float(np.mean(falling) - np.mean(rising)) if len(rising) and len(falling) else math.nan
     scale = 100.0 / range_um
@@ -203,6 +227,7 @@ def tracking_windows(
     offset_um: float = 0.0,
     phase_origin_sample: int = 0,
     discard_samples: int = 0,
+    fit_half_width: int = 1,
 ) -> list[TrackingStats]:
     """Per-window stats of aligned arrays, exactly as :class:`TrackingAligner` emits them.
 
@@ -252,7 +277,7 @@ def tracking_windows(
         wd[inside], wm[inside] = d[idx[inside]], m[idx[inside]]
         j = s - 1 - first_sample
         back = (d[j], m[j]) if s - 1 >= start and 0 <= j < len(d) else (math.nan, math.nan)
-        out.append(_window_stats(s, wd, wm, back, range_um, offset_um, periods))
+        out.append(_window_stats(s, wd, wm, back, range_um, offset_um, periods, fit_half_width))
     return out
 
 
@@ -266,6 +291,7 @@ def tracking_stats(
     offset_um: float = 0.0,
     phase_origin_sample: int = 0,
     discard_samples: int = 0,
+    fit_half_width: int = 1,
 ) -> TrackingStats:
     """One set of stats over all whole periods of aligned arrays (offline analysis).
 
@@ -274,6 +300,9 @@ def tracking_stats(
     desired, measured, period_samples, range_um, first_sample, offset_um, phase_origin_sample, discard_samples
         As in :func:`tracking_windows`; with ``period_samples=None`` the whole span
         after the transient is used.
+    fit_half_width
+        Neighbourhood of each zero crossing used for the hysteresis width
+        (:func:`branch_crossings`); > 1 averages sensor noise out.
 
     Returns
     -------
@@ -304,6 +333,7 @@ def tracking_stats(
         range_um,
         offset_um,
         n_periods if period_samples is not None else 0,
+        fit_half_width,
     )
 
 
@@ -385,7 +415,9 @@ class TrackingAligner:
         max_lag_samples: int | None = None,
         max_pending_windows: int = 64,
         max_empty_windows: int = 1000,
+        fit_half_width: int = 1,
     ) -> None:
+        self.fit_half_width = int(fit_half_width)
         self._start, self._length, self._periods = _grid(
             period_samples, window_periods, window_samples, phase_origin_sample, discard_samples
         )
@@ -473,7 +505,7 @@ class TrackingAligner:
             if self._lookback and self._lookback[0] == k
             else (math.nan, math.nan)
         )
-        stats = _window_stats(s, d, m, back, self.range_um, self.offset_um, self._periods)
+        stats = _window_stats(s, d, m, back, self.range_um, self.offset_um, self._periods, self.fit_half_width)
         self._lookback = (k + 1, float(d[-1]), float(m[-1]))
         self._next = k + 1
         self._emitted = True

@@ -187,3 +187,18 @@ def test_aperiodic_windows():
     al = TrackingAligner(None, window_samples=300)
     got = al.add_desired(0, d) + al.add_measured(0, m) + al.flush()
     same(got, wins)
+
+
+def test_neighbourhood_fit_keeps_sensor_noise_out_of_the_width():
+    # 10 Hz-like triangle sampled densely, a known 0.06 um branch offset, 0.03 um noise.
+    p = 6300
+    t = np.arange(20 * p)
+    d = 2.0 * (2 / np.pi) * np.arcsin(np.sin(2 * np.pi * t / p))
+    slope = np.sign(np.gradient(d))
+    rng = np.random.default_rng(0)
+    m = d - 0.03 * slope + rng.normal(0, 0.03, len(d))
+    plain = tracking_stats(d, m, p, 4.0).hysteresis_width_um
+    fitted = tracking_stats(d, m, p, 4.0, fit_half_width=64).hysteresis_width_um
+    # Expected 0.06 um; two-sample interpolation is off by the noise of 40 crossings.
+    assert abs(fitted - 0.06) < 0.003
+    assert abs(fitted - 0.06) < abs(plain - 0.06)

@@ -27,16 +27,13 @@ from diagnostic_msgs.msg import DiagnosticStatus
 from rclpy.node import Node
 from rcl_interfaces.msg import SetParametersResult
 
-from piezo_feedforward.inverse import InverseFIR, predict_limits
-from piezo_feedforward.lti_model import load_model
-from piezo_feedforward.stream import FeedforwardStream
+from piezo_feedforward.inverse import predict_limits
+from piezo_feedforward.stream import MODES, FeedforwardStream, design
 from piezo_msgs.msg import Waveform
 from piezo_waveform import BlockSequencer
 from piezo_waveform.ros_glue import (
     DiagnosticsReporter, MatchedPublisher, declare_parameters, samples_of, waveform_msg, waveform_qos,
 )
-
-MODES = ("dc_gain", "exact_inverse", "optimal_inverse")
 
 PARAMETERS = {
     "mode": ("optimal_inverse", "dc_gain | exact_inverse (eq. 6) | optimal_inverse (eq. 8)"),
@@ -61,21 +58,6 @@ PARAMETERS = {
 }
 FILTER_PARAMS = ("mode", "model_file", "error_weight_q", "input_weight_r", "r_corner_hz", "r_order",
                  "preview_samples", "tail_samples")
-
-
-def design(p: dict) -> tuple[InverseFIR, object]:
-    """The FIR the parameters describe, and the model (raises ValueError with a reason)."""
-    if p["mode"] not in MODES:
-        raise ValueError(f"mode must be one of {MODES}, got {p['mode']!r}")
-    model = load_model(p["model_file"])
-    weights = {}
-    if p["mode"] == "optimal_inverse":
-        weights = dict(error_weight_q=p["error_weight_q"], input_weight_r=p["input_weight_r"],
-                       r_corner_hz=p["r_corner_hz"], r_order=p["r_order"])
-    fir = InverseFIR(model, p["sample_rate_hz"], mode=p["mode"],
-                     preview_samples=None if p["preview_samples"] < 0 else p["preview_samples"],
-                     tail_samples=None if p["tail_samples"] < 0 else p["tail_samples"], **weights)
-    return fir, model
 
 
 class Feedforward(Node):

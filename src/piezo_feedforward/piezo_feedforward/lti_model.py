@@ -24,7 +24,7 @@ import numpy as np
 import scipy.linalg
 import yaml
 
-__all__ = ["PlantModel", "load_model", "shipped_models", "zoh_sos", "zoh_zpk"]
+__all__ = ["PlantModel", "discretize_zpk", "load_model", "shipped_models", "zoh_sos", "zoh_zpk"]
 
 _PACKAGE_MODELS = "piezo_feedforward.models"
 
@@ -160,9 +160,19 @@ class PlantModel:
         h = k * np.prod(zw[:, None] - z[None, :], axis=1) / np.prod(zw[:, None] - p[None, :], axis=1)
         return h
 
-    def sos(self, sample_rate: float) -> np.ndarray:
-        """ZOH discretisation of the whole model as second-order sections."""
-        return zoh_sos(self.zeros, self.poles, self.gain, sample_rate)
+    def sos(self, sample_rate: float, hold: str = "zoh") -> np.ndarray:
+        """Discretisation as second-order sections: ``hold='zoh'`` (DAQ-driven) or ``'foh'``.
+
+        See :func:`discretize_zpk` for which hold fits which part of the chain.
+        """
+        return zoh_sos(self.zeros, self.poles, self.gain, sample_rate, hold)
+
+    def discrete_frequency_response(self, f_hz, sample_rate: float, hold: str = "zoh") -> np.ndarray:
+        """Response of the discretised model at e^{j 2 pi f / fs}."""
+        z, p, k = discretize_zpk(self.zeros, self.poles, self.gain, sample_rate, hold)
+        w = 2 * np.pi * np.atleast_1d(np.asarray(f_hz, dtype=float)) / sample_rate
+        zw = np.exp(1j * w)
+        return k * np.prod(zw[:, None] - z[None, :], axis=1) / np.prod(zw[:, None] - p[None, :], axis=1)
 
     # --------------------------------------------------------------- partition
     def split(self) -> tuple["PlantModel", "PlantModel"]:
@@ -227,26 +237,54 @@ class PlantModel:
 def zoh_zpk(zeros, poles, gain, sample_rate: float):
     """Zero-order-hold discretisation of a zero-pole-gain model, as discrete (z, p, k).
 
-    Built from the modal (partial-fraction) form, which stays well conditioned
-    where the expanded polynomials of a sixth-order model (coefficients from 1 to
-    1e23) would lose digits: poles map exactly to exp(p T), the ZOH input matrix is
-    (exp(p T) - 1) / p, and the zeros, sampling zeros included, are the finite
-    transmission zeros of that realisation (a generalised eigenvalue problem).
-    Poles must be distinct and non-zero (true of every stable model here).
+    The DAQ holds each output sample, so ZOH is exact for the part of the chain it
+    drives. See :func:`discretize_zpk`.
+    """
+    return discretize_zpk(zeros, poles, gain, sample_rate, hold="zoh")
+
+
+def discretize_zpk(zeros, poles, gain, sample_rate: float, hold: str = "zoh"):
+    """Discretise a zero-pole-gain model for an input held ``'zoh'`` or interpolated ``'foh'``.
+
+    ``'zoh'``: the input is constant between samples (a DAQ output).
+    ``'foh'``: the input moves linearly between samples (the triangle hold): the right
+    reconstruction of a smooth continuous signal known by its samples, such as an
+    amplifier's output, so that ZOH amplifier x FOH tube matches ZOH of the cascade
+    (within 0.6 deg and 0.25 dB at 5 kHz at 63 kS/s; holding twice would add a second
+    half-sample delay, 17 deg at 5 kHz).
+
+    Built from the modal (partial-fraction) form, which stays well conditioned where
+    the expanded polynomials of a sixth-order model (coefficients from 1 to 1e23) would
+    lose digits: poles map exactly to exp(p T); the input matrix of each mode is the
+    integral of exp(p (T - tau)) against the hold's basis functions; the zeros, sampling
+    zeros included, are the finite transmission zeros of that realisation (a generalised
+    eigenvalue problem). Poles must be distinct and non-zero (true of every stable model
+    here).
     """
     if not sample_rate > 0:
         raise ValueError("sample_rate must be positive")
+    if hold not in ("zoh", "foh"):
+        raise ValueError(f"hold must be 'zoh' or 'foh', got {hold!r}")
     zeros = np.asarray(zeros, complex)
     poles = np.asarray(poles, complex)
     if len(np.unique(np.round(poles, 9))) != len(poles) or np.any(poles == 0):
-        raise ValueError("zoh_zpk needs distinct, non-zero poles")
+        raise ValueError("discretize_zpk needs distinct, non-zero poles")
     t = 1.0 / sample_rate
     others = poles[:, None] - poles[None, :]
     np.fill_diagonal(others, 1.0)
     residues = gain * np.prod(poles[:, None] - zeros[None, :], axis=1) / np.prod(others, axis=1)
     direct = gain if len(zeros) == len(poles) else 0.0
     p_d = np.exp(poles * t)
-    b_d = (p_d - 1.0) / poles
+    g0 = (p_d - 1.0) / poles  # integral of exp(p (T - tau)) over one sample
+    if hold == "zoh":
+        b_d = g0
+    else:
+        # x[k+1] = Phi x[k] + G_a u[k] + G_b u[k+1]; the state xi = x - G_b u makes it causal:
+        # xi[k+1] = Phi xi[k] + (Phi G_b + G_a) u[k],  y = c xi + (c G_b + d) u.
+        g_b = g0 - (p_d * (poles * t - 1.0) + 1.0) / (poles**2 * t)
+        g_a = g0 - g_b
+        b_d = p_d * g_b + g_a
+        direct = direct + np.sum(residues * g_b)
     n = len(poles)
     # Balance each mode (|b_i| = |c_i|, same product) and normalise the output: the
     # transfer function is unchanged and the eigenvalue problem is well scaled.
@@ -295,14 +333,14 @@ def _conjugate_pairs(roots: np.ndarray) -> np.ndarray:
     return np.concatenate([np.asarray(real, float), np.asarray(cplx, complex)]) if cplx else np.asarray(real, float)
 
 
-def zoh_sos(zeros, poles, gain, sample_rate: float) -> np.ndarray:
-    """Zero-order-hold discretisation as second-order sections (for ``sosfilt``).
+def zoh_sos(zeros, poles, gain, sample_rate: float, hold: str = "zoh") -> np.ndarray:
+    """Discretisation (zero-order hold by default) as second-order sections (for ``sosfilt``).
 
     scipy's ``zpk2sos`` pads missing zeros at z = 0, which drops the delay of a
     strictly proper model (positive powers of z); it is put back as pure-delay
-    sections, so ``sosfilt`` reproduces :func:`zoh_zpk` sample for sample.
+    sections, so ``sosfilt`` reproduces :func:`discretize_zpk` sample for sample.
     """
-    z, p, k = zoh_zpk(zeros, poles, gain, sample_rate)
+    z, p, k = discretize_zpk(zeros, poles, gain, sample_rate, hold)
     import scipy.signal  # on use: it costs ~0.5 s of start-up to nodes that never filter
 
     sos = scipy.signal.zpk2sos(z, p, k)

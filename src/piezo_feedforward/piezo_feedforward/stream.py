@@ -21,8 +21,31 @@ from __future__ import annotations
 import numpy as np
 
 from piezo_feedforward.inverse import InverseFIR, StreamingInverse
+from piezo_feedforward.lti_model import load_model
 
-__all__ = ["FeedforwardStream"]
+__all__ = ["MODES", "FeedforwardStream", "design"]
+
+MODES = ("dc_gain", "exact_inverse", "optimal_inverse")
+
+
+def design(p: dict) -> tuple[InverseFIR, object]:
+    """The FIR the feedforward node's parameters ``p`` describe, and the model G.
+
+    Raises ValueError with a reason for an unknown mode, a missing model or bad weights.
+    """
+    if p["mode"] not in MODES:
+        raise ValueError(f"mode must be one of {MODES}, got {p['mode']!r}")
+    model = load_model(p["model_file"])
+    weights = {}
+    if p["mode"] == "optimal_inverse":
+        weights = dict(error_weight_q=p["error_weight_q"], input_weight_r=p["input_weight_r"],
+                       r_corner_hz=p["r_corner_hz"], r_order=p["r_order"])
+    fir = InverseFIR(model, p["sample_rate_hz"], mode=p["mode"],
+                     preview_samples=None if p["preview_samples"] < 0 else p["preview_samples"],
+                     tail_samples=None if p["tail_samples"] < 0 else p["tail_samples"], **weights)
+    return fir, model
+
+
 
 
 class _Pending:

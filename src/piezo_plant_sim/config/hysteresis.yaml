@@ -3,7 +3,7 @@
 # Calibrated to paper Fig. 4 (10 Hz, +-2 um filtered triangle, DC-gain input, fs = 63 kHz):
 #   voltage drive (Table 1): width 8.800 % of 4 um (paper 8.8 %)
 #   charge drive  (Table 2): width 1.500 % of 4 um (paper 1.5 %)
-#   linear dynamics alone:   0.895 % (voltage), 0.929 % (charge)
+#   linear dynamics alone:   0.860 % (voltage), 0.894 % (charge)
 # Chain: voltage v -> H_vq -> q = C_L v_q -> H_qx -> q_x / C_L -> T_v(s);  charge q -> H_qx -> T_c(s).
 load_capacitance_f: 1.5e-08  # C_L [F]; converts volts to the charge H_qx acts on
 voltage_to_charge:  # H_vq, dominant voltage-to-charge hysteresis (bypassed by charge drive)
@@ -12,13 +12,13 @@ voltage_to_charge:  # H_vq, dominant voltage-to-charge hysteresis (bypassed by c
   # f_i: thresholds as fractions of X_ref (r_i = f_i * X_ref), uniform midpoints of [0, 1)
   thresholds: [0.05, 0.15, 0.25, 0.35, 0.45, 0.55, 0.65, 0.75, 0.85, 0.95]
   # w_i: geometric, ratio 0.7; normalised so a0 + sum w_i (1 - f_i) = 1 (unity secant gain)
-  weights: [0.1089923879, 0.07629467153, 0.05340627007, 0.03738438905, 0.02616907234, 0.01831835064, 0.01282284544, 0.008975991811, 0.006283194268, 0.004398235988]
-  linear_weight: 0.7367215729  # a0 = 1 - h
+  weights: [0.1090549248, 0.07633844735, 0.05343691314, 0.0374058392, 0.02618408744, 0.01832886121, 0.01283020285, 0.008981141992, 0.006286799394, 0.004400759576]
+  linear_weight: 0.7365705109  # a0 = 1 - h
 charge_to_position:  # H_qx, residual charge-to-strain hysteresis (both drives)
   reference_amplitude: 1.995e-06  # X_ref [C]: full-range amplitude
   unit: C
   # f_i: thresholds as fractions of X_ref (r_i = f_i * X_ref), uniform midpoints of [0, 1)
   thresholds: [0.05, 0.15, 0.25, 0.35, 0.45, 0.55, 0.65, 0.75, 0.85, 0.95]
   # w_i: geometric, ratio 0.7; normalised so a0 + sum w_i (1 - f_i) = 1 (unity secant gain)
-  weights: [0.008354041781, 0.005847829247, 0.004093480473, 0.002865436331, 0.002005805432, 0.001404063802, 0.0009828446615, 0.000687991263, 0.0004815938841, 0.0003371157189]
-  linear_weight: 0.9798202515  # a0 = 1 - h
+  weights: [0.008875182383, 0.006212627668, 0.004348839368, 0.003044187558, 0.00213093129, 0.001491651903, 0.001044156332, 0.0007309094326, 0.0005116366028, 0.000358145622]
+  linear_weight: 0.9785614014  # a0 = 1 - h

@@ -65,9 +65,14 @@ class TubeActuator:
         Its tube part (``truth_model.split()[1]``) is simulated; its ``drive`` selects
         the chain. A model that is already a tube part (no amplifier poles) works too.
     sample_rate_hz : float
-        fs of the ZOH discretisation.
+        fs of the discretisation. The tube part is discretised with a first-order
+        (triangle) hold: the drive is the amplifier's continuous output, known by its
+        samples, and moves smoothly between them; only the DAQ's output is held (the
+        amplifier emulation discretises with ZOH). Holding twice would add a second
+        half-sample delay (17 deg at 5 kHz at 63 kS/s); this way the amplifier and tube
+        together match the ZOH model of eq. 9 within 0.6 deg and 0.25 dB up to 5 kHz.
     hysteresis_enabled : bool
-        False bypasses H_vq and H_qx: the output is ``sosfilt(T.sos(fs), drive)``.
+        False bypasses H_vq and H_qx: the output is ``sosfilt(T.sos(fs, 'foh'), drive)``.
     hysteresis_config : dict, optional
         Mapping as in ``config/hysteresis.yaml``: sections ``voltage_to_charge`` (H_vq)
         and ``charge_to_position`` (H_qx) for :meth:`PrandtlIshlinskii.from_config`,
@@ -88,7 +93,7 @@ class TubeActuator:
         self.drive = truth_model.drive
         self.tube_model = truth_model.split()[1]
         self.hysteresis_enabled = bool(hysteresis_enabled)
-        self._tube_filter = BlockFilter(self.tube_model.sos(fs))
+        self._tube_filter = BlockFilter(self.tube_model.sos(fs, hold="foh"))
         self.h_vq = self.h_qx = None
         self.load_capacitance_f = DEFAULT_LOAD_CAPACITANCE_F
         if self.hysteresis_enabled:

@@ -34,7 +34,7 @@ from rcl_interfaces.msg import SetParametersResult
 from piezo_feedforward.lti_model import load_model
 from piezo_msgs.msg import Waveform
 from piezo_plant_sim.sensor import InductiveSensor
-from piezo_plant_sim.tube import TubeActuator
+from piezo_plant_sim.tube import TubeActuator, default_hysteresis_config
 from piezo_waveform import BlockSequencer
 from piezo_waveform.ros_glue import (
     DiagnosticsReporter, MatchedPublisher, declare_parameters, samples_of, waveform_msg, waveform_qos,
@@ -69,19 +69,6 @@ PARAMETERS = {
     "fifo_blocks": (4096, "Real-time mode: FIFO capacity in blocks (overflow drops the newest, reported)",
                     (1, 1 << 20)),
 }
-
-
-def shipped_hysteresis_file() -> Path:
-    """The calibrated Prandtl-Ishlinskii parameters installed with the package."""
-    try:
-        from ament_index_python.packages import get_package_share_directory
-
-        path = Path(get_package_share_directory("piezo_plant_sim")) / "config" / "hysteresis.yaml"
-        if path.is_file():
-            return path
-    except Exception:  # noqa: BLE001 - not in an ament prefix: use the source tree
-        pass
-    return Path(__file__).resolve().parent.parent / "config" / "hysteresis.yaml"
 
 
 class TubeSim(LifecycleNode):
@@ -168,8 +155,8 @@ class TubeSim(LifecycleNode):
     # ------------------------------------------------------------------ model
     def _build(self) -> None:
         fs = self.p["sample_rate_hz"]
-        hyst_file = Path(self.p["hysteresis_file"]) if self.p["hysteresis_file"] else shipped_hysteresis_file()
-        hysteresis = yaml.safe_load(hyst_file.read_text())
+        hysteresis = (yaml.safe_load(Path(self.p["hysteresis_file"]).read_text()) if self.p["hysteresis_file"]
+                      else default_hysteresis_config())
         self.actuators = {}
         for quantity, default_truth in TRUTH_FOR_QUANTITY.items():
             truth = load_model(self.p["truth_model"] or default_truth).perturbed(

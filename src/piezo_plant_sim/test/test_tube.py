@@ -26,7 +26,7 @@ def test_hysteresis_disabled_is_exactly_the_tube_part(model):
     truth = model.perturbed(resonance_shift=0.03, damping_scale=1.5, gain_error=-0.02)
     d = drive_signal(model)
     tube = TubeActuator(truth, FS, hysteresis_enabled=False)
-    expected = scipy.signal.sosfilt(truth.split()[1].sos(FS), d)
+    expected = scipy.signal.sosfilt(truth.split()[1].sos(FS, hold="foh"), d)
     assert np.array_equal(tube.process(d), expected)
 
 
