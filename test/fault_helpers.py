@@ -7,7 +7,6 @@ import re
 from pathlib import Path
 
 import numpy as np
-
 from piezo_waveform.ros_glue import samples_of
 
 __all__ = ["alive", "children", "descendants", "drive_of", "firsts_of", "gap_details", "statuses"]

@@ -1,10 +1,25 @@
-# The paper's rig as best we can infer it (README, "The paper scenario").
+# The paper's rig as best we can infer it (README, "The paper scenario": the evidence
+# for every number). Use with: piezo-experiment table3 --params paper.yaml (the default
+# of demo, table3 and report), or --params-file on any node.
+
 /**/feedforward:
   ros__parameters:
+    # Eq. 7-8: Q = 1; R small at low frequency and growing above 300 Hz, as Sec. 2.2.1
+    # trades tracking for input size: it keeps the inverse from asking for the anti-
+    # resonance near 403 Hz (the model's zeros) more than the amplifier can give.
     error_weight_q: 1.0
-    input_weight_r: 1.0e-4
+    input_weight_r: 3.0e-5
+    r_corner_hz: 300.0
+    r_order: 2
 
 /**/tube_sim:
   ros__parameters:
     hysteresis_enabled: true
-    sensor_noise_rms: 0.02
+    # Kaman SMU 9000 at full bandwidth: 30 nm rms, 0.75 % of the 4 um range; the floor
+    # the paper's charge + feedforward column sits on at 10-25 Hz (0.996 %, 0.877 %).
+    sensor_noise_rms: 0.03
+    # Identification error (Sec. 3.3.2-3: "vibrations still exist due to modeling
+    # errors"): the true tube modes 1 % lower and 30 % more damped than Tables 1-2,
+    # the size of the difference between the two tables' shared modes.
+    truth_resonance_shift: -0.01
+    truth_damping_scale: 1.3

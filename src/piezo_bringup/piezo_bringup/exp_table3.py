@@ -421,11 +421,26 @@ def _reusable(key, cfg, old: dict, fingerprint: dict):
     return None
 
 
+def _code_version() -> dict:
+    """Informational: the git commit and whether the work tree had local changes (not part of --resume's check)."""
+    root = Path(__file__).resolve().parents[2]
+    try:
+        rev = subprocess.run(["git", "-C", str(root), "rev-parse", "--short", "HEAD"], capture_output=True,
+                             text=True, timeout=10).stdout.strip()
+        dirty = subprocess.run(["git", "-C", str(root), "status", "--porcelain", "--untracked-files=no"],
+                               capture_output=True, text=True, timeout=10).stdout.strip()
+        return {"git": rev or None, "modified_files": len(dirty.splitlines()) if dirty else 0}
+    except (OSError, subprocess.SubprocessError):
+        return {"git": None}
+
+
 def sweep(out: Path, params_files: list, freqs, methods, periods: int, resume: bool, domain_id=None,
-          settle_s: float = 0.3) -> dict:
+          settle_s: float = 0.3, retries: int = 1) -> dict:
     """Run (or reuse) every method x frequency; results.json is rewritten after each run.
 
-    Returns the results.json content. KeyboardInterrupt propagates after the state is saved.
+    A run that fails (graph error, unreadable bag) is retried ``retries`` times, then left out
+    (listed under ``failed``) and the sweep goes on. Returns the results.json content.
+    KeyboardInterrupt propagates after the state is saved.
     """
     from piezo_bringup.runner import GraphSession, RunConfig, run_experiment
 
@@ -435,7 +450,8 @@ def sweep(out: Path, params_files: list, freqs, methods, periods: int, resume: b
     if resume and old and old.get("config") != fingerprint:
         print(f"note: {out / RESULTS_FILE} was made with other parameters or another measurement window "
               f"({old.get('config')}, now {fingerprint}); running everything again", file=sys.stderr)
-    data = {"config": fingerprint, "runs": {}, "started": time.strftime("%Y-%m-%dT%H:%M:%S")}
+    data = {"config": fingerprint, "runs": {}, "started": time.strftime("%Y-%m-%dT%H:%M:%S"),
+            "code": _code_version()}
     if resume and old.get("config") == fingerprint:
         data["runs"] = {k: v for k, v in old.get("runs", {}).items()}
     jobs = [(m, f) for f in freqs for m in methods]
@@ -458,7 +474,26 @@ def sweep(out: Path, params_files: list, freqs, methods, periods: int, resume: b
                 session = GraphSession(domain_id)
             progress.set(key)
             t0 = time.monotonic()
-            r = run_experiment(cfg, session, log_dir=out / "logs" / key, progress=progress.blocks(key))
+            r = None
+            for attempt in range(1, retries + 2):
+                try:
+                    r = run_experiment(cfg, session, log_dir=out / "logs" / key, progress=progress.blocks(key))
+                    break
+                except KeyboardInterrupt:
+                    raise
+                except Exception as exc:  # noqa: BLE001 - one bad run must not cost the sweep
+                    msg = f"{type(exc).__name__}: {exc}"
+                    print(f"  {key}: run {attempt} failed ({msg})"
+                          + ("; retrying" if attempt <= retries else "; giving up on this cell"),
+                          file=sys.stderr, flush=True)
+                    data.setdefault("failures", []).append({"run": key, "attempt": attempt, "error": msg})
+            if r is None:
+                data.setdefault("failed", []).append(key)
+                _save_results(out, data)
+                progress.done(f"{key:<22} FAILED (see results.json 'failures' and {out / 'logs' / key})")
+                continue
+            if attempt > 1:
+                r["attempts"] = attempt
             data["runs"][key] = r
             data["ran"].append(key)
             _save_results(out, data)
@@ -490,6 +525,7 @@ def summarise(out: Path, data: dict, freqs, interrupted: bool = False, runtime_s
             "reductions_75hz_percent": paper.reductions(table.get(75, {}), 75) if 75 in table else {},
             "interrupted": interrupted, "runtime_s": None if runtime_s is None else round(runtime_s, 1),
             "runs_ran": len(data.get("ran", [])), "runs_reused": len(data.get("reused", [])),
+            "runs_failed": data.get("failed", []), "run_failures": data.get("failures", []),
             "files": {"csv": str(csv_path), "md": str(md_path), "results": str(out / RESULTS_FILE)},
             "out": str(out)}
 

@@ -123,14 +123,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--drive", choices=["voltage", "charge", "charge_classic"], default="voltage")
     p.add_argument("--feedforward", choices=["dc", "exact", "optimal"], default="dc")
     p.add_argument("--freq", type=float, default=10.0, help="triangle frequency [Hz]")
-    p.add_argument("--periods", type=int, default=3, help="steady-state periods measured")
+    p.add_argument("--periods", type=int, default=None,
+                   help="steady-state periods measured (default: the whole periods in 1 s, at least 3)")
     p.add_argument("--bag", help="bag directory (default OUT/bag_...)")
     _common(p)
     p.set_defaults(func=cmd_run)
 
     p = sub.add_parser("demo", help="headline comparison at 75 Hz, four methods")
     p.add_argument("--freq", type=float, default=75.0)
-    p.add_argument("--periods", type=int, default=5)
+    p.add_argument("--periods", type=int, default=None)
     _common(p)
     p.set_defaults(func=cmd_demo)
 

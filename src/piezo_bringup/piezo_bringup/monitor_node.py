@@ -16,7 +16,7 @@ import rclpy
 from diagnostic_msgs.msg import DiagnosticStatus
 from rclpy.node import Node
 
-from piezo_bringup.tracking import TrackingAligner
+from piezo_bringup.tracking import TrackingAligner, crossing_fit_half_width
 from piezo_msgs.msg import TrackingReport, Waveform
 from piezo_waveform import BlockSequencer
 from piezo_waveform.ros_glue import DiagnosticsReporter, declare_parameters, samples_of, waveform_qos
@@ -53,7 +53,8 @@ class TrackingMonitor(Node):
                                        window_samples=None if period else self.p["window_samples"],
                                        range_um=self.p["range_um"], offset_um=self.p["offset_um"],
                                        phase_origin_sample=self.p["phase_origin_sample"],
-                                       discard_samples=self.p["discard_periods"] * (period or 0))
+                                       discard_samples=self.p["discard_periods"] * (period or 0),
+                                       fit_half_width=crossing_fit_half_width(period))
         accepted = {"position": {"um"}}
         self.seq = {"desired": BlockSequencer(fs, accepted), "measured": BlockSequencer(fs, accepted)}
         self.blocks = {"desired": 0, "measured": 0}

@@ -15,7 +15,7 @@ import numpy as np
 import yaml
 
 from piezo_bringup.graph import MODEL_FOR_DRIVE
-from piezo_bringup.tracking import tracking_stats
+from piezo_bringup.tracking import crossing_fit_half_width, tracking_stats
 from piezo_charge_amp.amplifiers import AmplifierLimits, make_amplifier
 from piezo_feedforward.lti_model import load_model
 from piezo_feedforward.stream import FeedforwardStream, design
@@ -120,9 +120,15 @@ def simulate(params: ChainParams, trajectory, n_samples: int) -> dict:
             "measured_position": cat(measured)}
 
 
-def tracking_error(params: ChainParams, frequency_hz: float, periods: int = 3, settle_s: float = 0.3,
-                   range_um: float = 4.0) -> dict:
-    """rms/max error and hysteresis width of the filtered ±2 um triangle, as the experiments measure them."""
+def tracking_error(params: ChainParams, frequency_hz: float, periods: int | None = None, settle_s: float = 0.3,
+                   range_um: float = 4.0, measure_s: float = 1.0) -> dict:
+    """rms/max error and hysteresis width of the filtered ±2 um triangle, as the experiments measure them.
+
+    Same periods as :class:`piezo_bringup.runner.RunConfig`: ``max(2, ceil(settle_s f))``
+    discarded, then ``periods`` (default the whole periods in ``measure_s``, at least 3).
+    """
+    if not periods:
+        periods = max(3, int(measure_s * frequency_hz))
     fs = params.sample_rate_hz
     period = int(round(fs / frequency_hz))
     discard = max(2, int(np.ceil(settle_s * frequency_hz)))
@@ -133,7 +139,8 @@ def tracking_error(params: ChainParams, frequency_hz: float, periods: int = 3, s
     s = simulate(params, traj, total)
     start, stop = discard * period, n
     yd, y = s["desired_position"][start:stop], s["measured_position"][start:stop]
-    stats = tracking_stats(yd, y, period, range_um, first_sample=start, phase_origin_sample=start)
+    stats = tracking_stats(yd, y, period, range_um, first_sample=start, phase_origin_sample=start,
+                           fit_half_width=crossing_fit_half_width(period))
     return {"rms_error_percent": float(stats.rms_error_percent), "max_error_percent": float(stats.max_error_percent),
             "hysteresis_width_percent": float(stats.hysteresis_width_percent),
             "peak_input_v": float(np.max(np.abs(s["amplifier_input"][start:stop])))}

@@ -8,7 +8,9 @@ its recording (:func:`analyse_bag`).
 
 Steady state: the first ``max(2, ceil(settle_s * f))`` whole periods are discarded (the
 lightly damped 212 Hz mode decays with a 31 ms time constant and the feedforward's
-causal tail is up to 0.2 s long), then ``periods`` whole periods are measured.
+causal tail is up to 0.2 s long), then ``periods`` whole periods are measured (by
+default the whole periods in ``measure_s`` = 1 s, at least 3: ten at 10 Hz, enough to
+average the sensor noise out of the hysteresis width).
 """
 
 from __future__ import annotations
@@ -26,7 +28,7 @@ import numpy as np
 from piezo_bringup.bagio import load_waveforms
 from piezo_bringup.graph import positioning_graph
 from piezo_bringup.launcher import GraphError, GraphProcesses, LifecycleClient, localhost_environment
-from piezo_bringup.tracking import tracking_stats
+from piezo_bringup.tracking import crossing_fit_half_width, tracking_stats
 
 __all__ = ["RunConfig", "analyse_bag", "run_experiment", "GraphSession", "experiment_domain_id"]
 
@@ -59,8 +61,9 @@ class RunConfig:
     drive: str = "voltage"
     feedforward: str = "dc"
     frequency_hz: float = 10.0
-    periods: int = 3
+    periods: int | None = None
     settle_s: float = 0.3
+    measure_s: float = 1.0
     trajectory: dict = dataclasses.field(default_factory=dict)
     overrides: dict = dataclasses.field(default_factory=dict)
     params_files: list = dataclasses.field(default_factory=list)
@@ -72,6 +75,12 @@ class RunConfig:
     @property
     def discard_periods(self) -> int:
         return max(2, math.ceil(self.settle_s * self.frequency_hz))
+
+    @property
+    def measured_periods(self) -> int:
+        if self.periods:
+            return int(self.periods)
+        return max(3, int(self.measure_s * self.frequency_hz))
 
 
 def _merge(*dicts) -> dict:
@@ -127,7 +136,7 @@ def run_experiment(cfg: RunConfig, session: GraphSession, namespace: str = "/pie
     bag_dir.parent.mkdir(parents=True, exist_ok=True)
 
     # Enough signal for the discarded and measured periods plus the feedforward's preview.
-    measured_s = (cfg.discard_periods + cfg.periods) / cfg.frequency_hz
+    measured_s = (cfg.discard_periods + cfg.measured_periods) / cfg.frequency_hz
     duration_s = measured_s + 0.25 + 2 * BLOCK_SIZE / fs
     traj = {"frequency_hz": cfg.frequency_hz, "duration_s": duration_s, "start_sample": 0}
     traj.update(cfg.trajectory)
@@ -175,7 +184,7 @@ def run_experiment(cfg: RunConfig, session: GraphSession, namespace: str = "/pie
         procs.stop()
         session.node.destroy_subscription(sub)
     wall_s = time.monotonic() - t0
-    result = analyse_bag(bag_dir, cfg.frequency_hz, cfg.discard_periods, cfg.periods, cfg.range_um)
+    result = analyse_bag(bag_dir, cfg.frequency_hz, cfg.discard_periods, cfg.measured_periods, cfg.range_um)
     result.update({"drive": cfg.drive, "drive_mode": drive, "feedforward": cfg.feedforward, "feedforward_mode": ff,
                    "frequency_hz": cfg.frequency_hz, "wall_time_s": round(wall_s, 3), "bag": str(bag_dir),
                    "period_samples": period})
@@ -206,7 +215,8 @@ def analyse_bag(bag_dir, frequency_hz: float, discard_periods: int, periods: int
         return s.samples[start - s.first_sample: stop - s.first_sample]
 
     yd, y, uu, dd = window(desired), window(measured), window(u), window(drive)
-    stats = tracking_stats(yd, y, period, range_um, first_sample=start, phase_origin_sample=start)
+    stats = tracking_stats(yd, y, period, range_um, first_sample=start, phase_origin_sample=start,
+                           fit_half_width=crossing_fit_half_width(period))
     width_um = stats.hysteresis_width_um
     return {
         "rms_error_percent": float(stats.rms_error_percent),

@@ -29,6 +29,7 @@ __all__ = [
     "TrackingAligner",
     "TrackingStats",
     "branch_crossings",
+    "crossing_fit_half_width",
     "hysteresis_width",
     "tracking_stats",
     "tracking_windows",
@@ -85,6 +86,17 @@ class TrackingStats:
     def as_dict(self) -> dict[str, float | int]:
         """Field name -> value, e.g. for filling a TrackingReport message."""
         return asdict(self)
+
+
+def crossing_fit_half_width(period_samples: int | None) -> int:
+    """Neighbourhood for the width fit: 1/16 of a period, at most 32 samples (0.5 ms at 63 kS/s).
+
+    Near a zero crossing the filtered triangle is straight for about a quarter period on
+    each side, so 1/16 of a period adds no curvature bias while averaging the noise.
+    """
+    if not period_samples:
+        return 1
+    return int(max(1, min(32, period_samples // 16)))
 
 
 def branch_crossings(

@@ -48,8 +48,8 @@ PARAMETERS = {
     "start_sample": (0, "Sample index of the first block; -1 derives it from the wall clock", (-1, 2**62)),
     "realtime": (False, "Pace blocks by the wall clock (true) or run as fast as the graph allows (false)"),
     "lead_s": (0.25, "Real-time mode: how far ahead of the wall clock blocks are published [s]", (0.0, 60.0)),
-    "max_blocks_ahead": (32, "Batch mode: blocks in flight ahead of the last measured_position block "
-                         "(0: no flow control)", (0, 1 << 20)),
+    "max_blocks_ahead": (256, "Batch mode: blocks in flight ahead of the last measured_position block, "
+                         "preview included (0: no flow control); keep it below the QoS depth (1000)", (0, 1 << 20)),
     "wait_for_subscribers": (1, "Do not start before desired_position has this many subscribers", (0, 100)),
     "wait_for_topics": (["amplifier_input"], "Do not start before each of these topics has a subscriber (the chain "
                         "downstream is up; a DAQ driver subscribes amplifier_input)"),
@@ -109,10 +109,13 @@ class TrajectoryGenerator(Node):
         self.blocks_sent = 0
         self.last_measured_end = None
         self.started = False
+        self.done = False
         self.t0 = None
         if not self.p["realtime"] and self.p["max_blocks_ahead"] > 0:
             self.create_subscription(Waveform, "measured_position", self._on_measured, waveform_qos())
-        period = self.block / self.fs / 4 if self.p["realtime"] else 0.0005
+        # Real time: a few ticks per block period. Batch: the measured stream drives the
+        # pace (_on_measured); the timer only starts the stream and tops it up.
+        period = self.block / self.fs / 4 if self.p["realtime"] else 0.01
         self.timer = self.create_timer(period, self._tick)
         self.get_logger().info(
             f"{self.p['trajectory']} at {self.p['frequency_hz']} Hz, +-{self.p['amplitude_um']} um, "
@@ -153,7 +156,9 @@ class TrajectoryGenerator(Node):
 
     # ------------------------------------------------------------------ stream
     def _on_measured(self, msg: Waveform) -> None:
+        # Batch flow control is event driven: each measured block frees credit for one more.
         self.last_measured_end = msg.first_sample + len(msg.samples)
+        self._tick()
 
     def _ready(self) -> bool:
         if self.started:
@@ -168,6 +173,7 @@ class TrajectoryGenerator(Node):
             return False
         self.started = True
         self.t0 = time.monotonic()
+        self.get_logger().info(f"streaming from sample {self.next_sample}")
         return True
 
     def _due_blocks(self) -> int:
@@ -182,13 +188,14 @@ class TrajectoryGenerator(Node):
         return 8
 
     def _tick(self) -> None:
-        if not self._ready():
+        if self.done or not self._ready():
             return
         for _ in range(self._due_blocks()):
             n = self.block
             if self.total_samples is not None:
                 n = min(n, self.first_sample + self.total_samples - self.next_sample)
                 if n <= 0:
+                    self.done = True
                     self.timer.cancel()
                     self.get_logger().info(f"done: {self.blocks_sent} blocks, {self.next_sample - self.first_sample} "
                                            "samples")
