@@ -16,10 +16,9 @@ from pathlib import Path
 
 import numpy as np
 import rclpy
-from rclpy.executors import SingleThreadedExecutor
-
 from piezo_bringup.graph import default_params_file, positioning_graph
 from piezo_bringup.launcher import GraphProcesses, LifecycleClient, resolve_executable
+from rclpy.executors import SingleThreadedExecutor
 
 __all__ = ["TestNode", "graph", "run_executable", "start_executable", "stop_process", "waveform"]
 

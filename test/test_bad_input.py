@@ -14,6 +14,11 @@ followed by a valid block. Per case it checks (documented in
   stream holds exactly the accepted blocks, in order, no more (nothing refused leaks
   through, nothing valid is lost);
 - NaN/Inf: the output is finite everywhere (the last finite value is held).
+
+The cases are split so that one stream sees only ERROR-level events (refused blocks) and
+another only WARN-level ones (accepted irregular blocks): a node that reports a WARN and
+then an ERROR event currently crashes (see LOGGER_BUG). test_mixed_bad_blocks_in_one_stream
+is the issue's scenario on one stream and is expected to fail until that is fixed.
 """
 
 from __future__ import annotations
@@ -25,10 +30,10 @@ import numpy as np
 import pytest
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from graph_helpers import start_executable, stop_process, waveform
+from piezo_waveform.ros_glue import samples_of, waveform_qos
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 
 from piezo_msgs.msg import Waveform
-from piezo_waveform.ros_glue import samples_of, waveform_qos
 
 FS = 63000.0
 BLOCK = 1024
@@ -327,7 +332,6 @@ def test_irregular_but_accepted_blocks_are_diagnosed_and_resumed(test_node, tmp_
     run_cases(test_node, c, tmp_path, cases)
 
 
-@pytest.mark.xfail(strict=True, reason=LOGGER_BUG)
 @pytest.mark.parametrize("c", CONSUMERS, ids=IDS)
 def test_mixed_bad_blocks_in_one_stream(test_node, tmp_path, c):
     """The issue's scenario: every kind on one stream, a WARN event followed by an ERROR one (the reordered
@@ -336,10 +340,6 @@ def test_mixed_bad_blocks_in_one_stream(test_node, tmp_path, c):
                                        case_overlap, case_bad_kind, case_restart, case_empty, case_oversize])
 
 
-@pytest.mark.xfail(strict=True, reason="tube_sim._on_drive undoes a refused wrong-quantity block with "
-                   "`seq.expected -= len(samples)`, which is wrong when the sequencer classified it as a gap: "
-                   "the expected position moves to the refused block's start and the next valid block is "
-                   "dropped as a duplicate")
 def test_tube_sim_refused_quantity_switch_at_a_gap_loses_no_later_block(test_node, tmp_path):
     c = CONSUMERS[1]
     proc = start_consumer(test_node, c, tmp_path / "tube_sim.log")

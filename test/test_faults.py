@@ -291,8 +291,6 @@ def test_recorder_interrupted_mid_run_leaves_a_readable_contiguous_bag(test_node
     assert f"recorder: closed {bag.resolve()} ({summary})" in log, log[-2000:]
 
 
-@pytest.mark.xfail(strict=True, reason="recorder_node.main closes the bag as soon as rclpy.spin raises "
-                   "KeyboardInterrupt: blocks already delivered to its subscriptions but not yet taken are lost")
 def test_recorder_interrupted_while_behind_keeps_every_block_published_before_the_stop(test_node, tmp_path):
     from piezo_bringup.bagio import load_waveforms
 
@@ -315,9 +313,6 @@ def test_recorder_of_every_waveform_topic_is_waited_for_on_each():
                                           "recorder": None, "trajectory_generator": 3}
 
 
-@pytest.mark.xfail(strict=True, reason="positioning_graph counts the recorder as a reader of every waveform topic, "
-                   "whatever its 'topics': a recorder of measured_position only leaves the generator, feedforward "
-                   "and amplifier waiting for a reader that never comes, and the graph never starts")
 def test_recorder_of_some_topics_is_waited_for_only_on_those_topics():
     got = _waits(with_recorder=True, recorder_parameters={"topics": ["measured_position"]})
     assert got == {"tube_sim": 3, "amplifier": 1, "feedforward": 1, "tracking_monitor": None,
@@ -386,8 +381,6 @@ def test_launcher_cli_exit_status_and_cleanup(test_node, tmp_path, fault):
 # --------------------------------------------------------------------------------------
 # An axis named "y": the launcher's per-node params file must keep it a string.
 # --------------------------------------------------------------------------------------
-@pytest.mark.xfail(strict=True, reason="graph.write_params_file writes y/n/on/off unquoted; rcl's YAML parser reads "
-                   "them as booleans, so frame_id 'y' kills the trajectory_generator (invalid parameters)")
 def test_string_parameter_y_survives_the_launchers_params_file(test_node, tmp_path):
     from piezo_bringup.graph import NodeSpec
 

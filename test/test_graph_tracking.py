@@ -2,9 +2,9 @@
 
 import numpy as np
 from graph_helpers import graph
+from piezo_waveform.ros_glue import samples_of
 
 from piezo_msgs.msg import Waveform
-from piezo_waveform.ros_glue import samples_of
 
 
 def test_slow_triangle_tracks_within_half_a_percent(test_node, tmp_path):

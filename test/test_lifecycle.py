@@ -8,9 +8,9 @@ import numpy as np
 from graph_helpers import start_executable, stop_process, waveform
 from lifecycle_msgs.msg import Transition
 from lifecycle_msgs.srv import ChangeState
+from piezo_waveform.ros_glue import samples_of, waveform_qos
 
 from piezo_msgs.msg import Waveform
-from piezo_waveform.ros_glue import samples_of, waveform_qos
 
 FS = 63000.0
 BLOCK = 1024
@@ -68,8 +68,8 @@ def test_amplifier_walks_every_transition_and_ramps_to_zero_on_deactivate(test_n
         assert ramp_msg.first_sample == firsts[-1] + BLOCK
         assert (ramp_msg.quantity, ramp_msg.unit) == ("voltage", "V")
         ramp = np.concatenate([[last_output], samples_of(ramp_msg)])
-        # The shortest linear ramp the slew limit allows (piezo_charge_amp.amplifiers._Amplifier.ramp_to_zero): here 1 sample,
-        # since 100 V is within one sample's slew (105.8 V).
+        # The shortest linear ramp the slew limit allows (amplifiers._Amplifier.ramp_to_zero):
+        # here 1 sample, since 100 V is within one sample's slew (105.8 V).
         assert len(ramp) - 1 == math.ceil(abs(last_output) / SLEW_PER_SAMPLE)
         assert np.all(np.abs(np.diff(ramp)) <= SLEW_PER_SAMPLE * (1 + 1e-9)), np.abs(np.diff(ramp)).max()
         assert ramp[-1] == 0.0

@@ -74,8 +74,9 @@ def test_messages_import_and_have_their_fields():
 
 
 def test_waveform_crosses_two_processes_unchanged(test_node):
-    from piezo_msgs.msg import Waveform
     from piezo_waveform.ros_glue import samples_of, waveform_qos
+
+    from piezo_msgs.msg import Waveform
 
     received = test_node.collect(Waveform, "b")
     pub = test_node.node.create_publisher(Waveform, "a", waveform_qos())
@@ -96,7 +97,7 @@ def test_waveform_crosses_two_processes_unchanged(test_node):
     finally:
         assert stop_process(proc) is not None
     assert [m.first_sample for m in received] == [b[0] for b in blocks]
-    for msg, (first, samples) in zip(received, blocks):
+    for msg, (_first, samples) in zip(received, blocks):
         assert np.array_equal(samples_of(msg), samples)
         assert np.array_equal(np.signbit(samples_of(msg)), np.signbit(samples))
         assert msg.sample_rate == 63000.0 and msg.quantity == "voltage" and msg.unit == "V"

@@ -1,4 +1,7 @@
-"""ament_python package piezo_bringup: executables install to lib/piezo_bringup so that `ros2 run` finds them."""
+"""ament_python package piezo_bringup.
+
+Executables install to lib/piezo_bringup (setup.cfg) so that `ros2 run` finds them.
+"""
 
 from glob import glob
 
@@ -21,7 +24,10 @@ setup(
     zip_safe=False,
     maintainer="Piezo positioning maintainers",
     maintainer_email="maintainers@piezo-positioning.org",
-    description="Launch, parameters, tracking monitor, rosbag2 recorder and the paper's experiments for the piezo positioning stack.",
+    description=(
+        "Launch, parameters, tracking monitor, rosbag2 recorder and the paper's experiments for the "
+        "piezo positioning stack."
+    ),
     license="Apache-2.0",
     entry_points={
         "console_scripts": [

@@ -1,6 +1,8 @@
-"""ament_python package piezo_charge_amp: executables install to lib/piezo_charge_amp so that `ros2 run` finds them."""
+"""ament_python package piezo_charge_amp.
 
-from glob import glob
+Executables install to lib/piezo_charge_amp (setup.cfg) so that `ros2 run` finds them.
+"""
+
 
 from setuptools import find_packages, setup
 
@@ -18,7 +20,10 @@ setup(
     zip_safe=False,
     maintainer="Piezo positioning maintainers",
     maintainer_email="maintainers@piezo-positioning.org",
-    description="Voltage, charge and DC-accurate grounded-load charge amplifier emulation (paper eqs. 1-5) as a lifecycle node.",
+    description=(
+        "Voltage, charge and DC-accurate grounded-load charge amplifier emulation (paper eqs. 1-5) "
+        "as a lifecycle node."
+    ),
     license="Apache-2.0",
     entry_points={
         "console_scripts": [

@@ -1,4 +1,7 @@
-"""ament_python package piezo_feedforward: executables install to lib/piezo_feedforward so that `ros2 run` finds them."""
+"""ament_python package piezo_feedforward.
+
+Executables install to lib/piezo_feedforward (setup.cfg) so that `ros2 run` finds them.
+"""
 
 from glob import glob
 
@@ -20,7 +23,10 @@ setup(
     zip_safe=False,
     maintainer="Piezo positioning maintainers",
     maintainer_email="maintainers@piezo-positioning.org",
-    description="Trajectory generation and optimal-inverse feedforward (paper eqs. 6-8) on streamed waveform blocks.",
+    description=(
+        "Trajectory generation and optimal-inverse feedforward (paper eqs. 6-8) on streamed "
+        "waveform blocks."
+    ),
     license="Apache-2.0",
     entry_points={
         "console_scripts": [

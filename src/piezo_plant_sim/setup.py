@@ -1,4 +1,7 @@
-"""ament_python package piezo_plant_sim: executables install to lib/piezo_plant_sim so that `ros2 run` finds them."""
+"""ament_python package piezo_plant_sim.
+
+Executables install to lib/piezo_plant_sim (setup.cfg) so that `ros2 run` finds them.
+"""
 
 from glob import glob
 
@@ -19,7 +22,10 @@ setup(
     zip_safe=False,
     maintainer="Piezo positioning maintainers",
     maintainer_email="maintainers@piezo-positioning.org",
-    description="Piezoelectric tube actuator simulator: hysteresis, the paper's measured dynamics (Tables 1-2) and sensor noise, as a lifecycle node with DAQ semantics.",
+    description=(
+        "Piezoelectric tube actuator simulator: hysteresis, the paper's measured dynamics (Tables "
+        "1-2) and sensor noise, as a lifecycle node with DAQ semantics."
+    ),
     license="Apache-2.0",
     entry_points={
         "console_scripts": [

@@ -14,7 +14,8 @@ the rosbag2 recorder node; ``ros2 bag record`` on the same topics works as well)
 Example::
 
     ros2 launch piezo_bringup positioning.launch.py drive_mode:=charge_dc_accurate \\
-        feedforward_mode:=optimal_inverse params_file:=$(ros2 pkg prefix piezo_bringup)/share/piezo_bringup/config/paper.yaml
+        feedforward_mode:=optimal_inverse \\
+        params_file:=$(ros2 pkg prefix piezo_bringup)/share/piezo_bringup/config/paper.yaml
 """
 
 import os
@@ -29,7 +30,6 @@ from launch_ros.actions import LifecycleNode, Node
 from launch_ros.event_handlers import OnStateTransition
 from launch_ros.events.lifecycle import ChangeState
 from lifecycle_msgs.msg import Transition
-
 from piezo_bringup.graph import DEFAULT_NAMESPACE, positioning_graph
 
 

@@ -596,6 +596,11 @@ def _frf_results(out: Path, params: list, domain_id=None) -> dict:
             argv += ["--params", str(params[0])]
         if domain_id is not None:
             argv += ["--domain-id", str(domain_id)]
+        stamp = d / "params_sha256.txt"  # which parameters the reusable FRF was measured with
+        fp = config_fingerprint(params, 0, 0.0)["params_sha256"]
+        if csv_path.exists() and (not stamp.exists() or stamp.read_text().strip() != fp):
+            print(f"  {csv_path} was measured with other parameters; measuring again", flush=True)
+            csv_path.unlink()
         if not csv_path.exists():
             d.mkdir(parents=True, exist_ok=True)
             print(f"  running piezo-experiment {' '.join(argv)} (Fig. 2), log in {d / 'frf.log'}", flush=True)
@@ -616,6 +621,7 @@ def _frf_results(out: Path, params: list, domain_id=None) -> dict:
             if rc != 0 or not csv_path.exists():
                 res[drive] = {"error": f"piezo-experiment frf --drive {drive} failed ({rc}); see {d / 'frf.log'}"}
                 continue
+            stamp.write_text(fp + "\n")
         info = {"csv": [str(csv_path)], "png": [str(p) for p in sorted(d.glob("frf_*.png"))], "dir": str(d)}
         js = d / f"frf_{drive}.json"
         if js.exists():

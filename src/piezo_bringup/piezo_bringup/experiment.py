@@ -60,7 +60,8 @@ def cmd_run(args) -> int:
     out.mkdir(parents=True, exist_ok=True)
     cfg = RunConfig(drive=args.drive, feedforward=args.feedforward, frequency_hz=args.freq, periods=args.periods,
                     params_files=params_path(args.params),
-                    bag_dir=Path(args.bag) if args.bag else out / f"bag_{args.drive}_{args.feedforward}_{args.freq:g}Hz")
+                    bag_dir=Path(args.bag) if args.bag
+                    else out / f"bag_{args.drive}_{args.feedforward}_{args.freq:g}Hz")
     session = GraphSession(args.domain_id)
     try:
         result = run_experiment(cfg, session, log_dir=out / "logs")

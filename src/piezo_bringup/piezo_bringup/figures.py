@@ -148,11 +148,8 @@ def fig3_trajectories(runs: dict, path: Path, show_periods: int = 2) -> Path:
             if j:
                 ax.set_ylabel("")
     axes[0, 0].legend(loc="upper right", fontsize=8)
-    for j, drive in enumerate(("voltage", "charge")):
-        axes[0, j].annotate(DRIVE_TITLES[drive].upper(), (0.5, 1.28), xycoords="axes fraction", ha="center",
-                            fontsize=10, weight="bold")
-    fig.suptitle(f"Fig. 3: output (solid) versus desired (dotted) trajectory at {f:g} Hz, from the bags"
-                 if f else "Fig. 3", y=1.04)
+    fig.suptitle(f"Fig. 3: output (solid) versus desired (dotted) trajectory at {f:g} Hz; rows DC gain / "
+                 f"feedforward, columns voltage / charge drive" if f else "Fig. 3", y=1.0)
     fig.tight_layout()
     return _save(fig, path)
 

@@ -20,6 +20,8 @@ __all__ = [
 DRIVE_MODES = ("voltage", "charge", "charge_dc_accurate")
 FEEDFORWARD_MODES = ("dc_gain", "exact_inverse", "optimal_inverse")
 DEFAULT_NAMESPACE = "/piezo"
+# The recorder's default topics (its `topics` parameter).
+RECORDER_DEFAULT_TOPICS = ("desired_position", "amplifier_input", "drive", "measured_position", "tracking")
 
 # The model each drive's feedforward inverts: Table 1 for voltage drive, Table 2 for
 # the charge amplifiers (the paper identified Table 2 with the DC-accurate one).
@@ -40,6 +42,7 @@ class NodeSpec:
         Parameters set on top of the params file (highest precedence).
     lifecycle : bool
         Managed node: the launcher takes it through configure and activate.
+
     """
 
     package: str
@@ -77,9 +80,14 @@ def positioning_graph(drive_mode: str = "voltage", feedforward_mode: str = "dc_g
         Feedforward mode.
     overrides : dict, optional
         ``{node_name: {param: value}}`` applied on top of the params file.
+    with_monitor, with_recorder : bool
+        Include the tracking monitor / the rosbag2 recorder.
+    recorder_parameters : dict, optional
+        The recorder's parameters (``output``, ``topics``, ``storage``).
     extra_subscribers : dict, optional
         ``{topic: n}`` subscriptions outside the graph (a test probe) that the producers
         should wait for before their first block.
+
     """
     if drive_mode not in DRIVE_MODES:
         raise ValueError(f"drive_mode must be one of {DRIVE_MODES}, got {drive_mode!r}")
@@ -87,17 +95,21 @@ def positioning_graph(drive_mode: str = "voltage", feedforward_mode: str = "dc_g
         raise ValueError(f"feedforward_mode must be one of {FEEDFORWARD_MODES}, got {feedforward_mode!r}")
     overrides = overrides or {}
     extra = extra_subscribers or {}
-    rec = 1 if with_recorder else 0
+    recorded = set((recorder_parameters or {}).get("topics", RECORDER_DEFAULT_TOPICS)) if with_recorder else set()
+
+    def rec(topic: str) -> int:
+        return 1 if topic in recorded else 0
+
     mon = 1 if with_monitor else 0
     # Every producer holds its first blocks until all of the graph's readers are matched.
     gen = overrides.get("trajectory_generator", {})
     # The generator's own measured_position subscription (batch-mode flow control).
     flow_control = 0 if gen.get("realtime", False) or gen.get("max_blocks_ahead", 1) == 0 else 1
     waits = {
-        "trajectory_generator": 1 + mon + rec + extra.get("desired_position", 0),
-        "feedforward": 1 + rec + extra.get("amplifier_input", 0),
-        "amplifier": 1 + rec + extra.get("drive", 0),
-        "tube_sim": mon + rec + flow_control + extra.get("measured_position", 0),
+        "trajectory_generator": 1 + mon + rec("desired_position") + extra.get("desired_position", 0),
+        "feedforward": 1 + rec("amplifier_input") + extra.get("amplifier_input", 0),
+        "amplifier": 1 + rec("drive") + extra.get("drive", 0),
+        "tube_sim": mon + rec("measured_position") + flow_control + extra.get("measured_position", 0),
     }
 
     def params(name: str, base: dict) -> dict:
@@ -126,10 +138,17 @@ def positioning_graph(drive_mode: str = "voltage", feedforward_mode: str = "dc_g
     return specs
 
 
+class _QuotedStrings(yaml.SafeDumper):
+    """Quote every string: ROS's YAML parser reads a bare y/n/on/off as a boolean."""
+
+
+_QuotedStrings.add_representer(str, lambda d, v: d.represent_scalar("tag:yaml.org,2002:str", v, style="'"))
+
+
 def write_params_file(path: Path, namespace: str, specs: list[NodeSpec]) -> Path:
     """Write the specs' parameters as a standard ROS 2 parameters YAML (node-qualified)."""
     ns = namespace.rstrip("/")
     data = {f"{ns}/{s.name}": {"ros__parameters": dict(s.parameters)} for s in specs if s.parameters}
     path = Path(path)
-    path.write_text(yaml.safe_dump(data, sort_keys=True))
+    path.write_text(yaml.dump(data, Dumper=_QuotedStrings, sort_keys=True))
     return path

@@ -25,7 +25,12 @@ import time
 from pathlib import Path
 
 from piezo_bringup.graph import (
-    DEFAULT_NAMESPACE, DRIVE_MODES, FEEDFORWARD_MODES, NodeSpec, default_params_file, positioning_graph,
+    DEFAULT_NAMESPACE,
+    DRIVE_MODES,
+    FEEDFORWARD_MODES,
+    NodeSpec,
+    default_params_file,
+    positioning_graph,
     write_params_file,
 )
 
@@ -77,6 +82,7 @@ class GraphProcesses:
         Environment of the node processes.
     log_dir : path, optional
         Where each node's output goes (``<name>.log``); ``None`` inherits the terminal.
+
     """
 
     def __init__(self, specs: list[NodeSpec], namespace: str = DEFAULT_NAMESPACE, params_files=(),
@@ -248,7 +254,7 @@ class LifecycleClient:
             raise GraphError(f"{fqn}: lifecycle transition {transition_id} refused (see the node's log for why)")
 
     def activate(self, fqn: str, timeout_s: float = 30.0) -> None:
-        """configure (if unconfigured) then activate; re-reads the state if a reply was lost."""
+        """Configure (if unconfigured) then activate; re-reads the state if a reply was lost."""
         from lifecycle_msgs.msg import Transition
 
         steps = {"unconfigured": Transition.TRANSITION_CONFIGURE, "inactive": Transition.TRANSITION_ACTIVATE}

@@ -14,12 +14,12 @@ import sys
 
 import rclpy
 from diagnostic_msgs.msg import DiagnosticStatus
+from piezo_waveform import BlockSequencer
+from piezo_waveform.ros_glue import DiagnosticsReporter, declare_parameters, samples_of, waveform_qos
 from rclpy.node import Node
 
 from piezo_bringup.tracking import TrackingAligner, crossing_fit_half_width
 from piezo_msgs.msg import TrackingReport, Waveform
-from piezo_waveform import BlockSequencer
-from piezo_waveform.ros_glue import DiagnosticsReporter, declare_parameters, samples_of, waveform_qos
 
 PARAMETERS = {
     "sample_rate_hz": (63000.0, "Expected sample rate of both streams [Hz]", (1.0e3, 1.0e7)),
@@ -103,20 +103,20 @@ class TrackingMonitor(Node):
 
 def main(args=None) -> int:
     rclpy.init(args=args)
-    node = None
     try:
         node = TrackingMonitor()
-        rclpy.spin(node)
-    except KeyboardInterrupt:
-        pass
-    except (ValueError, rclpy.exceptions.ParameterException) as exc:
+    except (ValueError, OSError, rclpy.exceptions.ParameterException) as exc:
+        # Refused parameters: say why and exit non-zero (run-time errors are not caught here).
         print(f"tracking_monitor: invalid parameters: {exc}", file=sys.stderr, flush=True)
+        rclpy.try_shutdown()
         return 2
+    try:
+        rclpy.spin(node)
+    except (KeyboardInterrupt, rclpy.executors.ExternalShutdownException):
+        pass
     finally:
-        if node is not None:
-            node.destroy_node()
-        if rclpy.ok():
-            rclpy.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown()
     return 0
 
 

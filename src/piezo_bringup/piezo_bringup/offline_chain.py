@@ -13,15 +13,15 @@ from pathlib import Path
 
 import numpy as np
 import yaml
-
-from piezo_bringup.graph import MODEL_FOR_DRIVE
-from piezo_bringup.tracking import crossing_fit_half_width, tracking_stats
 from piezo_charge_amp.amplifiers import AmplifierLimits, make_amplifier
 from piezo_feedforward.lti_model import load_model
 from piezo_feedforward.stream import FeedforwardStream, design
 from piezo_feedforward.trajectories import make_trajectory
 from piezo_plant_sim.sensor import InductiveSensor
 from piezo_plant_sim.tube import TubeActuator, default_hysteresis_config
+
+from piezo_bringup.graph import MODEL_FOR_DRIVE
+from piezo_bringup.tracking import crossing_fit_half_width, tracking_stats
 
 __all__ = ["ChainParams", "simulate", "tracking_error"]
 

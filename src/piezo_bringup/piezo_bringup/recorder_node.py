@@ -10,17 +10,20 @@ Ctrl-C closes the bag cleanly and prints how many messages per topic were writte
 from __future__ import annotations
 
 import importlib
+import signal
 import sys
+import threading
 import time
 from pathlib import Path
 
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
+from piezo_waveform.ros_glue import declare_parameters, waveform_qos
 from rclpy.node import Node
 
 from piezo_bringup.bagio import BagWriter
+from piezo_bringup.graph import RECORDER_DEFAULT_TOPICS
 from piezo_msgs.msg import TrackingReport, Waveform
-from piezo_waveform.ros_glue import declare_parameters, waveform_qos
 
 KNOWN_TYPES = {
     "desired_position": "piezo_msgs/msg/Waveform",
@@ -34,7 +37,7 @@ CLASSES = {"piezo_msgs/msg/Waveform": Waveform, "piezo_msgs/msg/TrackingReport":
            "diagnostic_msgs/msg/DiagnosticArray": DiagnosticArray}
 
 PARAMETERS = {
-    "topics": (["desired_position", "amplifier_input", "drive", "measured_position", "tracking"],
+    "topics": (list(RECORDER_DEFAULT_TOPICS),
                "Topics to record (relative names resolve in the node's namespace)"),
     "output": ("", "Bag directory to create; '' makes piezo_<date>_<time> in the working directory"),
     "storage": ("mcap", "Storage plug-in: mcap or sqlite3"),
@@ -79,14 +82,30 @@ class Recorder(Node):
 
 
 def main(args=None) -> int:
-    rclpy.init(args=args)
+    # Our own SIGINT/SIGTERM handling: on Ctrl-C keep spinning until what the subscriptions
+    # already hold is written, then close the bag (rclpy's handler would stop at once).
+    rclpy.init(args=args, signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
     node = None
     status = 0
     try:
         node = Recorder()
-        rclpy.spin(node)
-    except KeyboardInterrupt:
-        pass
+        executor = rclpy.executors.SingleThreadedExecutor()
+        executor.add_node(node)
+        while not stop.is_set():
+            executor.spin_once(timeout_sec=0.1)
+        # Drain: until nothing new was written for 0.2 s (at most 2 s).
+        deadline = time.monotonic() + 2.0
+        last, quiet_since = -1, time.monotonic()
+        while time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=0.02)
+            total = sum(node.writer.counts.values())
+            if total != last:
+                last, quiet_since = total, time.monotonic()
+            elif time.monotonic() - quiet_since > 0.2:
+                break
     except (ValueError, OSError, rclpy.exceptions.ParameterException) as exc:
         print(f"recorder: {exc}", file=sys.stderr, flush=True)
         status = 2

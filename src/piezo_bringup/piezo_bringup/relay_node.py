@@ -7,10 +7,10 @@ measures the transport's own limit (``make bench`` compares the two side by side
 from __future__ import annotations
 
 import rclpy
+from piezo_waveform.ros_glue import MatchedPublisher, declare_parameters, waveform_qos
 from rclpy.node import Node
 
 from piezo_msgs.msg import Waveform
-from piezo_waveform.ros_glue import MatchedPublisher, declare_parameters, waveform_qos
 
 PARAMETERS = {
     "wait_for_subscribers": (1, "Hold the first messages until output has this many subscriptions", (0, 100)),

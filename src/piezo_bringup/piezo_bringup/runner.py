@@ -123,8 +123,9 @@ class GraphSession:
 def run_experiment(cfg: RunConfig, session: GraphSession, namespace: str = "/piezo", log_dir=None,
                    progress=None) -> dict:
     """Run the graph for ``cfg``, record it, analyse the bag; return the result dict."""
-    from piezo_msgs.msg import Waveform
     from piezo_waveform.ros_glue import waveform_qos
+
+    from piezo_msgs.msg import Waveform
 
     drive = DRIVE[cfg.drive]
     ff = FEEDFORWARD[cfg.feedforward]

@@ -268,6 +268,10 @@ def tracking_windows(
     discard_samples
         Transient after ``phase_origin_sample`` excluded (rounded up to whole periods).
 
+    fit_half_width
+        Samples each side of a zero crossing fitted for the hysteresis width
+        (:func:`branch_crossings`; 1 = two-sample interpolation).
+
     Returns
     -------
     list[TrackingStats]

@@ -91,5 +91,6 @@ def test_launch_file_starts_the_graph(monkeypatch, drive_mode, ff_mode):
 
     pairs = sorted((e.kwargs["lifecycle_node_matcher"][1].kwargs["executable"], e.kwargs["transition_id"])
                    for e in created["events"])
-    assert pairs == sorted([("amplifier", Transition.TRANSITION_CONFIGURE), ("amplifier", Transition.TRANSITION_ACTIVATE),
-                            ("tube_sim", Transition.TRANSITION_CONFIGURE), ("tube_sim", Transition.TRANSITION_ACTIVATE)])
+    expected = [(node, t) for node in ("amplifier", "tube_sim")
+                for t in (Transition.TRANSITION_CONFIGURE, Transition.TRANSITION_ACTIVATE)]
+    assert pairs == sorted(expected)

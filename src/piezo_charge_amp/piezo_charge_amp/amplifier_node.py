@@ -12,19 +12,26 @@ output; ``deactivate`` ramps the output to zero within the slew limit and stops;
 
 from __future__ import annotations
 
+import sys
+
 import numpy as np
 import rclpy
 from diagnostic_msgs.msg import DiagnosticStatus
-from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
-from rcl_interfaces.msg import SetParametersResult
-
-from piezo_charge_amp.amplifiers import DRIVE_MODES, AmplifierLimits, make_amplifier
 from piezo_feedforward.lti_model import load_model
-from piezo_msgs.msg import Waveform
 from piezo_waveform import BlockSequencer
 from piezo_waveform.ros_glue import (
-    DiagnosticsReporter, MatchedPublisher, declare_parameters, samples_of, waveform_msg, waveform_qos,
+    DiagnosticsReporter,
+    MatchedPublisher,
+    declare_parameters,
+    samples_of,
+    waveform_msg,
+    waveform_qos,
 )
+from rcl_interfaces.msg import SetParametersResult
+from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
+
+from piezo_charge_amp.amplifiers import DRIVE_MODES, AmplifierLimits, make_amplifier
+from piezo_msgs.msg import Waveform
 
 MODEL_FOR_DRIVE = {"voltage": "table1_voltage", "charge": "table2_charge", "charge_dc_accurate": "table2_charge"}
 
@@ -170,22 +177,20 @@ class Amplifier(LifecycleNode):
 
 def main(args=None) -> int:
     rclpy.init(args=args)
-    node = None
     try:
         node = Amplifier()
-        rclpy.spin(node)
-    except KeyboardInterrupt:
-        pass
     except (ValueError, OSError, rclpy.exceptions.ParameterException) as exc:
-        import sys
-
+        # Refused parameters: say why and exit non-zero (run-time errors are not caught here).
         print(f"amplifier: invalid parameters: {exc}", file=sys.stderr, flush=True)
+        rclpy.try_shutdown()
         return 2
+    try:
+        rclpy.spin(node)
+    except (KeyboardInterrupt, rclpy.executors.ExternalShutdownException):
+        pass
     finally:
-        if node is not None:
-            node.destroy_node()
-        if rclpy.ok():
-            rclpy.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown()
     return 0
 
 

@@ -28,11 +28,15 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from typing import TYPE_CHECKING
 
 import numpy as np
 import scipy.signal
 from piezo_feedforward.lti_model import PlantModel, load_model, zoh_sos
 from piezo_waveform.filters import BlockFilter
+
+if TYPE_CHECKING:
+    import control
 
 __all__ = [
     "DRIVE_MODES",
@@ -188,7 +192,7 @@ def _slew_limit(target: np.ndarray, prev: float, step_max: float) -> tuple[np.nd
     return y, n_limited
 
 
-def _zpk_tf(zeros, poles, gain) -> "control.TransferFunction":
+def _zpk_tf(zeros, poles, gain) -> control.TransferFunction:
     num = gain * np.real(np.poly(zeros)) if len(zeros) else np.array([gain])
     import control  # imported on use: it adds ~1 s to every node start
     return control.tf(num, np.real(np.poly(poles)))
@@ -320,7 +324,7 @@ class _Amplifier:
         return ramp
 
     # ------------------------------------------------------------ linear part
-    def transfer_function(self) -> "control.TransferFunction":
+    def transfer_function(self) -> control.TransferFunction:
         """The continuous linear part (before limits) as a python-control object, [out]/V."""
         return _zpk_tf(self.zeros, self.poles, self.gain)
 

@@ -24,16 +24,21 @@ import sys
 import numpy as np
 import rclpy
 from diagnostic_msgs.msg import DiagnosticStatus
-from rclpy.node import Node
-from rcl_interfaces.msg import SetParametersResult
-
-from piezo_feedforward.inverse import predict_limits
-from piezo_feedforward.stream import MODES, FeedforwardStream, design
-from piezo_msgs.msg import Waveform
 from piezo_waveform import BlockSequencer
 from piezo_waveform.ros_glue import (
-    DiagnosticsReporter, MatchedPublisher, declare_parameters, samples_of, waveform_msg, waveform_qos,
+    DiagnosticsReporter,
+    MatchedPublisher,
+    declare_parameters,
+    samples_of,
+    waveform_msg,
+    waveform_qos,
 )
+from rcl_interfaces.msg import SetParametersResult
+from rclpy.node import Node
+
+from piezo_feedforward.inverse import predict_limits
+from piezo_feedforward.stream import FeedforwardStream, design
+from piezo_msgs.msg import Waveform
 
 PARAMETERS = {
     "mode": ("optimal_inverse", "dc_gain | exact_inverse (eq. 6) | optimal_inverse (eq. 8)"),
@@ -155,20 +160,20 @@ class Feedforward(Node):
 
 def main(args=None) -> int:
     rclpy.init(args=args)
-    node = None
     try:
         node = Feedforward()
-        rclpy.spin(node)
-    except KeyboardInterrupt:
-        pass
     except (ValueError, OSError, rclpy.exceptions.ParameterException) as exc:
+        # Refused parameters: say why and exit non-zero (run-time errors are not caught here).
         print(f"feedforward: invalid parameters: {exc}", file=sys.stderr, flush=True)
+        rclpy.try_shutdown()
         return 2
+    try:
+        rclpy.spin(node)
+    except (KeyboardInterrupt, rclpy.executors.ExternalShutdownException):
+        pass
     finally:
-        if node is not None:
-            node.destroy_node()
-        if rclpy.ok():
-            rclpy.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown()
     return 0
 
 

@@ -19,10 +19,14 @@ from __future__ import annotations
 import dataclasses
 from importlib import resources
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import scipy.linalg
 import yaml
+
+if TYPE_CHECKING:
+    import control
 
 __all__ = ["PlantModel", "discretize_zpk", "load_model", "shipped_models", "zoh_sos", "zoh_zpk"]
 
@@ -64,6 +68,7 @@ class PlantModel:
         Poles of ``poles`` that belong to the amplifier (its own bandwidth).
     input_unit, output_unit, drive_unit : str
         Units of ``amplifier_input``, ``measured_position`` and ``drive``.
+
     """
 
     name: str
@@ -94,7 +99,7 @@ class PlantModel:
 
     # ------------------------------------------------------------------ loading
     @classmethod
-    def from_dict(cls, data: dict, name: str | None = None) -> "PlantModel":
+    def from_dict(cls, data: dict, name: str | None = None) -> PlantModel:
         """Build a model from the parsed YAML mapping of a model file."""
         try:
             amp = data.get("amplifier") or {}
@@ -134,7 +139,7 @@ class PlantModel:
         Path(path).write_text(yaml.safe_dump(self.to_dict(), sort_keys=False))
 
     # ------------------------------------------------------------- LTI objects
-    def transfer_function(self) -> "control.TransferFunction":
+    def transfer_function(self) -> control.TransferFunction:
         """G_i(s) of eq. 9 as a continuous-time python-control object."""
         num = self.gain * np.real(np.poly(self.zeros)) if len(self.zeros) else np.array([self.gain])
         den = np.real(np.poly(self.poles))
@@ -175,7 +180,7 @@ class PlantModel:
         return k * np.prod(zw[:, None] - z[None, :], axis=1) / np.prod(zw[:, None] - p[None, :], axis=1)
 
     # --------------------------------------------------------------- partition
-    def split(self) -> tuple["PlantModel", "PlantModel"]:
+    def split(self) -> tuple[PlantModel, PlantModel]:
         """Separate the amplifier's part from the tube's.
 
         Returns ``(amplifier, tube)`` with ``amplifier(0) = amplifier_gain`` and
@@ -194,7 +199,7 @@ class PlantModel:
         return amp, tube
 
     def perturbed(self, resonance_shift: float = 0.0, damping_scale: float = 1.0,
-                  gain_error: float = 0.0) -> "PlantModel":
+                  gain_error: float = 0.0) -> PlantModel:
         """A model with its lightly damped (tube) modes moved, for truth-versus-model studies.
 
         Parameters
@@ -207,6 +212,7 @@ class PlantModel:
             Factor on the damping ratio of those pairs.
         gain_error : float
             Relative error of the DC gain, e.g. -0.03 for 3 % low.
+
         """
         if damping_scale <= 0 or not np.isfinite(damping_scale):
             raise ValueError("damping_scale must be positive")

@@ -98,6 +98,7 @@ class FeedforwardStream:
     history_samples : int
         Input history kept for priming a new filter; a filter whose causal tail is
         longer than this starts with a (cross-faded) transient.
+
     """
 
     def __init__(self, fir: InverseFIR, segment_samples: int = 1024, start_sample: int = 0,

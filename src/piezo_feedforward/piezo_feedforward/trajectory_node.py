@@ -15,16 +15,17 @@ Pacing:
 from __future__ import annotations
 
 import math
+import sys
 import time
 
 import numpy as np
 import rclpy
-from rclpy.node import Node
+from piezo_waveform.ros_glue import DiagnosticsReporter, declare_parameters, waveform_msg, waveform_qos
 from rcl_interfaces.msg import SetParametersResult
+from rclpy.node import Node
 
 from piezo_feedforward.trajectories import make_trajectory
 from piezo_msgs.msg import Waveform
-from piezo_waveform.ros_glue import DiagnosticsReporter, declare_parameters, waveform_msg, waveform_qos
 
 TRAJECTORY_KINDS = ("triangle", "sine", "multisine", "chirp", "file")
 
@@ -212,20 +213,20 @@ class TrajectoryGenerator(Node):
 
 def main(args=None) -> int:
     rclpy.init(args=args)
-    node = None
     try:
         node = TrajectoryGenerator()
-        rclpy.spin(node)
-    except KeyboardInterrupt:
-        pass
     except (ValueError, OSError, rclpy.exceptions.ParameterException) as exc:
-        print(f"trajectory_generator: invalid parameters: {exc}", flush=True)
+        # Refused parameters: say why and exit non-zero (run-time errors are not caught here).
+        print(f"trajectory_generator: invalid parameters: {exc}", file=sys.stderr, flush=True)
+        rclpy.try_shutdown()
         return 2
+    try:
+        rclpy.spin(node)
+    except (KeyboardInterrupt, rclpy.executors.ExternalShutdownException):
+        pass
     finally:
-        if node is not None:
-            node.destroy_node()
-        if rclpy.ok():
-            rclpy.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown()
     return 0
 
 

@@ -28,17 +28,22 @@ import numpy as np
 import rclpy
 import yaml
 from diagnostic_msgs.msg import DiagnosticStatus
-from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
-from rcl_interfaces.msg import SetParametersResult
-
 from piezo_feedforward.lti_model import load_model
+from piezo_waveform import BlockSequencer
+from piezo_waveform.ros_glue import (
+    DiagnosticsReporter,
+    MatchedPublisher,
+    declare_parameters,
+    samples_of,
+    waveform_msg,
+    waveform_qos,
+)
+from rcl_interfaces.msg import SetParametersResult
+from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
+
 from piezo_msgs.msg import Waveform
 from piezo_plant_sim.sensor import InductiveSensor
 from piezo_plant_sim.tube import TubeActuator, default_hysteresis_config
-from piezo_waveform import BlockSequencer
-from piezo_waveform.ros_glue import (
-    DiagnosticsReporter, MatchedPublisher, declare_parameters, samples_of, waveform_msg, waveform_qos,
-)
 
 TRUTH_FOR_QUANTITY = {"voltage": "table1_voltage", "charge": "table2_charge"}
 UNIT_FOR_QUANTITY = {"voltage": "V", "charge": "C"}
@@ -179,13 +184,13 @@ class TubeSim(LifecycleNode):
     def _on_drive(self, msg: Waveform) -> None:
         if not self.active:
             return
-        verdict = self.seq.check(msg.first_sample, len(msg.samples), msg.sample_rate, msg.quantity, msg.unit)
-        if verdict.accept and self.quantity is not None and msg.quantity != self.quantity:
-            verdict = None
+        # The stream's quantity is fixed by its first block; a switch (voltage <-> charge) is
+        # refused before the sequencer sees the block, so the expected position is untouched.
+        if self.quantity is not None and msg.quantity != self.quantity and msg.quantity in UNIT_FOR_QUANTITY:
             self.diag.event("bad_kind", f"block at {msg.first_sample} is {msg.quantity}, the stream is "
                             f"{self.quantity}", DiagnosticStatus.ERROR)
-            self.seq.expected -= len(msg.samples)  # undo the advance: the block is refused
             return
+        verdict = self.seq.check(msg.first_sample, len(msg.samples), msg.sample_rate, msg.quantity, msg.unit)
         if verdict.kind not in ("ok", "first"):
             self.diag.event(verdict.kind, verdict.detail,
                             DiagnosticStatus.WARN if verdict.accept else DiagnosticStatus.ERROR)
@@ -250,20 +255,20 @@ class TubeSim(LifecycleNode):
 
 def main(args=None) -> int:
     rclpy.init(args=args)
-    node = None
     try:
         node = TubeSim()
-        rclpy.spin(node)
-    except KeyboardInterrupt:
-        pass
     except (ValueError, OSError, rclpy.exceptions.ParameterException) as exc:
+        # Refused parameters: say why and exit non-zero (run-time errors are not caught here).
         print(f"tube_sim: invalid parameters: {exc}", file=sys.stderr, flush=True)
+        rclpy.try_shutdown()
         return 2
+    try:
+        rclpy.spin(node)
+    except (KeyboardInterrupt, rclpy.executors.ExternalShutdownException):
+        pass
     finally:
-        if node is not None:
-            node.destroy_node()
-        if rclpy.ok():
-            rclpy.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown()
     return 0
 
 

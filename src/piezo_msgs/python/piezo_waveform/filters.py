@@ -24,6 +24,7 @@ class BlockFilter:
     ``sosfilt`` with ``zi`` is exactly the same recursion whether the signal comes
     in one call or many, so ``np.concatenate([f.process(b) for b in blocks])`` equals
     ``sosfilt(sos, np.concatenate(blocks), zi=...)`` to the last bit.
+
     """
 
     def __init__(self, sos, initial_input: float = 0.0):

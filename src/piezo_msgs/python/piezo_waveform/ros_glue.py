@@ -150,14 +150,18 @@ class DiagnosticsReporter:
         self.message = "ok"
         self._last = 0.0
 
-    def event(self, kind: str, message: str, level: int = DiagnosticStatus.WARN, count: int = 1) -> None:
+    def event(self, kind: str, message: str, level: bytes = DiagnosticStatus.WARN, count: int = 1) -> None:
         """Count an event of ``kind``, log it, and publish (immediately if it is an error)."""
         self.counts[kind] = self.counts.get(kind, 0) + int(count)
         self.level = max(self.level, level)
         self.message = f"{kind}: {message}"
         log = self.node.get_logger()
-        (log.error if level >= DiagnosticStatus.ERROR else log.warning)(
-            f"{kind}: {message}", throttle_duration_sec=1.0)
+        # Two call sites: rclpy keys throttling state by call site and refuses a severity
+        # change at one.
+        if level >= DiagnosticStatus.ERROR:
+            log.error(f"{kind}: {message}", throttle_duration_sec=1.0)
+        else:
+            log.warning(f"{kind}: {message}", throttle_duration_sec=1.0)
         self.publish(force=level >= DiagnosticStatus.WARN)
 
     def set_value(self, key: str, value) -> None:

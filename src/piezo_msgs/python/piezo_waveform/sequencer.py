@@ -48,6 +48,7 @@ class BlockVerdict:
         Leading samples to drop (``overlap``), else 0.
     missing : int
         Samples that never arrived before this block (``gap``), else 0.
+
     """
 
     accept: bool
@@ -70,6 +71,7 @@ class BlockSequencer:
         Larger blocks are refused (protects memory and real-time deadlines).
     resync_samples : int
         A block further behind than this is taken as a producer restart.
+
     """
 
     def __init__(self, sample_rate: float | None = None, accepted: dict | None = None,
@@ -102,10 +104,11 @@ class BlockSequencer:
         if n <= 0:
             return BlockVerdict(False, "empty", f"block at {first} has no samples")
         if n > self.max_block_samples:
-            return BlockVerdict(False, "oversize",
-                                f"block at {first} has {n} samples, more than max_block_samples={self.max_block_samples}")
+            return BlockVerdict(False, "oversize", f"block at {first} has {n} samples, more than "
+                                f"max_block_samples={self.max_block_samples}")
         if not rate > 0 or (self.sample_rate is not None and abs(rate - self.sample_rate) > 1e-9 * self.sample_rate):
-            return BlockVerdict(False, "bad_rate", f"block at {first}: sample_rate {rate} Hz, expected {self.sample_rate} Hz")
+            return BlockVerdict(False, "bad_rate",
+                                f"block at {first}: sample_rate {rate} Hz, expected {self.sample_rate} Hz")
         if self.accepted is not None and unit not in self.accepted.get(quantity, ()):
             wanted = ", ".join(f"{q} [{'/'.join(sorted(u))}]" for q, u in self.accepted.items())
             return BlockVerdict(False, "bad_kind", f"block at {first}: {quantity!r} in {unit!r}, expected {wanted}")
@@ -122,6 +125,7 @@ class BlockSequencer:
         if exp - first > self.resync_samples and first + n <= exp:
             return BlockVerdict(True, "restart", f"stream restarted at sample {first} (expected {exp})")
         if first + n <= exp:
-            return BlockVerdict(False, "duplicate", f"block {first}..{first + n - 1} was already received (next expected {exp})")
+            return BlockVerdict(False, "duplicate",
+                                f"block {first}..{first + n - 1} was already received (next expected {exp})")
         return BlockVerdict(True, "overlap", f"block at {first} overlaps {exp - first} samples already received; "
                             "its head is dropped", skip=exp - first)
