@@ -4,12 +4,13 @@
 
 /**/feedforward:
   ros__parameters:
-    # Eq. 7-8: Q = 1; R small at low frequency and growing above 300 Hz, as Sec. 2.2.1
-    # trades tracking for input size: it keeps the inverse from asking for the anti-
-    # resonance near 403 Hz (the model's zeros) more than the amplifier can give.
+    # Eq. 7-8: Q = 1; R = 1e-4 (um/V)^2 at low frequency (0.1 % of |G(0)|^2: no DC
+    # error), growing as (f / 150 Hz)^4 above, as Sec. 2.2.1 trades tracking for input
+    # size: the inverse no longer asks for large inputs at the anti-resonance near 403 Hz
+    # (the model's zeros), where a model error would turn them into vibration.
     error_weight_q: 1.0
-    input_weight_r: 3.0e-5
-    r_corner_hz: 300.0
+    input_weight_r: 1.0e-4
+    r_corner_hz: 150.0
     r_order: 2
 
 /**/tube_sim:

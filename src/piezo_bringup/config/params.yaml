@@ -32,7 +32,7 @@
 /**/amplifier:
   ros__parameters:
     drive_mode: voltage
-    output_voltage_limit: 200.0
+    output_voltage_limit: 300.0
     output_current_limit: 0.1
     load_capacitance_f: 1.5e-08
 

@@ -15,7 +15,7 @@ frf (Fig. 2, Tables 1-2)
   scaled excitation. Line amplitudes are raised where the model is small
   (``sqrt(G(0) / |G(f)|)``, clipped to 0.25..4, as a DSA's auto-level would), and the level is
   chosen from an offline prediction with the amplifier emulator and the ZOH model so that the
-  drive stays within half the amplifier limits (200 V, slew I/C_L = 6.7 V/us), the output
+  drive stays within half the amplifier limits (300 V, slew I/C_L = 6.7 V/us), the output
   within half the ADC range and |u| <= 10 V. Predicted and recorded peaks are printed.
 - Run: ``discard_periods`` = 2 whole periods (the runner's minimum; 1 s against the 31 ms
   settling of the 212 Hz mode), then ``--periods`` (8) periods are analysed.

@@ -41,7 +41,7 @@ class ChainParams:
     crossfade_samples: int = 630
     sample_rate_hz: float = 63000.0
     block_size: int = 1024
-    output_voltage_limit: float = 200.0
+    output_voltage_limit: float = 300.0
     output_current_limit: float = 0.1
     load_capacitance_f: float = 15e-9
     load_resistance_ohm: float = 10.0e6

@@ -40,7 +40,7 @@ PARAMETERS = {
     "model_file": ("", "Model file whose `amplifier` section gives gain and bandwidth poles; '' picks Table 1 "
                    "(voltage) or Table 2 (charge modes)"),
     "sample_rate_hz": (63000.0, "Expected sample rate of amplifier_input [Hz]", (1.0e3, 1.0e7)),
-    "output_voltage_limit": (200.0, "Largest voltage the amplifier puts across the piezo [V]", (1.0, 5000.0)),
+    "output_voltage_limit": (300.0, "Largest voltage the amplifier puts across the piezo [V]", (1.0, 5000.0)),
     "output_current_limit": (0.1, "Largest current into the piezo [A] (slew limit = I / C_L)", (1.0e-6, 100.0)),
     "load_capacitance_f": (15e-9, "Piezo capacitance C_L [F]", (1.0e-12, 1.0e-3)),
     "load_resistance_ohm": (10.0e6, "Leakage resistance R_L of eq. 2 [ohm] (charge modes)", (1.0, 1.0e15)),

@@ -80,8 +80,10 @@ class AmplifierLimits:
     Parameters
     ----------
     output_voltage_limit_v : float
-        V_lim: the output swing is +-V_lim [V]. Default 200 V, the usual rail of a
-        high-voltage tube-scanner amplifier (e.g. +-200 V piezo drivers).
+        V_lim: the output swing is +-V_lim [V]. Default 300 V, a high-voltage tube-scanner
+        amplifier's rail (+-200 to +-400 V drivers are common; a 0.5 mm PZT wall takes
+        +-300 V, 0.6 kV/mm, well below depoling): enough for the exact inverse of the
+        +-2 um triangle at every Table 3 frequency (it peaks at 270 V at 150 Hz).
     output_current_limit_a : float
         I_lim: peak output current [A]. Default 0.1 A (100 mA), typical of such drivers.
     load_capacitance_f : float
@@ -98,7 +100,7 @@ class AmplifierLimits:
 
     """
 
-    output_voltage_limit_v: float = 200.0
+    output_voltage_limit_v: float = 300.0
     output_current_limit_a: float = 0.1
     load_capacitance_f: float = 15e-9
 

@@ -67,13 +67,13 @@ def test_default_poles_are_the_tables_amplifier_poles():
 
 def test_default_limits_and_slew():
     lim = AmplifierLimits()
-    assert (lim.output_voltage_limit_v, lim.output_current_limit_a, lim.load_capacitance_f) == (200.0, 0.1, 15e-9)
+    assert (lim.output_voltage_limit_v, lim.output_current_limit_a, lim.load_capacitance_f) == (300.0, 0.1, 15e-9)
     assert lim.slew_rate_limit_v_per_s == pytest.approx(6.6667e6, rel=1e-4)  # 6.7 V/us
-    assert lim.charge_limit_c == pytest.approx(3e-6)
+    assert lim.charge_limit_c == pytest.approx(4.5e-6)
     v = VoltageAmplifier(sample_rate_hz=FS_HZ)
     q = ChargeAmplifier(sample_rate_hz=FS_HZ)
-    assert v.output_limit == 200.0 and v.slew_limit_per_sample == pytest.approx(0.1 / 15e-9 / FS_HZ, rel=1e-15)
-    assert q.output_limit == pytest.approx(3e-6) and q.slew_limit_per_sample == pytest.approx(0.1 / FS_HZ)
+    assert v.output_limit == 300.0 and v.slew_limit_per_sample == pytest.approx(0.1 / 15e-9 / FS_HZ, rel=1e-15)
+    assert q.output_limit == pytest.approx(4.5e-6) and q.slew_limit_per_sample == pytest.approx(0.1 / FS_HZ)
     assert (v.output_unit, v.output_quantity, q.output_unit, q.output_quantity) == ("V", "voltage", "C", "charge")
     assert ChargeAmplifier(sample_rate_hz=FS_HZ).corner_frequency_hz == pytest.approx(1.061, rel=1e-3)
 
@@ -269,7 +269,8 @@ def test_nonfinite_input_held_at_last_finite(mode):
 
 
 def test_limit_counts_and_values():
-    v = VoltageAmplifier(sample_rate_hz=FS_HZ)
+    rails_200 = AmplifierLimits(output_voltage_limit_v=200.0)
+    v = VoltageAmplifier(limits=rails_200, sample_rate_hz=FS_HZ)
     y, st = v.process(np.full(2000, 15.0))  # 300 V demanded
     assert np.max(np.abs(y)) == 200.0 and y[-1] == 200.0
     linear = scipy.signal.sosfilt(v.sos, np.full(2000, 15.0))
@@ -278,7 +279,7 @@ def test_limit_counts_and_values():
     assert st.current_clipped == 0  # 133 V/sample at 10 kHz is not reached by a 20 V/V, 1.5 kHz amplifier
     # A within-rails step never reaches I_lim (peak dv/dt ~1.3 V/us through the 1.5/4.9 kHz
     # poles); a 1e4 V overdrive does: clamped target 200 V, reached at 6.7 V/us.
-    fast = VoltageAmplifier(sample_rate_hz=1e6)
+    fast = VoltageAmplifier(limits=rails_200, sample_rate_hz=1e6)
     y, st = fast.process(np.full(100, 9.0))
     assert st == BlockStats(n_samples=100)
     fast.reset()

@@ -52,7 +52,7 @@ PARAMETERS = {
     "preview_samples": (-1, "Anticausal FIR length (look-ahead); -1 = automatic", (-1, 1 << 22)),
     "tail_samples": (-1, "Causal FIR length; -1 = automatic", (-1, 1 << 22)),
     "crossfade_samples": (630, "Cross-fade length when mode, Q or R change at run time [samples]", (1, 1 << 22)),
-    "output_voltage_limit": (200.0, "Amplifier voltage limit, for the saturation prediction [V]", (1.0, 5000.0)),
+    "output_voltage_limit": (300.0, "Amplifier voltage limit, for the saturation prediction [V]", (1.0, 5000.0)),
     "output_current_limit": (0.1, "Amplifier current limit, for the saturation prediction [A]", (1.0e-6, 100.0)),
     "load_capacitance_f": (15e-9, "Piezo capacitance C_L, for the saturation prediction [F]", (1.0e-12, 1.0e-3)),
     "limit_check_samples": (65536, "Output history checked against the amplifier limits [samples]",
