@@ -265,7 +265,7 @@ class RemappedProcesses:
 
 
 def _cpu_ticks(pid: int) -> float:
-    """utime + stime of a process and its waited-for children [s]."""
+    """CPU time (user + system) of a process [s]."""
     try:
         fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
         return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
@@ -358,7 +358,6 @@ class Probe:
 def preview_samples(fs: float, params_files) -> int:
     """The feedforward's preview at ``fs`` with the parameters the graph uses (same design code)."""
     import yaml
-
     from piezo_feedforward.feedforward_node import PARAMETERS
     from piezo_feedforward.stream import design
 
@@ -435,7 +434,7 @@ class Bench:
                  ("relay_amplifier", "amplifier_input", "drive"),
                  ("relay_tube_sim", "drive", "measured_position")]
         specs, remaps = [], {}
-        for i, (name, src, dst) in enumerate(chain):
+        for name, src, dst in chain:
             # Readers of each output: the next relay (or the monitor) and the bench.
             specs.append(NodeSpec("piezo_bringup", "relay", name, {"wait_for_subscribers": 2}))
             remaps[name] = {"input": src, "output": dst}
@@ -591,14 +590,14 @@ class Bench:
 # ================================================================= core costs
 def core_costs(repeats: int = 5) -> dict:
     """Feedforward for 1 s at 100 kS/s (optimal inverse, 1024 segments) and the simulator's cost per sample."""
-    from piezo_bringup.graph import default_params_file
+    import yaml
     from piezo_feedforward.feedforward_node import PARAMETERS
     from piezo_feedforward.lti_model import load_model
     from piezo_feedforward.stream import FeedforwardStream, design
     from piezo_plant_sim.sensor import InductiveSensor
     from piezo_plant_sim.tube import TubeActuator, default_hysteresis_config
 
-    import yaml
+    from piezo_bringup.graph import default_params_file
 
     fs, block = 100_000.0, 1024
     p = {k: v[0] for k, v in PARAMETERS.items()}

@@ -3,7 +3,6 @@
 import math
 
 import pytest
-
 from piezo_bringup.bench import (
     RateSearch,
     count_lost,

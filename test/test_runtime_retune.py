@@ -1,0 +1,56 @@
+"""`ros2 param set` on the feedforward while it streams: effective at a block boundary, no step, no NaN."""
+
+import numpy as np
+from graph_helpers import graph
+from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
+from rcl_interfaces.srv import SetParameters
+
+from piezo_msgs.msg import Waveform
+from piezo_waveform.ros_glue import samples_of
+
+SLEW_PER_SAMPLE_V = 0.1 / 15e-9 / 63000.0  # amplifier current limit / C_L, per sample, at the piezo
+
+
+def set_param(test_node, name, value):
+    client = test_node.node.create_client(SetParameters, "/piezo/feedforward/set_parameters")
+    assert client.wait_for_service(timeout_sec=30)
+    if isinstance(value, str):
+        pv = ParameterValue(type=ParameterType.PARAMETER_STRING, string_value=value)
+    else:
+        pv = ParameterValue(type=ParameterType.PARAMETER_DOUBLE, double_value=float(value))
+    future = client.call_async(SetParameters.Request(parameters=[Parameter(name=name, value=pv)]))
+    test_node.spin_until(future.done, 30)
+    return future.result().results[0]
+
+
+def test_mode_and_weight_changes_take_effect_smoothly(test_node, tmp_path):
+    u_blocks = test_node.collect(Waveform, "amplifier_input")
+    drive = test_node.collect(Waveform, "drive")
+    overrides = {"trajectory_generator": {"frequency_hz": 75.0, "duration_s": 0.0, "max_blocks_ahead": 64},
+                 "tube_sim": {"hysteresis_enabled": False, "sensor_noise_rms": 0.0}}
+    with graph(test_node, feedforward_mode="dc_gain", overrides=overrides, log_dir=tmp_path,
+               extra_subscribers={"amplifier_input": 1, "drive": 1}) as procs:
+        assert test_node.spin_until(lambda: len(u_blocks) >= 40, 60, procs)
+        refused = set_param(test_node, "mode", "bogus")
+        assert not refused.successful and "mode must be one of" in refused.reason
+        switched_after = len(u_blocks)
+        assert set_param(test_node, "mode", "optimal_inverse").successful
+        assert test_node.spin_until(lambda: len(u_blocks) >= switched_after + 60, 60, procs)
+        assert set_param(test_node, "input_weight_r", 1e-3).successful
+        n = len(u_blocks)
+        assert test_node.spin_until(lambda: len(u_blocks) >= n + 40, 60, procs)
+
+    firsts = [m.first_sample for m in u_blocks]
+    assert firsts == list(range(0, 1024 * len(firsts), 1024)), "amplifier_input not contiguous through the changes"
+    u = np.concatenate([samples_of(m) for m in u_blocks])
+    assert np.all(np.isfinite(u))
+    # DC gain before, optimal inverse after: the inverse's vibration-cancelling content appears.
+    g0 = 0.30071037
+    before = u[:1024 * 30]
+    after = u[1024 * (switched_after + 30):1024 * (switched_after + 50)]
+    assert np.max(np.abs(before)) < 2.0 / g0 * 1.001
+    assert np.max(np.abs(np.diff(after))) > 2 * np.max(np.abs(np.diff(before)))
+    # The transitions add no step beyond the amplifier's slew limit (expressed at its input, 20 V/V).
+    assert np.max(np.abs(np.diff(u))) < SLEW_PER_SAMPLE_V / 20.0
+    d = np.concatenate([samples_of(m) for m in drive])
+    assert np.max(np.abs(np.diff(d))) <= SLEW_PER_SAMPLE_V * (1 + 1e-9)
