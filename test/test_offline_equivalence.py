@@ -7,7 +7,6 @@ bit, the same cores chained block by block in-process (piezo_bringup.offline_cha
 import os
 
 import numpy as np
-
 from piezo_bringup.bagio import load_waveforms
 from piezo_bringup.graph import default_params_file
 from piezo_bringup.offline_chain import ChainParams, simulate

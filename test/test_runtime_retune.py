@@ -2,11 +2,11 @@
 
 import numpy as np
 from graph_helpers import graph
+from piezo_waveform.ros_glue import samples_of
 from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
 from rcl_interfaces.srv import SetParameters
 
 from piezo_msgs.msg import Waveform
-from piezo_waveform.ros_glue import samples_of
 
 SLEW_PER_SAMPLE_V = 0.1 / 15e-9 / 63000.0  # amplifier current limit / C_L, per sample, at the piezo
 

@@ -2,9 +2,7 @@
 
 import numpy as np
 import pytest
-
 from piezo_feedforward.inverse import StreamingInverse, periodic_inverse
-from piezo_feedforward.lti_model import load_model
 from piezo_feedforward.stream import FeedforwardStream, design
 from piezo_feedforward.trajectories import make_trajectory
 
