@@ -114,9 +114,9 @@ class TrajectoryGenerator(Node):
         self.t0 = None
         if not self.p["realtime"] and self.p["max_blocks_ahead"] > 0:
             self.create_subscription(Waveform, "measured_position", self._on_measured, waveform_qos())
-        # Real time: a few ticks per block period. Batch: the measured stream drives the
+        # Real time: two ticks per block period. Batch: the measured stream drives the
         # pace (_on_measured); the timer only starts the stream and tops it up.
-        period = self.block / self.fs / 4 if self.p["realtime"] else 0.01
+        period = self.block / self.fs / 2 if self.p["realtime"] else 0.01
         self.timer = self.create_timer(period, self._tick)
         self.get_logger().info(
             f"{self.p['trajectory']} at {self.p['frequency_hz']} Hz, +-{self.p['amplitude_um']} um, "

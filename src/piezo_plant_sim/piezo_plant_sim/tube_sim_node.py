@@ -114,7 +114,9 @@ class TubeSim(LifecycleNode):
         if self.p["realtime"]:
             self.block_period_s = self.p["block_period_samples"] / self.p["sample_rate_hz"]
             self.next_due = None
-            self.timer = self.create_timer(self.block_period_s / 8, self._daq_tick)
+            # Two ticks per block period: each tick consumes every block that is due, so the
+            # clock keeps its phase; the FIFO prefill absorbs the half-period jitter.
+            self.timer = self.create_timer(self.block_period_s / 2, self._daq_tick)
         return super().on_activate(state)
 
     def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
