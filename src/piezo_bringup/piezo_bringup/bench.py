@@ -652,6 +652,9 @@ def parse_args(argv=None):
     ap.add_argument("--factor", type=float, default=2.0, help="step of the bracketing phase")
     ap.add_argument("--tolerance", type=float, default=0.1, help="stop bisecting when hi/lo <= 1 + this")
     ap.add_argument("--max-trials", type=int, default=6, help="search trials per block size and chain")
+    ap.add_argument("--latency-rate", type=float, default=TARGETS["max_rate_sps"],
+                    help="rate of the 1024-block latency trial [S/s]; 0 skips it (then latency is taken "
+                    "from the highest passing 1024-block trial)")
     ap.add_argument("--batch-rate", type=float, default=50_000.0)
     ap.add_argument("--batch-s", type=float, default=60.0, help="signal length of the batch run [s]")
     ap.add_argument("--lead-margin-s", type=float, default=0.1,
@@ -730,6 +733,12 @@ def run(args) -> dict:
                 entry["ratio"] = (g / rl) if g and rl else None
                 results["streaming"][str(block)] = entry
                 _write(out, results)
+        if args.latency_rate > 0:
+            # Latency at a fixed rate (the target), not at the edge of saturation where queues are deep.
+            bench.log(f"latency: graph at {args.latency_rate:,.0f} S/s, 1024 blocks, {args.trial_s:.0f} s")
+            r = bench.streaming_trial("graph", args.latency_rate, 1024, args.trial_s)
+            results["latency_trial"] = _trial_dict(r)
+            bench.log(f"latency: {'PASS' if r.ok else 'FAIL'} ({r.reason})")
         if args.soak:
             bench.log(f"soak: graph at {args.soak_rate:,.0f} S/s, 1024 blocks, {args.soak_s:.0f} s")
             r = bench.streaming_trial("soak", args.soak_rate, 1024, args.soak_s)
@@ -750,7 +759,8 @@ def run(args) -> dict:
 def headline(results: dict) -> dict:
     s = results.get("streaming", {}).get("1024", {})
     g, rl = s.get("graph", {}), s.get("relay", {})
-    lat = g.get("latency", {})
+    lat_trial = results.get("latency_trial")
+    lat = lat_trial["latency"] if lat_trial else g.get("latency", {})
     hops = [lat.get(k, {}).get("p99_ms") for k in ("feedforward", "amplifier", "tube_sim", "transport_measured")]
     hops = [h for h in hops if h is not None and math.isfinite(h)]
     batch = results.get("batch") or {}
@@ -761,7 +771,7 @@ def headline(results: dict) -> dict:
         "ratio": s.get("ratio"),
         "batch_realtime_factor": batch.get("realtime_factor"),
         "p99_hop_latency_ms": max(hops) if hops else None,
-        "latency_measured_at_sps": g.get("latency_at_sps"),
+        "latency_measured_at_sps": lat_trial["rate"] if lat_trial else g.get("latency_at_sps"),
         "e2e_p99_ms_excl_preview": lat.get("e2e", {}).get("p99_ms"),
         "e2e_processing_p99_ms": lat.get("e2e_processing", {}).get("p99_ms"),
         "feedforward_1s_at_100ksps_ms": core.get("feedforward_1s_at_100ksps_ms"),
@@ -793,6 +803,12 @@ def render(results: dict) -> str:
             if hop in lat:
                 lat_rows.append([int(block), e["graph"].get("latency_at_sps"), hop, lat[hop]["p50_ms"],
                                  lat[hop]["p99_ms"], lat[hop]["max_ms"]])
+    lt = results.get("latency_trial")
+    if lt:
+        for hop, v in lt["latency"].items():
+            if hop != "daq_fifo":
+                lat_rows.append([f"{lt['block']} (latency trial)", lt["rate"], hop, v["p50_ms"], v["p99_ms"],
+                                 v["max_ms"]])
     if lat_rows:
         lines += ["Latency from header stamps (ms; feedforward and e2e exclude the preview window, tube_sim "
                   "excludes the DAQ FIFO wait, e2e_processing excludes both):", "",

@@ -321,7 +321,7 @@ def write_markdown(path: Path, table: dict, fidelity: dict, freqs=paper.FREQUENC
     return path
 
 
-def config_fingerprint(params_files: list, periods: int, settle_s: float) -> dict:
+def config_fingerprint(params_files: list, periods: int | None, settle_s: float) -> dict:
     """What a reusable run must match: parameter files' content and the measurement window."""
     from piezo_bringup.graph import default_params_file
 
@@ -330,7 +330,7 @@ def config_fingerprint(params_files: list, periods: int, settle_s: float) -> dic
     for p in [default_params_file()] + [Path(p) for p in params_files]:
         names.append(str(p))
         h.update(Path(p).read_bytes())
-    return {"params_files": names, "params_sha256": h.hexdigest()[:16], "periods": int(periods),
+    return {"params_files": names, "params_sha256": h.hexdigest()[:16], "periods": int(periods) if periods else "auto",
             "settle_s": float(settle_s)}
 
 
@@ -410,7 +410,7 @@ def _reusable(key, cfg, old: dict, fingerprint: dict):
         return r
     if (bag / "metadata.yaml").exists():
         try:
-            r = analyse_bag(bag, cfg.frequency_hz, cfg.discard_periods, cfg.periods, cfg.range_um)
+            r = analyse_bag(bag, cfg.frequency_hz, cfg.discard_periods, cfg.measured_periods, cfg.range_um)
         except Exception as exc:  # noqa: BLE001 - an unfinished bag: run again
             print(f"  {key}: bag {bag} not reusable ({exc}); running again", file=sys.stderr)
             return None
@@ -434,7 +434,7 @@ def _code_version() -> dict:
         return {"git": None}
 
 
-def sweep(out: Path, params_files: list, freqs, methods, periods: int, resume: bool, domain_id=None,
+def sweep(out: Path, params_files: list, freqs, methods, periods: int | None, resume: bool, domain_id=None,
           settle_s: float = 0.3, retries: int = 1) -> dict:
     """Run (or reuse) every method x frequency; results.json is rewritten after each run.
 
@@ -672,7 +672,8 @@ def cmd_report(args) -> int:
 
 def register(sub, common) -> None:
     p = sub.add_parser("table3", help="Table 3: 4 methods x 11 frequencies, each through the graph, recorded")
-    p.add_argument("--periods", type=int, default=5, help="steady-state periods measured per run")
+    p.add_argument("--periods", type=int, default=None,
+                   help="steady-state periods measured per run (default: the whole periods in 1 s, at least 3)")
     p.add_argument("--resume", action="store_true",
                    help="reuse finished runs from OUT/results.json or their bags (same params and periods only)")
     p.add_argument("--freqs", type=float, nargs="+", help="subset of frequencies [Hz] (default: Table 3's eleven)")
@@ -681,7 +682,7 @@ def register(sub, common) -> None:
     p.set_defaults(func=cmd_table3)
 
     p = sub.add_parser("report", help="report.md with Figs. 2-5, error vs frequency and Table 3 (reuses table3's runs)")
-    p.add_argument("--periods", type=int, default=5, help="steady-state periods per run (must match table3's)")
+    p.add_argument("--periods", type=int, default=None, help="steady-state periods per run (must match table3's)")
     p.add_argument("--no-frf", action="store_true", help="skip Fig. 2 (the frequency-response runs)")
     common(p)
     p.set_defaults(func=cmd_report)

@@ -131,7 +131,7 @@ def test_parser_registers_table3_and_report():
 
     p = build_parser()
     a = p.parse_args(["table3", "--out", "x", "--resume", "--params", "paper.yaml"])
-    assert a.func is t3.cmd_table3 and a.resume and a.periods == 5
+    assert a.func is t3.cmd_table3 and a.resume and a.periods is None  # auto: the whole periods in 1 s
     a = p.parse_args(["report", "--out", "x"])
     assert a.func is t3.cmd_report
 
