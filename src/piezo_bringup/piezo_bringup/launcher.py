@@ -134,11 +134,16 @@ class GraphProcesses:
         # blocks until its readers are matched (managed nodes subscribe only when active).
         for spec in self.specs:
             self.start_node(spec)
-        if lifecycle_manager is not None:
-            for spec in self.specs:
-                if spec.lifecycle:
-                    self.check_alive()
-                    lifecycle_manager(f"{self.namespace.rstrip('/')}/{spec.name}", activate_timeout_s)
+        managed = [f"{self.namespace.rstrip('/')}/{s.name}" for s in self.specs if s.lifecycle]
+        if lifecycle_manager is not None and managed:
+            self.check_alive()
+            owner = getattr(lifecycle_manager, "__self__", None)
+            if isinstance(owner, LifecycleClient):  # all managed nodes at once
+                owner.activate_all(managed, activate_timeout_s)
+            else:
+                for fqn in managed:
+                    lifecycle_manager(fqn, activate_timeout_s)
+            self.check_alive()
 
     # -------------------------------------------------------------- supervise
     def dead(self) -> dict[str, int]:
@@ -271,6 +276,44 @@ class LifecycleClient:
                 # A refused transition is final unless the state moved on meanwhile.
                 if self.state(fqn, timeout_s) == state:
                     raise
+
+
+    def activate_all(self, fqns, timeout_s: float = 30.0) -> None:
+        """Take several managed nodes to *active* at once (each step sent to all, then awaited).
+
+        Falls back to :meth:`activate` one by one if a concurrent step does not complete.
+        """
+        import rclpy
+        from lifecycle_msgs.msg import Transition
+        from lifecycle_msgs.srv import ChangeState
+
+        fqns = list(fqns)
+        clients = {f: self.node.create_client(ChangeState, f"{f}/change_state") for f in fqns}
+        try:
+            for f, c in clients.items():
+                if not c.wait_for_service(timeout_sec=timeout_s):
+                    raise GraphError(f"{f}/change_state not available after {timeout_s:.0f} s")
+            for tid in (Transition.TRANSITION_CONFIGURE, Transition.TRANSITION_ACTIVATE):
+                futures = {}
+                for f, c in clients.items():
+                    req = ChangeState.Request()
+                    req.transition = Transition(id=tid)
+                    futures[f] = c.call_async(req)
+                deadline = time.monotonic() + 2.0
+                while time.monotonic() < deadline and not all(x.done() for x in futures.values()):
+                    if self.executor is not None:
+                        self.executor.spin_once(timeout_sec=0.02)
+                    else:
+                        rclpy.spin_once(self.node, timeout_sec=0.02)
+                if not all(x.done() and x.result().success for x in futures.values()):
+                    break
+            else:
+                return
+        finally:
+            for c in clients.values():
+                self.node.destroy_client(c)
+        for f in fqns:  # slow path: state by state, with retries (also reports a refused configure)
+            self.activate(f, timeout_s)
 
 
 def run_graph(specs: list[NodeSpec], namespace: str, params_files, env: dict | None = None) -> int:
