@@ -245,7 +245,9 @@ def _record_and_interrupt(test_node, tmp_path, stall_s=0.0):
         os.killpg(rec.pid, signal.SIGINT)
         if stall_s:
             os.kill(rec.pid, signal.SIGCONT)
-        assert rec.wait(timeout=20) == 0
+        # Keep this node spinning while the recorder closes (its own queue must not overflow).
+        assert test_node.spin_until(lambda: rec.poll() is not None, 20.0)
+        assert rec.returncode == 0
         # The graph goes on without the recorder.
         n_at_stop = len(measured)
         assert test_node.spin_until(lambda: len(measured) >= n_at_stop + 20, 30.0)

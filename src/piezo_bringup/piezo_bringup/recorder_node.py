@@ -96,16 +96,16 @@ def main(args=None) -> int:
         executor.add_node(node)
         while not stop.is_set():
             executor.spin_once(timeout_sec=0.1)
-        # Drain: until nothing new was written for 0.2 s (at most 2 s).
-        deadline = time.monotonic() + 2.0
-        last, quiet_since = -1, time.monotonic()
-        while time.monotonic() < deadline:
-            executor.spin_once(timeout_sec=0.02)
+        # Drain what the subscriptions already hold: take ready messages without waiting
+        # until a few passes in a row write nothing (at most 1 s: on a live graph new
+        # blocks keep arriving, and those came after the stop).
+        deadline = time.monotonic() + 1.0
+        last, idle_passes = sum(node.writer.counts.values()), 0
+        while time.monotonic() < deadline and idle_passes < 3:
+            executor.spin_once(timeout_sec=0.0)
             total = sum(node.writer.counts.values())
-            if total != last:
-                last, quiet_since = total, time.monotonic()
-            elif time.monotonic() - quiet_since > 0.2:
-                break
+            idle_passes = idle_passes + 1 if total == last else 0
+            last = total
     except (ValueError, OSError, rclpy.exceptions.ParameterException) as exc:
         print(f"recorder: {exc}", file=sys.stderr, flush=True)
         status = 2
