@@ -563,6 +563,11 @@ def cmd_table3(args) -> int:
     summary = summarise(out, data, freqs, interrupted, time.monotonic() - t0)
     table = {row["f_hz"]: {m: row[m] for m in paper.METHODS if row[m] is not None} for row in summary["table3"]}
     _print_table(table, freqs)
+    if args.ilc and not interrupted:
+        try:
+            summary["ilc"] = _ilc_columns(out, params_path(args.params or "paper.yaml"), freqs, args)
+        except KeyboardInterrupt:
+            interrupted = True
     print()
     print("fidelity to the paper:")
     print(format_fidelity(summary["fidelity"]))
@@ -571,6 +576,36 @@ def cmd_table3(args) -> int:
         print("interrupted; finished runs are kept (rerun with --resume to continue)", file=sys.stderr)
     print_json(summary)
     return 130 if interrupted else 0
+
+
+def _ilc_columns(out: Path, params: list, freqs, args) -> dict:
+    """``table3 --ilc``: the voltage_ilc and charge_ilc columns, written beside table3.csv."""
+    from piezo_bringup import exp_learning
+
+    def progress(key, r):
+        print(f"  {key}: raw {r['final_raw_rms_percent']:.3f} %, "
+              f"repeatable {r['final_repeatable_rms_percent']:.3f} %", flush=True)
+
+    ilc = exp_learning.ilc_columns(out, params, freqs, args.ilc_iterations, domain_id=args.domain_id,
+                                   resume=args.resume, progress=progress)
+    floor = exp_learning.noise_floor_percent(params)
+    cols = ("voltage_ilc", "charge_ilc")
+    lines = ["f_hz," + ",".join(cols) + "," + ",".join(f"{c}_repeatable" for c in cols)]
+    for f in freqs:
+        raw, rep = ilc["table"].get(f, {}), ilc["repeatable"].get(f, {})
+        lines.append(f"{f:g}," + ",".join(f"{raw.get(c, float('nan')):.4f}" for c in cols) + ","
+                     + ",".join(f"{rep.get(c, float('nan')):.4f}" for c in cols))
+    (out / "table3_ilc.csv").write_text("\n".join(lines) + "\n")
+    print(f"iterative learning ({args.ilc_iterations} iterations at most), rms error in % of the range "
+          f"(noise floor {floor:.3f} %): raw / repeatable")
+    for f in freqs:
+        raw, rep = ilc["table"].get(f, {}), ilc["repeatable"].get(f, {})
+        print(f"{f:7g}" + "".join(f"{raw.get(c, float('nan')):10.3f} /{rep.get(c, float('nan')):7.3f}" for c in cols))
+    return {"table": {f"{f:g}": ilc["table"].get(f, {}) for f in freqs},
+            "repeatable": {f"{f:g}": ilc["repeatable"].get(f, {}) for f in freqs},
+            "iterations": ilc["iterations"], "noise_floor_percent": floor,
+            "iterations_used": {k: r.get("iterations") for k, r in ilc["runs"].items()},
+            "csv": str(out / "table3_ilc.csv")}
 
 
 # --------------------------------------------------------------------------- report
@@ -653,6 +688,12 @@ def cmd_report(args) -> int:
     frf = {} if args.no_frf else _frf_results(out, params, args.domain_id)
     figdir = out / "figures"
     pngs, notes = figures.report_figures(runs, frf, figdir)
+    ilc_json = out / "ilc_results.json"
+    if ilc_json.exists():  # table3 --ilc ran in this directory: add the error-versus-iteration figure
+        from piezo_bringup import exp_learning
+
+        pngs["ilc_error_vs_iteration"] = exp_learning.ilc_figure(json.loads(ilc_json.read_text())["runs"],
+                                                                 figdir / "ilc_error_vs_iteration.png")
     # Table 3 recomputed from the bags (the numbers in results.json came from the same bags).
     recomputed = figures.table_from_bags(runs, freqs)
     fid = evaluate_fidelity(recomputed["table"], recomputed["hysteresis"])
@@ -678,6 +719,8 @@ def register(sub, common) -> None:
                    help="reuse finished runs from OUT/results.json or their bags (same params and periods only)")
     p.add_argument("--freqs", type=float, nargs="+", help="subset of frequencies [Hz] (default: Table 3's eleven)")
     p.add_argument("--methods", nargs="+", choices=list(paper.METHODS), help="subset of methods (default: all four)")
+    p.add_argument("--ilc", action="store_true", help="add voltage_ilc and charge_ilc columns (iterative learning)")
+    p.add_argument("--ilc-iterations", type=int, default=15, help="learning iterations per ILC cell")
     common(p)
     p.set_defaults(func=cmd_table3)
 

@@ -480,6 +480,10 @@ def report_markdown(out: Path, pngs: dict, notes: list, recomputed: dict, fideli
                               "desired versus output")
     lines += ["## Error versus frequency", ""]
     lines += img("error_vs_frequency", "rms error versus frequency, four methods; open markers: paper's Table 3")
+    if "ilc_error_vs_iteration" in pngs:
+        lines += ["## Beyond the paper: iterative learning", ""]
+        lines += img("ilc_error_vs_iteration", "rms error versus learning iteration (table3 --ilc), raw and "
+                     "period-averaged, noise floor dashed")
     lines += ["## Table 3, side by side with the paper", "",
               "rms error in % of the 4 µm range; each cell: ours (paper, x ours/paper).", "", table_md, "",
               "## Fidelity to the paper", "", fidelity_md, ""]

@@ -59,8 +59,8 @@ import numpy as np
 
 from piezo_feedforward.inverse import input_weight, periodic_inverse, predict_limits
 
-__all__ = ["InputLimits", "IterativeLearner", "LearningStream", "LearningConfig", "convergence_factor", "load_wave_table",
-           "period_statistics", "save_wave_table", "uncertainty_bound"]
+__all__ = ["InputLimits", "IterativeLearner", "LearningConfig", "LearningStream", "convergence_factor",
+           "load_wave_table", "period_statistics", "save_wave_table", "uncertainty_bound"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -109,7 +109,7 @@ class InputLimits:
 
     drive: str = "voltage"
     amplifier_gain: float = 20.0
-    daq_limit_v: float = 10.0
+    daq_limit_v: float = float("inf")   # DAQ output range [V] (inf: none of its own)
     voltage_limit_v: float = 200.0
     current_limit_a: float = 0.1
     load_capacitance_f: float = 15e-9
@@ -275,14 +275,14 @@ class IterativeLearner:
                 "learning_gain": self.config.learning_gain, "max_frequency_hz": self.config.max_frequency_hz}
 
     def _band_rms(self, spec: np.ndarray) -> float:
-        """rms [um] of the learned harmonics of a one-period spectrum (Parseval)."""
+        """Rms [um] of the learned harmonics of a one-period spectrum (Parseval)."""
         p = self.period_samples
         w = np.where(np.arange(len(spec)) == 0, 1.0, 2.0)
         band = self.learned | self.measured_candidates
         return float(np.sqrt(np.sum(w[band] * np.abs(spec[band]) ** 2)) / p)
 
     def _measured_gain(self, y: np.ndarray, e_spec: np.ndarray) -> np.ndarray:
-        """rho / G_hat on the candidate harmonics, G_hat = Y / U measured (Kim & Zou's MIIC).
+        """Rho / G_hat on the candidate harmonics, G_hat = Y / U measured (Kim & Zou's MIIC).
 
         d of the estimate = noise (std of Y's mean over the periods / |Y|) + ``measured_allowance``
         (hysteresis, coupling between harmonics); learned only where d < max_uncertainty.
@@ -436,6 +436,7 @@ class LearningStream:
         self._periods: list[np.ndarray] = []
         self._mbuf_start = None
         self._mbuf = np.zeros(0)
+        self._m_last_end = None
 
     @property
     def ready(self) -> bool:
@@ -521,12 +522,15 @@ class LearningStream:
         y = np.asarray(y, dtype=float).ravel()
         first = int(first)
         events: list[dict] = []
-        if self._mbuf_start is not None and first != self._mbuf_start + len(self._mbuf):
-            if first > self._mbuf_start + len(self._mbuf) and len(self._mbuf):
-                self.periods_skipped += 1
-                events.append({"kind": "period_gap", "first_sample": int(self._mbuf_start),
-                               "detail": f"measured_position gap before sample {first}: the period starting at "
-                                         f"{self._mbuf_start} is not used"})
+        last, self._m_last_end = self._m_last_end, max(self._m_last_end or first + len(y), first + len(y))
+        if last is not None and first > last and first > self._measure_from:
+            # Samples [last, first) never came: every period touching them is unusable.
+            self.periods_skipped += 1
+            events.append({"kind": "period_gap", "first_sample": int(last), "missing": int(first - last),
+                           "detail": f"measured_position samples {last}..{first - 1} missing: the periods "
+                                     "overlapping them are not used for learning"})
+            self._mbuf_start, self._mbuf = None, np.zeros(0)
+        elif self._mbuf_start is not None and first != self._mbuf_start + len(self._mbuf):
             self._mbuf_start, self._mbuf = None, np.zeros(0)
         if self._mbuf_start is None:
             start = max(self._boundary(first), self._measure_from)
