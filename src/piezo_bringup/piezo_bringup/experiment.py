@@ -150,8 +150,17 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _terminate(*_):
+    # SIGTERM (a job killed by a scheduler or CI) ends the run like Ctrl-C: the graph is
+    # stopped and no node process is left behind.
+    raise KeyboardInterrupt
+
+
 def main(argv=None) -> int:
+    import signal
+
     args = build_parser().parse_args(argv)
+    signal.signal(signal.SIGTERM, _terminate)
     try:
         return args.func(args)
     except KeyboardInterrupt:

@@ -330,6 +330,7 @@ def run_graph(specs: list[NodeSpec], namespace: str, params_files, env: dict | N
     rclpy.init(args=None, signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
     node = rclpy.create_node("piezo_launcher", namespace=namespace)
     old = signal.signal(signal.SIGINT, on_sigint)
+    old_term = signal.signal(signal.SIGTERM, on_sigint)  # a SIGTERM stops the graph the same way
     status = 0
     try:
         procs.start(LifecycleClient(node).activate)
@@ -346,6 +347,7 @@ def run_graph(specs: list[NodeSpec], namespace: str, params_files, env: dict | N
         status = 1
     finally:
         signal.signal(signal.SIGINT, old)
+        signal.signal(signal.SIGTERM, old_term)
         procs.stop()
         node.destroy_node()
         rclpy.shutdown()

@@ -10,12 +10,10 @@ stream are reported on ``/diagnostics`` and counted as missing, never bridged.
 from __future__ import annotations
 
 import math
-import sys
 
-import rclpy
 from diagnostic_msgs.msg import DiagnosticStatus
 from piezo_waveform import BlockSequencer
-from piezo_waveform.ros_glue import DiagnosticsReporter, declare_parameters, samples_of, waveform_qos
+from piezo_waveform.ros_glue import DiagnosticsReporter, declare_parameters, run_node, samples_of, waveform_qos
 from rclpy.node import Node
 
 from piezo_bringup.tracking import TrackingAligner, crossing_fit_half_width
@@ -102,22 +100,7 @@ class TrackingMonitor(Node):
 
 
 def main(args=None) -> int:
-    rclpy.init(args=args)
-    try:
-        node = TrackingMonitor()
-    except (ValueError, OSError, rclpy.exceptions.ParameterException) as exc:
-        # Refused parameters: say why and exit non-zero (run-time errors are not caught here).
-        print(f"tracking_monitor: invalid parameters: {exc}", file=sys.stderr, flush=True)
-        rclpy.try_shutdown()
-        return 2
-    try:
-        rclpy.spin(node)
-    except (KeyboardInterrupt, rclpy.executors.ExternalShutdownException):
-        pass
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    return run_node(TrackingMonitor, "tracking_monitor", args)
 
 
 if __name__ == "__main__":

@@ -6,8 +6,7 @@ measures the transport's own limit (``make bench`` compares the two side by side
 
 from __future__ import annotations
 
-import rclpy
-from piezo_waveform.ros_glue import MatchedPublisher, declare_parameters, waveform_qos
+from piezo_waveform.ros_glue import MatchedPublisher, declare_parameters, run_node, waveform_qos
 from rclpy.node import Node
 
 from piezo_msgs.msg import Waveform
@@ -30,19 +29,7 @@ class Relay(Node):
 
 
 def main(args=None) -> int:
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = Relay()
-        rclpy.spin(node)
-    except KeyboardInterrupt:
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        if rclpy.ok():
-            rclpy.shutdown()
-    return 0
+    return run_node(Relay, "relay", args)
 
 
 if __name__ == "__main__":

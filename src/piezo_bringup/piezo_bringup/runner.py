@@ -154,33 +154,32 @@ def run_experiment(cfg: RunConfig, session: GraphSession, namespace: str = "/pie
 
     params_files = [default_params_file()] + [Path(p) for p in cfg.params_files]
     expected_blocks = math.ceil(round(duration_s * fs) / BLOCK_SIZE)
-    counts = {"measured": 0}
+    # The analysis needs measured_position up to this sample; the feedforward's preview
+    # keeps the last blocks of the stream in flight, so do not wait for them.
+    needed_end = (cfg.discard_periods + cfg.measured_periods) * period
+    progress_state = {"measured": 0, "end": 0}
 
-    def on_measured(_msg):
-        counts["measured"] += 1
+    def on_measured(msg):
+        progress_state["measured"] += 1
+        progress_state["end"] = max(progress_state["end"], msg.first_sample + len(msg.samples))
 
     sub = session.node.create_subscription(Waveform, f"{namespace}/measured_position", on_measured, waveform_qos())
     t0 = time.monotonic()
     procs = GraphProcesses(specs, namespace, params_files, env=session.env, log_dir=log_dir)
     try:
         procs.start(LifecycleClient(session.node, session.executor).activate)
-        last, last_change = -1, time.monotonic()
-        # Done when the measured stream stops growing after the generator's last block.
-        while True:
+        while progress_state["end"] < needed_end:
             session.spin(0.05)
             procs.check_alive()
-            if counts["measured"] != last:
-                last, last_change = counts["measured"], time.monotonic()
-            idle = time.monotonic() - last_change
-            if counts["measured"] >= expected_blocks - 1 and idle > 0.3:
-                break
-            if idle > 10.0 and counts["measured"] > 0:
-                break
             if time.monotonic() - t0 > cfg.timeout_s:
-                raise GraphError(f"run timed out after {cfg.timeout_s:.0f} s "
-                                 f"({counts['measured']} of {expected_blocks} blocks measured)")
+                raise GraphError(f"run timed out after {cfg.timeout_s:.0f} s ({progress_state['measured']} of "
+                                 f"{expected_blocks} blocks measured, up to sample {progress_state['end']})")
             if progress:
-                progress(counts["measured"], expected_blocks)
+                progress(progress_state["measured"], expected_blocks)
+        # A moment for the recorder to take the same blocks off the wire.
+        grace = time.monotonic() + 0.2
+        while time.monotonic() < grace:
+            session.spin(0.02)
     finally:
         procs.stop()
         session.node.destroy_subscription(sub)

@@ -12,10 +12,7 @@ output; ``deactivate`` ramps the output to zero within the slew limit and stops;
 
 from __future__ import annotations
 
-import sys
-
 import numpy as np
-import rclpy
 from diagnostic_msgs.msg import DiagnosticStatus
 from piezo_feedforward.lti_model import load_model
 from piezo_waveform import BlockSequencer
@@ -23,6 +20,7 @@ from piezo_waveform.ros_glue import (
     DiagnosticsReporter,
     MatchedPublisher,
     declare_parameters,
+    run_node,
     samples_of,
     waveform_msg,
     waveform_qos,
@@ -176,22 +174,7 @@ class Amplifier(LifecycleNode):
 
 
 def main(args=None) -> int:
-    rclpy.init(args=args)
-    try:
-        node = Amplifier()
-    except (ValueError, OSError, rclpy.exceptions.ParameterException) as exc:
-        # Refused parameters: say why and exit non-zero (run-time errors are not caught here).
-        print(f"amplifier: invalid parameters: {exc}", file=sys.stderr, flush=True)
-        rclpy.try_shutdown()
-        return 2
-    try:
-        rclpy.spin(node)
-    except (KeyboardInterrupt, rclpy.executors.ExternalShutdownException):
-        pass
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    return run_node(Amplifier, "amplifier", args)
 
 
 if __name__ == "__main__":

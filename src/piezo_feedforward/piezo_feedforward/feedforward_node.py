@@ -33,16 +33,14 @@ against the amplifier limits and a warning names the frequency that would satura
 
 from __future__ import annotations
 
-import sys
-
 import numpy as np
-import rclpy
 from diagnostic_msgs.msg import DiagnosticStatus
 from piezo_waveform import BlockSequencer
 from piezo_waveform.ros_glue import (
     DiagnosticsReporter,
     MatchedPublisher,
     declare_parameters,
+    run_node,
     samples_of,
     waveform_msg,
     waveform_qos,
@@ -369,22 +367,7 @@ class Feedforward(Node):
 
 
 def main(args=None) -> int:
-    rclpy.init(args=args)
-    try:
-        node = Feedforward()
-    except (ValueError, OSError, rclpy.exceptions.ParameterException) as exc:
-        # Refused parameters: say why and exit non-zero (run-time errors are not caught here).
-        print(f"feedforward: invalid parameters: {exc}", file=sys.stderr, flush=True)
-        rclpy.try_shutdown()
-        return 2
-    try:
-        rclpy.spin(node)
-    except (KeyboardInterrupt, rclpy.executors.ExternalShutdownException):
-        pass
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    return run_node(Feedforward, "feedforward", args)
 
 
 if __name__ == "__main__":

@@ -15,12 +15,10 @@ Pacing:
 from __future__ import annotations
 
 import math
-import sys
 import time
 
 import numpy as np
-import rclpy
-from piezo_waveform.ros_glue import DiagnosticsReporter, declare_parameters, waveform_msg, waveform_qos
+from piezo_waveform.ros_glue import DiagnosticsReporter, declare_parameters, run_node, waveform_msg, waveform_qos
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 
@@ -212,22 +210,7 @@ class TrajectoryGenerator(Node):
 
 
 def main(args=None) -> int:
-    rclpy.init(args=args)
-    try:
-        node = TrajectoryGenerator()
-    except (ValueError, OSError, rclpy.exceptions.ParameterException) as exc:
-        # Refused parameters: say why and exit non-zero (run-time errors are not caught here).
-        print(f"trajectory_generator: invalid parameters: {exc}", file=sys.stderr, flush=True)
-        rclpy.try_shutdown()
-        return 2
-    try:
-        rclpy.spin(node)
-    except (KeyboardInterrupt, rclpy.executors.ExternalShutdownException):
-        pass
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    return run_node(TrajectoryGenerator, "trajectory_generator", args)
 
 
 if __name__ == "__main__":

@@ -20,12 +20,10 @@ seen are refused; gaps and restarts are reported and the stream resumes at the n
 from __future__ import annotations
 
 import collections
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
-import rclpy
 import yaml
 from diagnostic_msgs.msg import DiagnosticStatus
 from piezo_feedforward.lti_model import load_model
@@ -34,6 +32,7 @@ from piezo_waveform.ros_glue import (
     DiagnosticsReporter,
     MatchedPublisher,
     declare_parameters,
+    run_node,
     samples_of,
     waveform_msg,
     waveform_qos,
@@ -256,22 +255,7 @@ class TubeSim(LifecycleNode):
 
 
 def main(args=None) -> int:
-    rclpy.init(args=args)
-    try:
-        node = TubeSim()
-    except (ValueError, OSError, rclpy.exceptions.ParameterException) as exc:
-        # Refused parameters: say why and exit non-zero (run-time errors are not caught here).
-        print(f"tube_sim: invalid parameters: {exc}", file=sys.stderr, flush=True)
-        rclpy.try_shutdown()
-        return 2
-    try:
-        rclpy.spin(node)
-    except (KeyboardInterrupt, rclpy.executors.ExternalShutdownException):
-        pass
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    return run_node(TubeSim, "tube_sim", args)
 
 
 if __name__ == "__main__":

@@ -6,6 +6,7 @@ This is the only module of ``piezo_waveform`` that imports rclpy; the rest is pu
 from __future__ import annotations
 
 import array
+import sys
 import time
 
 import numpy as np
@@ -16,14 +17,42 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from piezo_msgs.msg import Waveform
 
 __all__ = [
-    "DiagnosticsReporter", "MatchedPublisher", "declare_parameters", "samples_of", "waveform_msg", "waveform_qos",
-    "WAVEFORM_QOS_DEPTH",
+    "DiagnosticsReporter", "MatchedPublisher", "declare_parameters", "run_node", "samples_of", "waveform_msg",
+    "waveform_qos", "WAVEFORM_QOS_DEPTH",
 ]
 
 # Reliable, volatile, deep history: a subscriber that falls behind for a few seconds
 # (start-up, a GC pause, a busy core) still receives every block, and a node that
 # restarts does not get stale history replayed at it.
 WAVEFORM_QOS_DEPTH = 1000
+
+
+def run_node(make_node, name: str, args=None) -> int:
+    """The ``main()`` of every node: init, build, spin until Ctrl-C, clean up.
+
+    Refused parameters (ValueError/OSError/ParameterException while the node is built)
+    print the reason and return 2; errors at run time are not caught here, so they are
+    never mistaken for bad parameters.
+    """
+    import rclpy
+    from rclpy.exceptions import ParameterException
+    from rclpy.executors import ExternalShutdownException
+
+    rclpy.init(args=args)
+    try:
+        node = make_node()
+    except (ValueError, OSError, ParameterException) as exc:
+        print(f"{name}: invalid parameters: {exc}", file=sys.stderr, flush=True)
+        rclpy.try_shutdown()
+        return 2
+    try:
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
 
 
 def waveform_qos(depth: int = WAVEFORM_QOS_DEPTH) -> QoSProfile:
