@@ -33,7 +33,7 @@ import numpy as np  # noqa: E402
 
 from piezo_bringup import paper  # noqa: E402
 from piezo_bringup.bagio import load_waveforms  # noqa: E402
-from piezo_bringup.tracking import branch_crossings, tracking_stats  # noqa: E402
+from piezo_bringup.tracking import branch_crossings, crossing_fit_half_width, tracking_stats  # noqa: E402
 
 __all__ = ["RunData", "load_run", "demo_figures", "report_figures", "fig2_bode", "fig3_trajectories",
            "fig3_paper_layout", "fig4_hysteresis", "fig5_feedforward_loops", "error_vs_frequency",
@@ -93,9 +93,11 @@ def load_run(run: dict, range_um: float = 4.0) -> RunData:
         return out
 
     yd, y, uu, dd = window(d), window(m), window(u), window(dr)
-    stats = tracking_stats(yd, y, period, range_um, first_sample=start, phase_origin_sample=start)
-    rising, falling = branch_crossings(yd, y)
-    u_r, u_f = branch_crossings(yd, uu)
+    # The same estimator as the experiments' analysis (runner.analyse_bag), so figure and table agree.
+    k = crossing_fit_half_width(period)
+    stats = tracking_stats(yd, y, period, range_um, first_sample=start, phase_origin_sample=start, fit_half_width=k)
+    rising, falling = branch_crossings(yd, y, fit_half_width=k)
+    u_r, u_f = branch_crossings(yd, uu, fit_half_width=k)
     return RunData(f, fs, period, np.arange(stop - start) / fs, yd, y, uu, dd, u.unit or "V", dr.unit or "",
                    float(stats.rms_error_percent), float(stats.hysteresis_width_percent), rising, falling, u_r, u_f,
                    range_um)
