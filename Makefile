@@ -9,6 +9,7 @@ VENV_STAMP := $(VENV)/.installed
 BUILD_STAMP := $(ROOT)/install/.built
 SOURCES := $(shell find src -type f -not -path '*/__pycache__/*' -not -name '*.pyc' 2>/dev/null)
 OUT ?= out
+BENCH_ARGS ?=
 
 .PHONY: all venv build demo test lint unit graph bench report table3 clean distclean
 
@@ -46,7 +47,7 @@ test: build
 	./env.sh python -m pytest -q src test
 
 bench: build
-	./env.sh python -m piezo_bringup.bench --out $(OUT)/bench
+	./env.sh python -m piezo_bringup.bench --out $(OUT)/bench $(BENCH_ARGS)
 
 report: build
 	./env.sh piezo-experiment report --out $(OUT)/report
