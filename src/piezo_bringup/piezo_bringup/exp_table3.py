@@ -568,6 +568,16 @@ def cmd_table3(args) -> int:
             summary["ilc"] = _ilc_columns(out, params_path(args.params or "paper.yaml"), freqs, args)
         except KeyboardInterrupt:
             interrupted = True
+        else:
+            # The learned columns join Table 3 (raw rms error, like the other four columns).
+            for row in summary["table3"]:
+                for col in ("voltage_ilc", "charge_ilc"):
+                    v = summary["ilc"]["table"].get(f"{row['f_hz']:g}", {}).get(col)
+                    row[col] = None if v is None else round(float(v), 4)
+            cols = list(COLUMNS) + ["voltage_ilc", "charge_ilc"]
+            lines = [",".join(cols)] + [",".join("" if row.get(c) is None else f"{row[c]:g}" for c in cols)
+                                        for row in summary["table3"]]
+            Path(summary["files"]["csv"]).write_text("\n".join(lines) + "\n")
     print()
     print("fidelity to the paper:")
     print(format_fidelity(summary["fidelity"]))
