@@ -47,8 +47,9 @@ PARAMETERS = {
     "start_sample": (0, "Sample index of the first block; -1 derives it from the wall clock", (-1, 2**62)),
     "realtime": (False, "Pace blocks by the wall clock (true) or run as fast as the graph allows (false)"),
     "lead_s": (0.25, "Real-time mode: how far ahead of the wall clock blocks are published [s]", (0.0, 60.0)),
-    "max_blocks_ahead": (256, "Batch mode: blocks in flight ahead of the last measured_position block, "
-                         "preview included (0: no flow control); keep it below the QoS depth (1000)", (0, 1 << 20)),
+    "max_blocks_ahead": (512, "Batch mode: blocks in flight ahead of the last measured_position block, "
+                         "preview included (0: no flow control); half the QoS depth (1000) leaves a slow reader room",
+                         (0, 1 << 20)),
     "wait_for_subscribers": (1, "Do not start before desired_position has this many subscribers", (0, 100)),
     "wait_for_topics": (["amplifier_input"], "Do not start before each of these topics has a subscriber (the chain "
                         "downstream is up; a DAQ driver subscribes amplifier_input)"),
