@@ -18,15 +18,14 @@ from piezo_feedforward.lti_model import load_model
 from piezo_waveform import BlockSequencer
 from piezo_waveform.ros_glue import (
     DiagnosticsReporter,
-    MatchedPublisher,
+    ManagedWaveformNode,
     declare_parameters,
     run_node,
     samples_of,
     waveform_msg,
-    waveform_qos,
 )
 from rcl_interfaces.msg import SetParametersResult
-from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
+from rclpy.lifecycle import LifecycleState, TransitionCallbackReturn
 
 from piezo_charge_amp.amplifiers import DRIVE_MODES, AmplifierLimits, make_amplifier
 from piezo_msgs.msg import Waveform
@@ -49,7 +48,7 @@ PARAMETERS = {
 }
 
 
-class Amplifier(LifecycleNode):
+class Amplifier(ManagedWaveformNode):
     """Voltage / charge amplifier emulation with enforced voltage, current and slew limits."""
 
     def __init__(self):
@@ -57,8 +56,6 @@ class Amplifier(LifecycleNode):
         self.p = declare_parameters(self, PARAMETERS)
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self.model = None
-        self.pub = None
-        self.sub = None
         self.active = False
         self.diag = DiagnosticsReporter(self, "amplifier")
 
@@ -69,9 +66,7 @@ class Amplifier(LifecycleNode):
         except (ValueError, OSError) as exc:
             self.get_logger().error(f"configure refused: {exc}")
             return TransitionCallbackReturn.FAILURE
-        self.lifecycle_pub = self.create_lifecycle_publisher(Waveform, "drive", waveform_qos())
-        self.pub = MatchedPublisher(self.lifecycle_pub, self.p["wait_for_subscribers"])
-        self.flush_timer = self.create_timer(0.05, self.pub.flush)
+        self.open_output("drive", self.p["wait_for_subscribers"])
         self.get_logger().info(f"configured: {self.p['drive_mode']} from {self.model_name}, "
                                f"limits {self.p['output_voltage_limit']} V / {self.p['output_current_limit']} A")
         return super().on_configure(state)
@@ -79,8 +74,7 @@ class Amplifier(LifecycleNode):
     def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
         self.active = True
         self.seq.reset()
-        # Subscribed only while active: upstream matches us (and starts sending) only then.
-        self.sub = self.create_subscription(Waveform, "amplifier_input", self._on_input, waveform_qos())
+        self.subscribe_input("amplifier_input", self._on_input)
         return super().on_activate(state)
 
     def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
@@ -91,27 +85,11 @@ class Amplifier(LifecycleNode):
                 self.pub.publish(self._msg(self.seq.expected, ramp))
                 self.seq.expected += len(ramp)
         self.active = False
-        if self.sub is not None:
-            self.destroy_subscription(self.sub)
-            self.sub = None
+        self.unsubscribe_input()
         return super().on_deactivate(state)
 
-    def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
-        self._release()
-        return super().on_cleanup(state)
-
-    def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
-        self._release()
-        return super().on_shutdown(state)
-
-    def _release(self) -> None:
-        if self.sub is not None:
-            self.destroy_subscription(self.sub)
-            self.sub = None
-        if self.pub is not None:
-            self.destroy_timer(self.flush_timer)
-            self.destroy_lifecycle_publisher(self.lifecycle_pub)
-            self.pub = None
+    def release(self) -> None:
+        super().release()
         self.active = False
 
     # ------------------------------------------------------------------ model

@@ -30,15 +30,14 @@ from piezo_feedforward.lti_model import load_model
 from piezo_waveform import BlockSequencer
 from piezo_waveform.ros_glue import (
     DiagnosticsReporter,
-    MatchedPublisher,
+    ManagedWaveformNode,
     declare_parameters,
     run_node,
     samples_of,
     waveform_msg,
-    waveform_qos,
 )
 from rcl_interfaces.msg import SetParametersResult
-from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
+from rclpy.lifecycle import LifecycleState, TransitionCallbackReturn
 
 from piezo_msgs.msg import Waveform
 from piezo_plant_sim.sensor import InductiveSensor
@@ -75,7 +74,7 @@ PARAMETERS = {
 }
 
 
-class TubeSim(LifecycleNode):
+class TubeSim(ManagedWaveformNode):
     """Tube actuator + inductive sensor + DAQ timing."""
 
     def __init__(self):
@@ -84,8 +83,6 @@ class TubeSim(LifecycleNode):
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self.configured = False
         self.active = False
-        self.pub = None
-        self.sub = None
         self.timer = None
         self.diag = DiagnosticsReporter(self, "tube_sim")
 
@@ -96,9 +93,7 @@ class TubeSim(LifecycleNode):
         except (ValueError, OSError, KeyError) as exc:
             self.get_logger().error(f"configure refused: {exc}")
             return TransitionCallbackReturn.FAILURE
-        self.lifecycle_pub = self.create_lifecycle_publisher(Waveform, "measured_position", waveform_qos())
-        self.pub = MatchedPublisher(self.lifecycle_pub, self.p["wait_for_subscribers"])
-        self.flush_timer = self.create_timer(0.05, self.pub.flush)
+        self.open_output("measured_position", self.p["wait_for_subscribers"])
         self.configured = True
         self.get_logger().info(
             f"configured: hysteresis {'on' if self.p['hysteresis_enabled'] else 'off'}, sensor noise "
@@ -108,8 +103,7 @@ class TubeSim(LifecycleNode):
     def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
         self.active = True
         self.seq.reset()
-        # Subscribed only while active: upstream matches us (and starts sending) only then.
-        self.sub = self.create_subscription(Waveform, "drive", self._on_drive, waveform_qos())
+        self.subscribe_input("drive", self._on_drive)
         if self.p["realtime"]:
             self.block_period_s = self.p["block_period_samples"] / self.p["sample_rate_hz"]
             self.next_due = None
@@ -120,31 +114,15 @@ class TubeSim(LifecycleNode):
 
     def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
         self.active = False
-        if self.sub is not None:
-            self.destroy_subscription(self.sub)
-            self.sub = None
+        self.unsubscribe_input()
         if self.timer is not None:
             self.destroy_timer(self.timer)
             self.timer = None
         self.fifo.clear()
         return super().on_deactivate(state)
 
-    def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
-        self._release()
-        return super().on_cleanup(state)
-
-    def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
-        self._release()
-        return super().on_shutdown(state)
-
-    def _release(self) -> None:
-        if self.sub is not None:
-            self.destroy_subscription(self.sub)
-            self.sub = None
-        if self.pub is not None:
-            self.destroy_timer(self.flush_timer)
-            self.destroy_lifecycle_publisher(self.lifecycle_pub)
-            self.pub = None
+    def release(self) -> None:
+        super().release()
         if self.timer is not None:
             self.destroy_timer(self.timer)
             self.timer = None

@@ -12,13 +12,14 @@ import time
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
+from rclpy.lifecycle import LifecycleNode
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from piezo_msgs.msg import Waveform
 
 __all__ = [
-    "DiagnosticsReporter", "MatchedPublisher", "declare_parameters", "run_node", "samples_of", "waveform_msg",
-    "waveform_qos", "WAVEFORM_QOS_DEPTH",
+    "DiagnosticsReporter", "ManagedWaveformNode", "MatchedPublisher", "declare_parameters", "run_node", "samples_of",
+    "waveform_msg", "waveform_qos", "WAVEFORM_QOS_DEPTH",
 ]
 
 # Reliable, volatile, deep history: a subscriber that falls behind for a few seconds
@@ -144,6 +145,51 @@ class MatchedPublisher:
             queue, self.queue = self.queue, []
             for msg in queue:
                 self.publisher.publish(msg)
+
+
+class ManagedWaveformNode(LifecycleNode):
+    """Lifecycle plumbing of a hardware-side node (amplifier, simulator, or a DAQ driver).
+
+    One waveform output, a lifecycle publisher held back until its readers are matched
+    (:class:`MatchedPublisher`), opened at configure; one waveform input, subscribed only
+    while active, so that upstream matches (and starts sending) only then. ``release``
+    frees both on cleanup and shutdown; subclasses extend it for their own resources.
+    """
+
+    def __init__(self, name: str):
+        super().__init__(name)
+        self.pub = None
+        self.sub = None
+        self._lifecycle_pub = None
+        self._flush_timer = None
+
+    def open_output(self, topic: str, min_subscribers: int) -> None:
+        self._lifecycle_pub = self.create_lifecycle_publisher(Waveform, topic, waveform_qos())
+        self.pub = MatchedPublisher(self._lifecycle_pub, min_subscribers)
+        self._flush_timer = self.create_timer(0.05, self.pub.flush)
+
+    def subscribe_input(self, topic: str, callback) -> None:
+        self.sub = self.create_subscription(Waveform, topic, callback, waveform_qos())
+
+    def unsubscribe_input(self) -> None:
+        if self.sub is not None:
+            self.destroy_subscription(self.sub)
+            self.sub = None
+
+    def release(self) -> None:
+        self.unsubscribe_input()
+        if self.pub is not None:
+            self.destroy_timer(self._flush_timer)
+            self.destroy_lifecycle_publisher(self._lifecycle_pub)
+            self.pub = None
+
+    def on_cleanup(self, state):
+        self.release()
+        return super().on_cleanup(state)
+
+    def on_shutdown(self, state):
+        self.release()
+        return super().on_shutdown(state)
 
 
 def choice_validator(choices: dict):
