@@ -170,12 +170,7 @@ def cmd_frf(args) -> int:
                             args.level)
     wave = out / f"excitation_{args.drive}.npy"
     np.save(wave, exc["y_d"])
-    print(f"excitation: {args.excitation}, {len(exc['bins'])} lines {exc['bins'][0] * fs / p:g}-"
-          f"{exc['bins'][-1] * fs / p:g} Hz, period {p} samples ({p / fs:g} s), crest factor "
-          f"{exc['crest_factor']:.2f}; predicted peak input {exc['predicted_peak_input_v']:.3f} V, drive "
-          f"{exc['predicted_peak_drive']:.4g} {exc['drive_unit']} (limit {exc['drive_limit']:.4g}), slew "
-          f"{exc['predicted_max_slew_per_s']:.4g} {exc['drive_unit']}/s (limit {exc['slew_limit_per_s']:.4g}), "
-          f"output {exc['predicted_peak_output_um']:.3f} um", flush=True)
+    print(describe_excitation(exc, args.excitation, fs, p), flush=True)
     f0 = fs / p
     cfg = RunConfig(drive=args.drive, feedforward="dc", frequency_hz=f0, periods=args.periods, settle_s=0.0,
                     trajectory={"trajectory": "file", "waveform_file": str(wave)},
@@ -375,6 +370,16 @@ def _loop_png(path: Path, yd, y, rising, falling, run, args, period: int) -> Non
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
+
+
+def describe_excitation(exc: dict, kind: str, fs: float, p: int) -> str:
+    """One line on a designed excitation: its lines, period and predicted peaks against the limits."""
+    return (f"excitation: {kind}, {len(exc['bins'])} lines {exc['bins'][0] * fs / p:g}-"
+            f"{exc['bins'][-1] * fs / p:g} Hz, period {p} samples ({p / fs:g} s), crest factor "
+            f"{exc['crest_factor']:.2f}; predicted peak input {exc['predicted_peak_input_v']:.3f} V, drive "
+            f"{exc['predicted_peak_drive']:.4g} {exc['drive_unit']} (limit {exc['drive_limit']:.4g}), slew "
+            f"{exc['predicted_max_slew_per_s']:.4g} {exc['drive_unit']}/s (limit {exc['slew_limit_per_s']:.4g}), "
+            f"output {exc['predicted_peak_output_um']:.3f} um")
 
 
 # ----------------------------------------------------------------------------------- parser

@@ -32,8 +32,8 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from piezo_bringup import paper  # noqa: E402
-from piezo_bringup.bagio import load_waveforms  # noqa: E402
-from piezo_bringup.tracking import branch_crossings, crossing_fit_half_width, tracking_stats  # noqa: E402
+from piezo_bringup.runner import RUN_TOPICS, run_window, steady_state_stats  # noqa: E402
+from piezo_bringup.tracking import branch_crossings, crossing_fit_half_width  # noqa: E402
 
 __all__ = ["RunData", "load_run", "demo_figures", "report_figures", "fig2_bode", "fig3_trajectories",
            "fig3_paper_layout", "fig4_hysteresis", "fig5_feedforward_loops", "error_vs_frequency",
@@ -68,37 +68,20 @@ class RunData:
     range_um: float = 4.0
 
 
-def _topic(series: dict, name: str):
-    for topic, s in series.items():
-        if topic.rsplit("/", 1)[-1] == name:
-            return s
-    raise KeyError(f"bag has no {name} topic (recorded: {sorted(series)})")
-
-
 def load_run(run: dict, range_um: float = 4.0) -> RunData:
     """Load the steady-state window of ``run`` (a run_experiment result) from its bag."""
     f = float(run["frequency_hz"])
-    series = load_waveforms(run["bag"])
-    d, m, u, dr = (_topic(series, t) for t in ("desired_position", "measured_position", "amplifier_input", "drive"))
-    fs = d.sample_rate
-    period = int(round(fs / f))
-    start = d.first_sample + int(run["discarded_periods"]) * period
-    stop = start + int(run["measured_periods"]) * period
-
-    def window(s):
-        out = np.full(stop - start, np.nan)
-        a, b = max(start, s.first_sample), min(stop, s.end_sample)
-        if b > a:
-            out[a - start:b - start] = s.samples[a - s.first_sample:b - s.first_sample]
-        return out
-
-    yd, y, uu, dd = window(d), window(m), window(u), window(dr)
-    # The same estimator as the experiments' analysis (runner.analyse_bag), so figure and table agree.
+    # The window and the statistics of the experiments' own analysis, so figure and table agree.
+    start, period, arrays, series = run_window(run["bag"], f, int(run["discarded_periods"]),
+                                               int(run["measured_periods"]))
+    yd, y, uu, dd = (arrays[t] for t in RUN_TOPICS)
+    stats = steady_state_stats(yd, y, period, start, range_um)
     k = crossing_fit_half_width(period)
-    stats = tracking_stats(yd, y, period, range_um, first_sample=start, phase_origin_sample=start, fit_half_width=k)
     rising, falling = branch_crossings(yd, y, fit_half_width=k)
     u_r, u_f = branch_crossings(yd, uu, fit_half_width=k)
-    return RunData(f, fs, period, np.arange(stop - start) / fs, yd, y, uu, dd, u.unit or "V", dr.unit or "",
+    fs = series["desired_position"].sample_rate
+    u, dr = series["amplifier_input"], series["drive"]
+    return RunData(f, fs, period, np.arange(len(yd)) / fs, yd, y, uu, dd, u.unit or "V", dr.unit or "",
                    float(stats.rms_error_percent), float(stats.hysteresis_width_percent), rising, falling, u_r, u_f,
                    range_um)
 

@@ -333,10 +333,7 @@ def cmd_identify(args) -> int:
                                args.level)
     wave = work / f"excitation_{args.drive}.npy"
     np.save(wave, exc["y_d"])
-    print(f"excitation: {args.excitation}, {len(exc['bins'])} lines {exc['bins'][0] * fs / p:g}-"
-          f"{exc['bins'][-1] * fs / p:g} Hz, predicted peak input {exc['predicted_peak_input_v']:.3f} V, drive "
-          f"{exc['predicted_peak_drive']:.4g} {exc['drive_unit']} (limit {exc['drive_limit']:.4g}), slew "
-          f"{exc['predicted_max_slew_per_s']:.4g}/s (limit {exc['slew_limit_per_s']:.4g}/s)", flush=True)
+    print(ec.describe_excitation(exc, args.excitation, fs, p), flush=True)
     tube = {"hysteresis_enabled": bool(args.hysteresis)}
     if args.truth_resonance_shift is not None:
         tube["truth_resonance_shift"] = float(args.truth_resonance_shift)

@@ -191,32 +191,53 @@ def run_experiment(cfg: RunConfig, session: GraphSession, namespace: str = "/pie
     return result
 
 
+RUN_TOPICS = ("desired_position", "measured_position", "amplifier_input", "drive")
+
+
+def run_window(bag_dir, frequency_hz: float, discard_periods: int, periods: int):
+    """The steady-state window of a recorded run, shared by the analysis and the figures.
+
+    Returns ``(start, period, arrays, series)``: the window's first sample and the period
+    [samples], ``{topic: samples}`` over ``[start, start + periods * period)`` for the four
+    RUN_TOPICS (NaN where a topic has no sample), and the loaded WaveformSeries by topic name.
+    """
+    loaded = load_waveforms(bag_dir)
+    series = {}
+    for topic in RUN_TOPICS:
+        found = [s for name, s in loaded.items() if name.rsplit("/", 1)[-1] == topic]
+        if not found:
+            raise GraphError(f"bag {bag_dir} has no {topic} topic (recorded: {sorted(loaded)})")
+        series[topic] = found[0]
+    period = int(round(series["desired_position"].sample_rate / frequency_hz))
+    start = series["desired_position"].first_sample + discard_periods * period
+    stop = start + periods * period
+    arrays = {}
+    for topic, s in series.items():
+        out = np.full(stop - start, np.nan)
+        a, b = max(start, s.first_sample), min(stop, s.end_sample)
+        if b > a:
+            out[a - start:b - start] = s.samples[a - s.first_sample:b - s.first_sample]
+        arrays[topic] = out
+    return start, period, arrays, series
+
+
+def steady_state_stats(desired, measured, period: int, start: int, range_um: float = 4.0):
+    """Tracking statistics of a window of whole periods, with the noise-robust width estimate."""
+    return tracking_stats(desired, measured, period, range_um, first_sample=start, phase_origin_sample=start,
+                          fit_half_width=crossing_fit_half_width(period))
+
+
 def analyse_bag(bag_dir, frequency_hz: float, discard_periods: int, periods: int, range_um: float = 4.0) -> dict:
     """Tracking statistics of a recorded run, from the bag alone."""
-    series = load_waveforms(bag_dir)
-
-    def get(topic):
-        for name, s in series.items():
-            if name.rsplit("/", 1)[-1] == topic:
-                return s
-        raise GraphError(f"bag {bag_dir} has no {topic} topic (recorded: {sorted(series)})")
-
-    desired, measured, u, drive = (get(t) for t in ("desired_position", "measured_position", "amplifier_input",
-                                                    "drive"))
-    fs = desired.sample_rate
-    period = int(round(fs / frequency_hz))
-    start = desired.first_sample + discard_periods * period
+    start, period, arrays, series = run_window(bag_dir, frequency_hz, discard_periods, periods)
+    measured, drive = series["measured_position"], series["drive"]
+    desired, u = series["desired_position"], series["amplifier_input"]
     stop = start + periods * period
     if measured.end_sample < stop:
         raise GraphError(f"measured_position ends at sample {measured.end_sample}, the analysis needs {stop} "
                          f"({measured.n_blocks} blocks measured)")
-
-    def window(s):
-        return s.samples[start - s.first_sample: stop - s.first_sample]
-
-    yd, y, uu, dd = window(desired), window(measured), window(u), window(drive)
-    stats = tracking_stats(yd, y, period, range_um, first_sample=start, phase_origin_sample=start,
-                           fit_half_width=crossing_fit_half_width(period))
+    yd, y, uu, dd = (arrays[t] for t in RUN_TOPICS)
+    stats = steady_state_stats(yd, y, period, start, range_um)
     width_um = stats.hysteresis_width_um
     return {
         "rms_error_percent": float(stats.rms_error_percent),
