@@ -49,7 +49,8 @@ from pathlib import Path
 import numpy as np
 
 __all__ = [
-    "RateSearch", "percentiles", "count_lost", "nice_rate", "hop_latencies", "cumulative_at", "format_table",
+    "RateSearch", "percentiles", "count_lost", "nice_rate", "hop_latencies", "relay_latencies", "cumulative_at",
+    "format_table",
     "summarise", "main",
 ]
 
@@ -195,6 +196,21 @@ def hop_latencies(stamps: dict, block: int, preview: int, fs: float, window: set
     return out
 
 
+def relay_latencies(stamps: dict, window: set | None = None) -> dict:
+    """Per-hop latencies [s] of the relay chain, keyed like :func:`hop_latencies` (the relay in each place).
+
+    A relay passes block n on as block n, so hop = stamp(out n) - stamp(in n): transport,
+    executor wait and a republish, the floor under each hop of the graph.
+    """
+    dp, ai, dr, me = (stamps.get(t, {}) for t in TOPICS)
+    keys = sorted(k for k in me if window is None or k in window)
+    pairs = {"feedforward": (dp, ai), "amplifier": (ai, dr), "tube_sim": (dr, me)}
+    out = {k: [b[n][0] - a[n][0] for n in keys if n in a and n in b] for k, (a, b) in pairs.items()}
+    out["transport_measured"] = [me[n][1] - me[n][0] for n in keys]
+    out["e2e"] = [me[n][0] - dp[n][0] for n in keys if n in dp]
+    return out
+
+
 def summarise(latencies: dict) -> dict:
     """Percentiles in ms of each list of :func:`hop_latencies`."""
     res = {}
@@ -291,8 +307,8 @@ class Probe:
         self._thread = None
         self._stop = False
 
-    def listen(self):
-        """Fresh subscriptions; returns the record dict they fill."""
+    def listen(self, topics=TOPICS):
+        """Fresh subscriptions to ``topics`` and /diagnostics; returns the record dict they fill."""
         from diagnostic_msgs.msg import DiagnosticArray
         from piezo_waveform.ros_glue import waveform_qos
 
@@ -314,7 +330,7 @@ class Probe:
                     rec["first_measured_t"] = now
             return cb
 
-        for t in TOPICS:
+        for t in topics:
             self.subs.append(self.node.create_subscription(Waveform, t, on_wave(t), waveform_qos()))
 
         def on_diag(msg):
@@ -414,12 +430,12 @@ class Bench:
         }
         return overrides, preview, lead
 
-    def graph_procs(self, fs, block, realtime, duration_s, log_dir):
+    def graph_procs(self, fs, block, realtime, duration_s, log_dir, probe_topics=TOPICS):
         from piezo_bringup.graph import positioning_graph
         from piezo_bringup.launcher import GraphProcesses
 
         overrides, preview, lead = self._common(fs, block, realtime, duration_s)
-        extra = {t: 1 for t in TOPICS}
+        extra = {t: 1 for t in probe_topics}   # the producers wait for the probe's readers too
         specs = positioning_graph("voltage", "optimal_inverse", overrides, extra_subscribers=extra)
         return GraphProcesses(specs, NAMESPACE, self.params_files, env=self.env, log_dir=log_dir), preview, lead
 
@@ -429,14 +445,14 @@ class Bench:
         overrides, _, lead = self._common(fs, block, True)
         gen = dict(overrides["trajectory_generator"])
         # Readers of desired_position: relay_1, the monitor and the bench.
-        gen.update(wait_for_subscribers=3, wait_for_topics=["amplifier_input", "drive"])
+        gen.update(wait_for_subscribers=3, wait_for_topics=["amplifier_input:2", "drive:2"])
         chain = [("relay_feedforward", "desired_position", "amplifier_input"),
                  ("relay_amplifier", "amplifier_input", "drive"),
                  ("relay_tube_sim", "drive", "measured_position")]
         specs, remaps = [], {}
         for name, src, dst in chain:
             # Readers of each output: the next relay (or the monitor) and the bench.
-            specs.append(NodeSpec("piezo_bringup", "relay", name, {"wait_for_subscribers": 2}))
+            specs.append(NodeSpec("piezo_bringup", "relay", name, {"wait_for_subscribers": 2, "stamp_output": True}))
             remaps[name] = {"input": src, "output": dst}
         specs.append(NodeSpec("piezo_bringup", "tracking_monitor", "tracking_monitor",
                               dict(overrides["tracking_monitor"])))
@@ -444,7 +460,8 @@ class Bench:
         return RemappedProcesses(specs, NAMESPACE, self.params_files, self.env, log_dir, remaps), 0, lead
 
     # ---------------------------------------------------------------- trials
-    def streaming_trial(self, kind: str, fs: float, block: int, window_s: float) -> TrialResult:
+    def streaming_trial(self, kind: str, fs: float, block: int, window_s: float,
+                        warmup_s: float | None = None) -> TrialResult:
         from piezo_bringup.launcher import GraphError, LifecycleClient
 
         self.n_trial += 1
@@ -465,7 +482,7 @@ class Bench:
                 if time.monotonic() > deadline:
                     raise GraphError(f"no measured_position block within {self.args.start_timeout_s:.0f} s")
                 time.sleep(0.05)
-            t_start = rec["first_measured_t"] + self.args.warmup_s
+            t_start = rec["first_measured_t"] + (self.args.warmup_s if warmup_s is None else warmup_s)
             t_end = t_start + window_s
             while time.time() < t_start:
                 time.sleep(0.02)
@@ -519,7 +536,7 @@ class Bench:
                            for (n, k), ev in events.items() if any(c in k for c in counted)}
         res.diag_events = {k: v for k, v in res.diag_events.items() if v}
         res.latency = summarise(hop_latencies(rec["stamps"], block, preview, fs, window)) if res.kind != "relay" \
-            else summarise({"transport_measured": [tr - st for n, (st, tr) in me.items() if n in window]})
+            else summarise(relay_latencies(rec["stamps"], window))
         deficit = res.expected_blocks - res.measured_blocks
         allowed = max(3.0, 0.02 * res.expected_blocks)
         reasons = []
@@ -544,9 +561,11 @@ class Bench:
 
         self.n_trial += 1
         log_dir = self.log_root / f"{self.n_trial:03d}_batch_{block}_{int(fs)}"
-        procs, preview, _ = self.graph_procs(fs, block, False, signal_s, log_dir)
+        procs, preview, _ = self.graph_procs(fs, block, False, signal_s, log_dir, probe_topics=("measured_position",))
         res = TrialResult(kind="batch", rate=fs, block=block, duration_s=signal_s, preview_samples=preview)
-        rec = self.probe.listen()
+        # Only the output: a Python reader of all four topics at 10x real time would cost the
+        # graph a core's share and, falling behind a depth-1000 history, lose blocks itself.
+        rec = self.probe.listen(topics=("measured_position",))
         total = -(-int(round(signal_s * fs)) // block)
         expected = total - -(-preview // block) - 1   # the last preview's worth never leaves the feedforward
         try:
@@ -555,11 +574,15 @@ class Bench:
             me = rec["stamps"]["measured_position"]
             deadline = time.monotonic() + self.args.start_timeout_s + 10 * signal_s
             last, last_change = -1, time.monotonic()
+            cpu0 = c0 = None
             while True:
                 procs.check_alive()
                 time.sleep(0.05)
                 if len(me) != last:
                     last, last_change = len(me), time.monotonic()
+                    if cpu0 is None and me:   # CPU shares from the first measured block on
+                        cpu0, c0 = {n: _cpu_ticks(p.pid) for n, p in procs.procs.items()}, last_change
+                    cpu1, c1 = {n: _cpu_ticks(p.pid) for n, p in procs.procs.items()}, last_change
                 idle = time.monotonic() - last_change
                 if len(me) >= expected and idle > 0.5:
                     break
@@ -571,6 +594,8 @@ class Bench:
         finally:
             self.probe.stop_spinning()
             procs.stop()
+        if cpu0 is not None and c1 > c0:
+            res.cpu_percent = {n: round(100 * (cpu1[n] - cpu0[n]) / (c1 - c0), 1) for n in cpu0}
         me = rec["stamps"]["measured_position"]
         res.measured_blocks, res.expected_blocks = len(me), expected
         res.lost_blocks = count_lost(me, block) + max(0, expected - len(me))
@@ -655,8 +680,12 @@ def parse_args(argv=None):
     ap.add_argument("--latency-rate", type=float, default=TARGETS["max_rate_sps"],
                     help="rate of the 1024-block latency trial [S/s]; 0 skips it (then latency is taken "
                     "from the highest passing 1024-block trial)")
+    ap.add_argument("--latency-warmup-s", type=float, default=5.0,
+                    help="latency trials: skipped after the first measured block, so that the start-up "
+                         "backlog (first calls, JIT, discovery) has drained [s]")
     ap.add_argument("--batch-rate", type=float, default=50_000.0)
     ap.add_argument("--batch-s", type=float, default=60.0, help="signal length of the batch run [s]")
+    ap.add_argument("--batch-blocks", default="1024,4096", help="block sizes of the batch runs, comma separated")
     ap.add_argument("--lead-margin-s", type=float, default=0.1,
                     help="generator lead beyond the feedforward preview + DAQ prefill [s]")
     ap.add_argument("--start-timeout-s", type=float, default=60.0)
@@ -736,19 +765,29 @@ def run(args) -> dict:
         if args.latency_rate > 0:
             # Latency at a fixed rate (the target), not at the edge of saturation where queues are deep.
             bench.log(f"latency: graph at {args.latency_rate:,.0f} S/s, 1024 blocks, {args.trial_s:.0f} s")
-            r = bench.streaming_trial("graph", args.latency_rate, 1024, args.trial_s)
-            results["latency_trial"] = _trial_dict(r)
-            bench.log(f"latency: {'PASS' if r.ok else 'FAIL'} ({r.reason})")
+            # The relay chain at the same rate, right after: the transport's and scheduler's own
+            # per-hop latency under the same load, the floor under the graph's.
+            for kind, key in (("graph", "latency_trial"), ("relay", "latency_trial_relay")):
+                r = bench.streaming_trial(kind, args.latency_rate, 1024, args.trial_s, args.latency_warmup_s)
+                results[key] = _trial_dict(r)
+                bench.log(f"latency ({kind}): {'PASS' if r.ok else 'FAIL'} ({r.reason})")
         if args.soak:
             bench.log(f"soak: graph at {args.soak_rate:,.0f} S/s, 1024 blocks, {args.soak_s:.0f} s")
             r = bench.streaming_trial("soak", args.soak_rate, 1024, args.soak_s)
             results["soak"] = _trial_dict(r)
             bench.log(f"soak: {'PASS' if r.ok else 'FAIL'} ({r.reason})")
         if not args.skip_batch:
-            bench.log(f"batch: {args.batch_s:.0f} s of signal at {args.batch_rate:,.0f} S/s")
-            r = bench.batch_trial(args.batch_rate, 1024, args.batch_s)
-            results["batch"] = _trial_dict(r)
-            bench.log(f"batch: real-time factor {r.realtime_factor} ({r.reason})")
+            # Batch has no latency budget, so its block size is free: per-message rclpy overhead
+            # (~0.4 ms per node and block) dominates at 1024 samples, a quarter of it at 4096.
+            results["batch_trials"] = []
+            for block in [int(b) for b in args.batch_blocks.split(",") if b.strip()]:
+                bench.log(f"batch: {args.batch_s:.0f} s of signal at {args.batch_rate:,.0f} S/s, blocks of {block}")
+                r = bench.batch_trial(args.batch_rate, block, args.batch_s)
+                results["batch_trials"].append(_trial_dict(r))
+                bench.log(f"batch: real-time factor {r.realtime_factor} ({r.reason}; cpu {r.cpu_percent})")
+            passing = [b for b in results["batch_trials"] if b["ok"]]
+            results["batch"] = max(passing, key=lambda b: b["realtime_factor"]) if passing else \
+                (results["batch_trials"] or [None])[0]
     finally:
         bench.close()
     results["summary"] = headline(results)
@@ -763,14 +802,22 @@ def headline(results: dict) -> dict:
     lat = lat_trial["latency"] if lat_trial else g.get("latency", {})
     hops = [lat.get(k, {}).get("p99_ms") for k in ("feedforward", "amplifier", "tube_sim", "transport_measured")]
     hops = [h for h in hops if h is not None and math.isfinite(h)]
+    relay_lat = (results.get("latency_trial_relay") or {}).get("latency", {})
+    relay_hops = [relay_lat.get(k, {}).get("p99_ms") for k in ("feedforward", "amplifier", "tube_sim",
+                                                                "transport_measured")]
+    relay_hops = [h for h in relay_hops if h is not None and math.isfinite(h)]
     batch = results.get("batch") or {}
+    by_block = {b["block"]: b.get("realtime_factor") for b in results.get("batch_trials", [])}
     core = results.get("core", {})
     return {
         "max_rate_sps": g.get("rate_sps"),
         "relay_max_rate_sps": rl.get("rate_sps"),
         "ratio": s.get("ratio"),
         "batch_realtime_factor": batch.get("realtime_factor"),
+        "batch_block": batch.get("block"),
+        "batch_realtime_factor_1024": by_block.get(1024),
         "p99_hop_latency_ms": max(hops) if hops else None,
+        "relay_p99_hop_latency_ms": max(relay_hops) if relay_hops else None,
         "latency_measured_at_sps": lat_trial["rate"] if lat_trial else g.get("latency_at_sps"),
         "e2e_p99_ms_excl_preview": lat.get("e2e", {}).get("p99_ms"),
         "e2e_processing_p99_ms": lat.get("e2e_processing", {}).get("p99_ms"),
@@ -803,12 +850,13 @@ def render(results: dict) -> str:
             if hop in lat:
                 lat_rows.append([int(block), e["graph"].get("latency_at_sps"), hop, lat[hop]["p50_ms"],
                                  lat[hop]["p99_ms"], lat[hop]["max_ms"]])
-    lt = results.get("latency_trial")
-    if lt:
-        for hop, v in lt["latency"].items():
-            if hop != "daq_fifo":
-                lat_rows.append([f"{lt['block']} (latency trial)", lt["rate"], hop, v["p50_ms"], v["p99_ms"],
-                                 v["max_ms"]])
+    for key, label in (("latency_trial", "graph"), ("latency_trial_relay", "relay chain")):
+        lt = results.get(key)
+        if lt:
+            for hop, v in lt["latency"].items():
+                if hop != "daq_fifo":
+                    lat_rows.append([f"{lt['block']} ({label}, latency trial)", lt["rate"], hop, v["p50_ms"],
+                                     v["p99_ms"], v["max_ms"]])
     if lat_rows:
         lines += ["Latency from header stamps (ms; feedforward and e2e exclude the preview window, tube_sim "
                   "excludes the DAQ FIFO wait, e2e_processing excludes both):", "",
@@ -835,10 +883,15 @@ def render(results: dict) -> str:
         ["sustained rate, 1024 blocks [S/s]", h["max_rate_sps"], f">= {t['max_rate_sps']:,.0f}",
          verdict(h["max_rate_sps"], t["max_rate_sps"])],
         ["graph / relay chain", h["ratio"], f">= {t['ratio']}", verdict(h["ratio"], t["ratio"])],
-        ["batch real-time factor at 50 kS/s", h["batch_realtime_factor"], f">= {t['batch_realtime_factor']:g}",
-         verdict(h["batch_realtime_factor"], t["batch_realtime_factor"])],
+        [f"batch real-time factor at 50 kS/s, {h.get('batch_block')}-sample blocks", h["batch_realtime_factor"],
+         f">= {t['batch_realtime_factor']:g}", verdict(h["batch_realtime_factor"], t["batch_realtime_factor"])],
+    ]
+    summary += [[f"batch real-time factor at 50 kS/s, {b_['block']}-sample blocks", b_["realtime_factor"], "", ""]
+                for b_ in results.get("batch_trials", []) if b_["block"] != h.get("batch_block")]
+    summary += [
         ["p99 per-hop latency, 1024 blocks [ms]", h["p99_hop_latency_ms"], f"<= {t['p99_hop_latency_ms']}",
          verdict(h["p99_hop_latency_ms"], t["p99_hop_latency_ms"], higher=False)],
+        ["p99 per-hop latency of the relay chain, same rate [ms]", h.get("relay_p99_hop_latency_ms"), "", ""],
         ["feedforward, 1 s at 100 kS/s [ms]", h["feedforward_1s_at_100ksps_ms"], "", ""],
         ["simulator with hysteresis [ns/sample]", h["simulator_ns_per_sample"], "", ""],
         ["batch lost blocks", b.get("lost_blocks"), "0", ""],

@@ -569,12 +569,17 @@ def cmd_table3(args) -> int:
         except KeyboardInterrupt:
             interrupted = True
         else:
-            # The learned columns join Table 3 (raw rms error, like the other four columns).
+            # The learned columns join Table 3 as the period-averaged (repeatable) rms error: the
+            # position error learning acts on, with the sensor noise averaged out. The raw rms error,
+            # which no method can take below the sensor noise (noise_floor_percent), sits beside it.
             for row in summary["table3"]:
+                f = f"{row['f_hz']:g}"
                 for col in ("voltage_ilc", "charge_ilc"):
-                    v = summary["ilc"]["table"].get(f"{row['f_hz']:g}", {}).get(col)
-                    row[col] = None if v is None else round(float(v), 4)
-            cols = list(COLUMNS) + ["voltage_ilc", "charge_ilc"]
+                    rep = summary["ilc"]["repeatable"].get(f, {}).get(col)
+                    raw = summary["ilc"]["table"].get(f, {}).get(col)
+                    row[col] = None if rep is None else round(float(rep), 4)
+                    row[f"{col}_raw"] = None if raw is None else round(float(raw), 4)
+            cols = list(COLUMNS) + ["voltage_ilc", "charge_ilc", "voltage_ilc_raw", "charge_ilc_raw"]
             lines = [",".join(cols)] + [",".join("" if row.get(c) is None else f"{row[c]:g}" for c in cols)
                                         for row in summary["table3"]]
             Path(summary["files"]["csv"]).write_text("\n".join(lines) + "\n")
@@ -607,12 +612,16 @@ def _ilc_columns(out: Path, params: list, freqs, args) -> dict:
                      + ",".join(f"{rep.get(c, float('nan')):.4f}" for c in cols))
     (out / "table3_ilc.csv").write_text("\n".join(lines) + "\n")
     print(f"iterative learning ({args.ilc_iterations} iterations at most), rms error in % of the range "
-          f"(noise floor {floor:.3f} %): raw / repeatable")
+          f"(sensor noise floor {floor:.3f} %): raw / repeatable (period-averaged); the table3 columns are "
+          "the repeatable ones")
     for f in freqs:
         raw, rep = ilc["table"].get(f, {}), ilc["repeatable"].get(f, {})
-        print(f"{f:7g}" + "".join(f"{raw.get(c, float('nan')):10.3f} /{rep.get(c, float('nan')):7.3f}" for c in cols))
+        print(f"{f:7g}" + "".join(f"{raw.get(c, float('nan')):10.3f} /{rep.get(c, float('nan')):7.3f}"
+                                  f" (x{rep.get(c, float('nan')) / floor:.2f} floor)" for c in cols))
     return {"table": {f"{f:g}": ilc["table"].get(f, {}) for f in freqs},
             "repeatable": {f"{f:g}": ilc["repeatable"].get(f, {}) for f in freqs},
+            "repeatable_over_floor": {f"{f:g}": {c: v / floor for c, v in ilc["repeatable"].get(f, {}).items()}
+                                      for f in freqs} if floor else {},
             "iterations": ilc["iterations"], "noise_floor_percent": floor,
             "iterations_used": {k: r.get("iterations") for k, r in ilc["runs"].items()},
             "csv": str(out / "table3_ilc.csv")}

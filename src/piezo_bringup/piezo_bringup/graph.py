@@ -112,6 +112,10 @@ def positioning_graph(drive_mode: str = "voltage", feedforward_mode: str = "dc_g
         "tube_sim": mon + rec("measured_position") + flow_control + extra.get("measured_position", 0),
     }
 
+    # The generator starts its clock only when the amplifier and the simulator subscribe (they do
+    # when active); other readers of their inputs (recorder, probe) must not count for them.
+    chain_up = [f"amplifier_input:{waits['feedforward']}", f"drive:{waits['amplifier']}"]
+
     def params(name: str, base: dict) -> dict:
         merged = dict(base)
         if name in waits:
@@ -134,7 +138,7 @@ def positioning_graph(drive_mode: str = "voltage", feedforward_mode: str = "dc_g
                               params("recorder", recorder_parameters or {})))
     # Last, so that everything downstream is up when the first block leaves.
     specs.append(NodeSpec("piezo_feedforward", "trajectory_generator", "trajectory_generator",
-                          params("trajectory_generator", {})))
+                          params("trajectory_generator", {"wait_for_topics": chain_up})))
     return specs
 
 

@@ -16,6 +16,7 @@ Usage::
 from __future__ import annotations
 
 import argparse
+import ctypes
 import os
 import signal
 import subprocess
@@ -65,6 +66,19 @@ def localhost_environment(domain_id: int | None = None, base: dict | None = None
         env["ROS_DOMAIN_ID"] = str(int(domain_id))
     env.setdefault("PYTHONUNBUFFERED", "1")
     return env
+
+
+def _interrupt_when_parent_dies() -> None:
+    """In the child before exec: SIGINT it when the starting thread dies (Linux PR_SET_PDEATHSIG).
+
+    The nodes run in sessions of their own (a Ctrl-C in the terminal reaches the launcher, which
+    stops them in order); this keeps a launcher, benchmark or test that is itself killed
+    (SIGKILL, a CI timeout) from leaving a graph running on the machine.
+    """
+    try:
+        ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGINT)   # 1 = PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass   # not Linux: no such guard
 
 
 class GraphProcesses:
@@ -119,7 +133,7 @@ class GraphProcesses:
         else:
             stdout = stderr = None
         proc = subprocess.Popen(cmd, env=self.env, stdout=stdout, stderr=stderr, stdin=subprocess.DEVNULL,
-                                start_new_session=True)
+                                start_new_session=True, preexec_fn=_interrupt_when_parent_dies)
         self.procs[spec.name] = proc
         return proc
 

@@ -13,6 +13,7 @@ from piezo_msgs.msg import Waveform
 
 PARAMETERS = {
     "wait_for_subscribers": (1, "Hold the first messages until output has this many subscriptions", (0, 100)),
+    "stamp_output": (False, "Put the publish time in each output header, as the graph's nodes do (per-hop latency)"),
 }
 
 
@@ -25,7 +26,12 @@ class Relay(Node):
         self.pub = MatchedPublisher(self.create_publisher(Waveform, "output", waveform_qos()),
                                     self.p["wait_for_subscribers"])
         self.create_timer(0.05, self.pub.flush)
-        self.create_subscription(Waveform, "input", self.pub.publish, waveform_qos())
+        self.create_subscription(Waveform, "input", self.on_input if self.p["stamp_output"] else self.pub.publish,
+                                 waveform_qos())
+
+    def on_input(self, msg: Waveform) -> None:
+        msg.header.stamp = self.get_clock().now().to_msg()
+        self.pub.publish(msg)
 
 
 def main(args=None) -> int:

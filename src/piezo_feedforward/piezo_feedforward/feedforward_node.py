@@ -48,7 +48,7 @@ from piezo_waveform.ros_glue import (
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 
-from piezo_feedforward.inverse import predict_limits
+from piezo_feedforward.inverse import stream_peaks
 from piezo_feedforward.stream import FeedforwardStream, design
 from piezo_msgs.msg import Waveform
 
@@ -70,7 +70,7 @@ PARAMETERS = {
     "output_voltage_limit": (300.0, "Amplifier voltage limit, for the saturation prediction [V]", (1.0, 5000.0)),
     "output_current_limit": (0.1, "Amplifier current limit, for the saturation prediction [A]", (1.0e-6, 100.0)),
     "load_capacitance_f": (15e-9, "Piezo capacitance C_L, for the saturation prediction [F]", (1.0e-12, 1.0e-3)),
-    "limit_check_samples": (65536, "Output history checked against the amplifier limits [samples]",
+    "limit_check_samples": (65536, "Output checked against the amplifier limits in stretches of this many samples",
                             (1024, 1 << 24)),
     "max_block_samples": (1 << 20, "Larger input blocks are refused", (1, 1 << 26)),
     "wait_for_subscribers": (1, "Hold the first blocks until amplifier_input has this many subscriptions",
@@ -143,7 +143,9 @@ class Feedforward(Node):
                                        max_block_samples=self.p["max_block_samples"])
             self.create_subscription(Waveform, "measured_position", self._on_measured, waveform_qos())
         self.add_on_set_parameters_callback(self._on_set_parameters)
-        self.recent = np.zeros(0)
+        self.recent: list[np.ndarray] = []
+        self._recent_n = 0
+        self._last_u = np.zeros(0)
         self.blocks_out = 0
         self._nonfinite_reported = 0
         self._table_saved = False
@@ -354,13 +356,20 @@ class Feedforward(Node):
         self.diag.publish()
 
     def _check_limits(self, u: np.ndarray) -> None:
-        self.recent = np.concatenate([self.recent, u])[-self.p["limit_check_samples"]:]
-        if self.blocks_out % 16 or len(self.recent) < 1024:
+        # Every output sample is checked once, in stretches, with the sample before each stretch
+        # (a step across the boundary counts too).
+        self.recent.append(u)
+        self._recent_n += len(u)
+        if self._recent_n < self.p["limit_check_samples"]:
             return
-        pred = predict_limits(self.recent, self.p["sample_rate_hz"], self.model.amplifier_gain,
-                              voltage_limit_v=self.p["output_voltage_limit"],
-                              current_limit_a=self.p["output_current_limit"],
-                              load_capacitance_f=self.p["load_capacitance_f"], drive=self.model.drive)
+        stretch = np.concatenate([self._last_u, *self.recent])
+        self._last_u, self.recent, self._recent_n = stretch[-1:], [], 0
+        if len(stretch) < 2:
+            return
+        pred = stream_peaks(stretch, self.p["sample_rate_hz"], self.model.amplifier_gain,
+                            voltage_limit_v=self.p["output_voltage_limit"],
+                            current_limit_a=self.p["output_current_limit"],
+                            load_capacitance_f=self.p["load_capacitance_f"], drive=self.model.drive)
         self.diag.set_value("predicted_peak_input_v", f"{pred['peak_input_v']:.4g}")
         if pred.get("warning"):
             self.diag.event("saturation_predicted", pred["warning"], DiagnosticStatus.WARN)

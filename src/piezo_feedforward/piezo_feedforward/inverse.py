@@ -59,6 +59,7 @@ __all__ = [
     "inverse_response",
     "periodic_inverse",
     "predict_limits",
+    "stream_peaks",
     "tracking_weight",
     "transition_ramp",
 ]
@@ -388,6 +389,53 @@ class StreamingInverse:
 
 
 # --------------------------------------------------------------------------- drive limits
+def stream_peaks(u, sample_rate_hz: float, amplifier_gain: float, voltage_limit_v: float = np.inf,
+                 current_limit_a: float = np.inf, load_capacitance_f: float | None = None,
+                 drive: str = "voltage") -> dict:
+    """Peak drive quantities of a stretch of streamed amplifier input u [V] (not one period).
+
+    Time domain: v = g u (``drive='voltage'``) or q = g u (``drive='charge'``, v = q / C_L), and
+    the current i = C_L dv/dt or dq/dt from first differences of the samples, what the
+    amplifier is asked for from one sample to the next. :func:`predict_limits` is for whole
+    periods: on an arbitrary stretch its spectral derivative would read the jump between the
+    stretch's two ends as a step and report a current the stream never asks for.
+
+    Returns
+    -------
+    dict
+        ``peak_input_v``, ``peak_output_v``, ``peak_current_a`` (None where C_L is needed and
+        missing), ``peak_slew_v_per_s``, ``voltage_exceeded``, ``current_exceeded`` and
+        ``warning`` (empty string if within limits).
+
+    """
+    if drive not in ("voltage", "charge"):
+        raise ValueError(f"drive must be 'voltage' or 'charge', got {drive!r}")
+    u = np.asarray(u, dtype=float).ravel()
+    if len(u) < 2:
+        raise ValueError("u must hold at least two samples")
+    c_l = None if load_capacitance_f is None else float(load_capacitance_f)
+    peak_u = float(np.max(np.abs(u)))
+    peak_du = float(np.max(np.abs(np.diff(u)))) * sample_rate_hz   # [V/s] of the input
+    g = float(amplifier_gain)
+    if drive == "voltage":
+        peak_v, slew = abs(g) * peak_u, abs(g) * peak_du
+        current = None if c_l is None else c_l * slew
+    else:
+        peak_v = None if c_l is None else abs(g) * peak_u / c_l
+        slew = None if c_l is None else abs(g) * peak_du / c_l
+        current = abs(g) * peak_du
+    v_over = peak_v is not None and peak_v > voltage_limit_v
+    i_over = current is not None and current > current_limit_a
+    parts = []
+    if v_over:
+        parts.append(f"peak {peak_v:.4g} V > limit {voltage_limit_v:.4g} V")
+    if i_over:
+        parts.append(f"peak {current:.4g} A > limit {current_limit_a:.4g} A")
+    warning = f"{drive} drive saturates: " + ", ".join(parts) if parts else ""
+    return {"peak_input_v": peak_u, "peak_output_v": peak_v, "peak_current_a": current, "peak_slew_v_per_s": slew,
+            "voltage_exceeded": v_over, "current_exceeded": i_over, "warning": warning}
+
+
 def predict_limits(u, sample_rate_hz: float, amplifier_gain: float, voltage_limit_v: float = np.inf,
                    current_limit_a: float = np.inf, load_capacitance_f: float | None = None,
                    drive: str = "voltage") -> dict:

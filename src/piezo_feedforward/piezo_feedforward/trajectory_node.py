@@ -51,8 +51,8 @@ PARAMETERS = {
                          "preview included (0: no flow control); half the QoS depth (1000) leaves a slow reader room",
                          (0, 1 << 20)),
     "wait_for_subscribers": (1, "Do not start before desired_position has this many subscribers", (0, 100)),
-    "wait_for_topics": (["amplifier_input"], "Do not start before each of these topics has a subscriber (the chain "
-                        "downstream is up; a DAQ driver subscribes amplifier_input)"),
+    "wait_for_topics": (["amplifier_input"], "Do not start before each of these topics has a subscriber, or N "
+                        "with 'topic:N' (the chain downstream is up; a DAQ driver subscribes amplifier_input)"),
     "transition_s": (0.01, "Cross-fade time when the trajectory is changed at run time [s]", (0.0, 10.0)),
     "frame_id": ("", "Axis name put in each header's frame_id"),
 }
@@ -83,6 +83,29 @@ def build_trajectory(p: dict):
     raise ValueError(f"trajectory must be one of {TRAJECTORY_KINDS}, got {kind!r}")
 
 
+def parse_topic_counts(entries) -> list[tuple[str, int]]:
+    """``wait_for_topics`` entries ``'topic'`` or ``'topic:N'`` -> ``[(topic, N)]`` (N >= 1; empty entries skipped).
+
+    The count matters when readers outside the chain (a recorder, a test probe) subscribe a
+    topic before the node that really consumes it is active.
+    """
+    out = []
+    for entry in entries:
+        topic, sep, count = str(entry).strip().rpartition(":") if ":" in str(entry) else (str(entry).strip(), "", "")
+        if not topic:
+            continue
+        n = 1
+        if sep:
+            try:
+                n = int(count)
+            except ValueError:
+                raise ValueError(f"wait_for_topics entry {entry!r}: expected 'topic' or 'topic:N'") from None
+            if n < 1:
+                raise ValueError(f"wait_for_topics entry {entry!r}: N must be >= 1")
+        out.append((topic, n))
+    return out
+
+
 class TrajectoryGenerator(Node):
     """Publishes contiguous ``desired_position`` blocks [um]."""
 
@@ -90,6 +113,7 @@ class TrajectoryGenerator(Node):
         super().__init__("trajectory_generator")
         self.p = declare_parameters(self, PARAMETERS)
         self.trajectory = build_trajectory(self.p)  # refuse bad parameters before anything runs
+        self.wait_topics = parse_topic_counts(self.p["wait_for_topics"])
         self.fs = self.p["sample_rate_hz"]
         self.block = self.p["block_size"]
         self.pub = self.create_publisher(Waveform, "desired_position", waveform_qos())
@@ -127,6 +151,11 @@ class TrajectoryGenerator(Node):
         fixed = {"sample_rate_hz", "block_size", "realtime", "start_sample"} & set(changed)
         if fixed:
             return SetParametersResult(successful=False, reason=f"{sorted(fixed)} cannot change while streaming")
+        if "wait_for_topics" in changed:
+            try:
+                self.wait_topics = parse_topic_counts(changed["wait_for_topics"])
+            except ValueError as exc:
+                return SetParametersResult(successful=False, reason=str(exc))
         if set(changed) & set(TRAJECTORY_PARAMS):
             trial = dict(self.p)
             trial.update(changed)
@@ -165,7 +194,7 @@ class TrajectoryGenerator(Node):
             return True
         if self.pub.get_subscription_count() < self.p["wait_for_subscribers"]:
             return False
-        if any(self.count_subscribers(t) < 1 for t in self.p["wait_for_topics"] if t):
+        if any(self.count_subscribers(t) < n for t, n in self.wait_topics):
             return False
         if self.t0 is None:  # matched: give the other side's discovery a moment to complete
             self.t0 = time.monotonic() + 0.3

@@ -14,6 +14,7 @@ from piezo_feedforward.inverse import (
     inverse_response,
     periodic_inverse,
     predict_limits,
+    stream_peaks,
     tracking_weight,
     transition_ramp,
 )
@@ -336,3 +337,32 @@ def test_crossfade():
     # Constant old and new: the step is bounded by |new - old| sin(pi / (2 (L + 1))).
     f = crossfade(np.zeros(100), np.ones(100))
     assert np.max(np.diff(np.concatenate([[0.0], f, [1.0]]))) <= np.sin(np.pi / 202) + 1e-15
+
+
+def test_stream_peaks_reads_a_stretch_that_is_not_a_whole_period():
+    # 10 Hz sine at 200 kS/s, 1.37 periods: the spectral (periodic) estimate sees the wrap-around
+    # jump as a step; the stream estimate gives the sine's own peaks.
+    fs, g, c_l, a = 200_000.0, 20.0, 15e-9, 5.0
+    t = np.arange(int(1.37 * fs / 10)) / fs
+    u = a * np.sin(2 * np.pi * 10 * t)
+    res = stream_peaks(u, fs, g, voltage_limit_v=300.0, current_limit_a=0.1, load_capacitance_f=c_l)
+    i_true = c_l * g * a * 2 * np.pi * 10
+    assert res["peak_output_v"] == pytest.approx(g * a, rel=1e-6)
+    assert res["peak_current_a"] == pytest.approx(i_true, rel=1e-3)
+    assert res["warning"] == ""
+    periodic = predict_limits(u, fs, g, voltage_limit_v=300.0, current_limit_a=0.1, load_capacitance_f=c_l)
+    assert periodic["peak_current_a"] > 10 * i_true   # why the stream check must not use it
+
+
+def test_stream_peaks_flags_a_step_and_charge_drive_current():
+    fs, c_s, c_l = 63_000.0, 6.2e-7, 15e-9
+    u = np.r_[np.zeros(100), np.ones(100)]          # 1 V step: q steps by C_s x 1 V in one sample
+    res = stream_peaks(u, fs, c_s, voltage_limit_v=300.0, current_limit_a=0.1, load_capacitance_f=c_l,
+                       drive="charge")
+    assert res["peak_current_a"] == pytest.approx(c_s * fs, rel=1e-12)   # 39 mA
+    assert not res["current_exceeded"]
+    assert res["peak_output_v"] == pytest.approx(c_s / c_l, rel=1e-12)  # 41.3 V
+    big = stream_peaks(10 * u, fs, c_s, current_limit_a=0.1, load_capacitance_f=c_l, drive="charge")
+    assert big["current_exceeded"] and "A > limit 0.1 A" in big["warning"]
+    with pytest.raises(ValueError, match="drive"):
+        stream_peaks(u, fs, c_s, drive="current")

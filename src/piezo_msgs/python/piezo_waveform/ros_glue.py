@@ -6,6 +6,8 @@ This is the only module of ``piezo_waveform`` that imports rclpy; the rest is pu
 from __future__ import annotations
 
 import array
+import gc
+import signal
 import sys
 import time
 
@@ -29,30 +31,47 @@ WAVEFORM_QOS_DEPTH = 1000
 
 
 def run_node(make_node, name: str, args=None) -> int:
-    """The ``main()`` of every node: init, build, spin until Ctrl-C, clean up.
+    """The ``main()`` of every node: init, build, spin until SIGINT/SIGTERM, clean up.
 
     Refused parameters (ValueError/OSError/ParameterException while the node is built)
     print the reason and return 2; errors at run time are not caught here, so they are
-    never mistaken for bad parameters.
+    never mistaken for bad parameters. SIGINT (Ctrl-C, ``ros2 launch``) and SIGTERM only set a
+    flag that the spin loop checks between callbacks: a KeyboardInterrupt raised inside
+    rclpy's message conversion surfaces as a RuntimeError and a non-zero exit (seen at about
+    1 stop in 10), so the signal is never allowed to interrupt a callback.
     """
     import rclpy
     from rclpy.exceptions import ParameterException
-    from rclpy.executors import ExternalShutdownException
+    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+    from rclpy.signals import SignalHandlerOptions
 
-    rclpy.init(args=args)
+    stop = []
+    previous = {sig: signal.signal(sig, lambda signum, _frame: stop.append(signum))
+                for sig in (signal.SIGINT, signal.SIGTERM)}
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     try:
         node = make_node()
     except (ValueError, OSError, ParameterException) as exc:
         print(f"{name}: invalid parameters: {exc}", file=sys.stderr, flush=True)
         rclpy.try_shutdown()
         return 2
+    # Everything built so far (numpy, scipy, control, the node) lives until exit: freezing it
+    # keeps the collector's full passes, which otherwise walk it all, from stalling a block by
+    # tens of milliseconds at run time.
+    gc.freeze()
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
     try:
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
+        while not stop and rclpy.ok():
+            executor.spin_once(timeout_sec=0.2)   # a signal is seen within 0.2 s
+    except ExternalShutdownException:
         pass
     finally:
+        executor.shutdown()
         node.destroy_node()
         rclpy.try_shutdown()
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
     return 0
 
 
