@@ -321,6 +321,27 @@ def test_recorder_of_some_topics_is_waited_for_only_on_those_topics():
                    "recorder": None, "trajectory_generator": 2}
 
 
+def test_generator_waits_for_the_chains_own_readers_not_for_a_probe_or_recorder():
+    # A probe (or recorder) on amplifier_input and drive subscribes before the managed amplifier
+    # and simulator are active; the generator's clock must not start on its subscription.
+    specs = {s.name: s.parameters for s in positioning_graph(
+        with_recorder=True, extra_subscribers={"amplifier_input": 1, "drive": 1})}
+    assert specs["trajectory_generator"]["wait_for_topics"] == ["amplifier_input:3", "drive:3"]
+    plain = {s.name: s.parameters for s in positioning_graph()}
+    assert plain["trajectory_generator"]["wait_for_topics"] == ["amplifier_input:1", "drive:1"]
+
+
+def test_wait_for_topics_entries_parse_and_refuse_with_a_reason():
+    from piezo_feedforward.trajectory_node import parse_topic_counts
+
+    assert parse_topic_counts(["amplifier_input", "drive:3", "", " /ns/x:2 "]) == [
+        ("amplifier_input", 1), ("drive", 3), ("/ns/x", 2)]
+    with pytest.raises(ValueError, match="expected 'topic' or 'topic:N'"):
+        parse_topic_counts(["drive:two"])
+    with pytest.raises(ValueError, match="N must be >= 1"):
+        parse_topic_counts(["drive:0"])
+
+
 # --------------------------------------------------------------------------------------
 # The launcher CLI: a node dies -> non-zero exit, the rest stopped; Ctrl-C -> 0, nothing left.
 # --------------------------------------------------------------------------------------
@@ -346,7 +367,7 @@ def _launcher_nodes(launcher, measured, test_node, log_path):
     return nodes
 
 
-@pytest.mark.parametrize("fault", ["node_killed", "sigint"])
+@pytest.mark.parametrize("fault", ["node_killed", "sigint", "launcher_killed"])
 def test_launcher_cli_exit_status_and_cleanup(test_node, tmp_path, fault):
     ns = "/piezo_launch"
     measured = test_node.collect(Waveform, f"{ns}/measured_position")
@@ -359,6 +380,10 @@ def test_launcher_cli_exit_status_and_cleanup(test_node, tmp_path, fault):
             assert "[launcher] 5 nodes running in /piezo_launch" in log_path.read_text(errors="replace")
             if fault == "node_killed":
                 os.kill(nodes["feedforward"], signal.SIGKILL)
+            elif fault == "launcher_killed":
+                # Killed outright, the launcher cannot stop its nodes: they must go by themselves
+                # (PR_SET_PDEATHSIG), not stream on as orphans.
+                os.kill(launcher.pid, signal.SIGKILL)
             else:
                 os.killpg(launcher.pid, signal.SIGINT)
             code = launcher.wait(timeout=30)
@@ -370,6 +395,8 @@ def test_launcher_cli_exit_status_and_cleanup(test_node, tmp_path, fault):
     if fault == "node_killed":
         assert code == 1, out[-3000:]
         assert "[launcher] node exited: {'feedforward': -9}; stopping the graph" in out, out[-3000:]
+    elif fault == "launcher_killed":
+        assert code == -signal.SIGKILL
     else:
         assert code == 0, out[-3000:]
     _assert_all_gone(everything + [launcher.pid])

@@ -11,6 +11,7 @@ from piezo_bringup.bench import (
     hop_latencies,
     nice_rate,
     percentiles,
+    relay_latencies,
     summarise,
 )
 
@@ -121,3 +122,18 @@ def test_format_table():
     lines = text.splitlines()
     assert lines[0] == "| block | rate | x | ratio |"
     assert lines[2] == "| 1024 | 200,000 | - | 0.512 |"
+
+
+def test_relay_latencies_pair_each_block_with_itself_hop_by_hop():
+    # stamps[topic][n] = (publish stamp, bench receive time)
+    st = {"desired_position": {0: (10.0, 10.1), 1024: (11.0, 11.1)},
+          "amplifier_input": {0: (10.001, 10.2), 1024: (11.003, 11.2)},
+          "drive": {0: (10.003, 10.3), 1024: (11.004, 11.3)},
+          "measured_position": {0: (10.006, 10.0065), 1024: (11.0045, 11.0050)}}
+    lat = relay_latencies(st)
+    assert lat["feedforward"] == pytest.approx([0.001, 0.003])
+    assert lat["amplifier"] == pytest.approx([0.002, 0.001])
+    assert lat["tube_sim"] == pytest.approx([0.003, 0.0005])
+    assert lat["transport_measured"] == pytest.approx([0.0005, 0.0005])
+    assert lat["e2e"] == pytest.approx([0.006, 0.0045])
+    assert relay_latencies(st, window={1024})["feedforward"] == pytest.approx([0.003])

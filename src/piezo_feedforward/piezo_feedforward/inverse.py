@@ -309,7 +309,7 @@ class InverseFIR:
 
 
 class StreamingInverse:
-    """Block-by-block two-sided FIR (overlap-save) with carried history.
+    """Block-by-block two-sided FIR with carried state (uniformly partitioned overlap-save).
 
     ``push(block)`` appends contiguous input samples y_d and returns the outputs that are now
     complete. u[n] = sum_m h[m] y_d[n - m], m = -preview .. tail, so u[n] needs y_d up to
@@ -317,10 +317,14 @@ class StreamingInverse:
     index n (``first_output_sample`` is the index of the first sample the last push returned).
     Before the first input sample, the input is held at that sample's value.
 
-    Output is computed in fixed internal segments of ``segment_samples`` outputs, each from the
-    same slice of input with the same FFT size, so the result is bit-identical whatever the
-    block sizes pushed; outputs are returned in whole segments (a push may return nothing).
-    Choose ``segment_samples`` equal to the node's block size to add no wall-time delay.
+    Output is computed in fixed internal segments of B = ``segment_samples`` outputs, so the
+    result is bit-identical whatever the block sizes pushed; outputs are returned in whole
+    segments (a push may return nothing). Choose ``segment_samples`` equal to the node's block
+    size to add no wall-time delay. The taps are split into P = ceil(taps / B) partitions of B;
+    each segment costs one FFT and one inverse FFT of 2B points and P spectral multiply-adds
+    over a delay line of the past input spectra (Wefers, *Partitioned convolution algorithms
+    for real-time auralization*, 2015), instead of one FFT pair over B + taps points per segment:
+    at 200-400 kS/s, where the preview alone is 10-20 k taps, that is several times cheaper.
 
     Parameters
     ----------
@@ -338,14 +342,24 @@ class StreamingInverse:
         self.fir = fir
         self.segment_samples = int(segment_samples)
         self._taps = np.asarray(fir.taps, dtype=float)
-        n_taps = len(self._taps)
-        self._nfft = scipy.fft.next_fast_len(self.segment_samples + n_taps - 1, real=True)
-        self._taps_spectrum = scipy.fft.rfft(self._taps, self._nfft)
+        seg, n_taps = self.segment_samples, len(self._taps)
+        self._partitions = -(-n_taps // seg)
+        padded = np.zeros(self._partitions * seg)
+        padded[:n_taps] = self._taps
+        # H_p = FFT_2B of partition p (taps p B .. p B + B - 1), one row per partition.
+        self._taps_spectra = scipy.fft.rfft(padded.reshape(self._partitions, seg), 2 * seg, axis=1)
         self.reset(start_sample)
 
     def reset(self, start_sample: int = 0) -> None:
         """Forget all input; the next push starts at ``start_sample`` (held before it)."""
-        self._buffer = np.zeros(0)
+        seg, p = self.segment_samples, self._partitions
+        self._pending = np.zeros(0)              # input not yet forming a whole segment
+        self._previous = np.zeros(seg)           # the last whole input segment
+        # Delay line of input spectra, stored twice so that rows w .. w + P - 1 are always
+        # X_k, X_(k-1), ..., X_(k-P+1) as one contiguous view (no copy per segment).
+        self._spectra = np.zeros((2 * p, seg + 1), dtype=complex)
+        self._write = 0
+        self._discard = 0
         self._started = False
         self.next_input_sample = int(start_sample)
         self.next_output_sample = int(start_sample)
@@ -354,6 +368,17 @@ class StreamingInverse:
     @property
     def latency_samples(self) -> int:
         return self.fir.preview_samples
+
+    def _segment(self, x: np.ndarray) -> np.ndarray:
+        """One input segment in, the output segment aligned with it out."""
+        seg, p = self.segment_samples, self._partitions
+        spectrum = scipy.fft.rfft(np.concatenate([self._previous, x]), 2 * seg)
+        self._previous = x
+        self._write = (self._write - 1) % p
+        self._spectra[self._write] = spectrum
+        self._spectra[self._write + p] = spectrum
+        acc = np.einsum("pk,pk->k", self._spectra[self._write:self._write + p], self._taps_spectra)
+        return scipy.fft.irfft(acc, 2 * seg)[seg:]
 
     def push(self, block) -> np.ndarray:
         """Append input samples; return the newly completed output samples (may be empty).
@@ -367,23 +392,31 @@ class StreamingInverse:
         self.first_output_sample = self.next_output_sample
         if len(x) == 0:
             return np.zeros(0)
-        if not self._started:
-            # Buffer starts at next_output - tail: the tail samples before the start are held.
-            self._buffer = np.full(self.fir.tail_samples, x[0])
-            self._started = True
-        self._buffer = np.concatenate([self._buffer, x])
-        self.next_input_sample += len(x)
         seg, n_taps = self.segment_samples, len(self._taps)
-        need = seg + n_taps - 1     # input slice for one segment: [s - tail, s + seg + preview)
-        n_segments = (len(self._buffer) - n_taps + 1) // seg if len(self._buffer) >= need else 0
-        if n_segments == 0:
-            return np.zeros(0)
-        out = np.empty(n_segments * seg)
+        if not self._started:
+            # The filter's input stream starts tail samples before the first input, held at x[0];
+            # output n = start is the causal FIR h at stream position n_taps - 1. Segments are
+            # aligned so that the P-th is [n_taps - 1, n_taps - 1 + B); the P before it only fill
+            # the delay line (their outputs are discarded) and reach below the stream's start,
+            # where nothing but the zero padding of the last partition meets them: zeros there.
+            lead = self._partitions * seg - (n_taps - 1)
+            self._pending = np.concatenate([np.zeros(lead), np.full(self.fir.tail_samples, x[0])])
+            self._discard = self._partitions
+            self._started = True
+        self._pending = np.concatenate([self._pending, x])
+        self.next_input_sample += len(x)
+        n_segments = len(self._pending) // seg
+        outs = []
         for i in range(n_segments):
-            chunk = self._buffer[i * seg: i * seg + need]
-            conv = scipy.fft.irfft(scipy.fft.rfft(chunk, self._nfft) * self._taps_spectrum, self._nfft)
-            out[i * seg:(i + 1) * seg] = conv[n_taps - 1: n_taps - 1 + seg]   # 'valid' part
-        self._buffer = self._buffer[n_segments * seg:].copy()
+            y = self._segment(self._pending[i * seg:(i + 1) * seg].copy())
+            if self._discard:
+                self._discard -= 1
+            else:
+                outs.append(y)
+        self._pending = self._pending[n_segments * seg:].copy()
+        if not outs:
+            return np.zeros(0)
+        out = np.concatenate(outs)
         self.next_output_sample += len(out)
         return out
 

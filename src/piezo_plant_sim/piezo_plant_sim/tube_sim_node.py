@@ -107,9 +107,12 @@ class TubeSim(ManagedWaveformNode):
         if self.p["realtime"]:
             self.block_period_s = self.p["block_period_samples"] / self.p["sample_rate_hz"]
             self.next_due = None
-            # Two ticks per block period: each tick consumes every block that is due, so the
-            # clock keeps its phase; the FIFO prefill absorbs the half-period jitter.
-            self.timer = self.create_timer(self.block_period_s / 2, self._daq_tick)
+            # One tick per block period (rcl timers do not drift): each tick consumes every
+            # block that is due, so the clock keeps its phase. A block is taken up to a quarter
+            # period before its due time, so that a tick a hair early does not skip a period.
+            # The FIFO prefill absorbs the jitter; one wake-up per block, not two, is CPU the
+            # rest of the graph gets (rclpy's executor costs ~0.1 ms per wake-up).
+            self.timer = self.create_timer(self.block_period_s, self._daq_tick)
         return super().on_activate(state)
 
     def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
@@ -216,7 +219,7 @@ class TubeSim(ManagedWaveformNode):
             if len(self.fifo) < self.p["prefill_blocks"]:
                 return
             self.next_due = now
-        while now >= self.next_due:
+        while now >= self.next_due - 0.25 * self.block_period_s:
             if self.fifo:
                 first, drive = self.fifo.popleft()
                 self._simulate_and_publish(first, drive)
