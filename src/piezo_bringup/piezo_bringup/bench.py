@@ -680,6 +680,8 @@ def parse_args(argv=None):
     ap.add_argument("--latency-rate", type=float, default=TARGETS["max_rate_sps"],
                     help="rate of the 1024-block latency trial [S/s]; 0 skips it (then latency is taken "
                     "from the highest passing 1024-block trial)")
+    ap.add_argument("--latency-s", type=float, default=30.0,
+                    help="measurement window of each latency trial (graph, then relay chain) [s]")
     ap.add_argument("--latency-warmup-s", type=float, default=5.0,
                     help="latency trials: skipped after the first measured block, so that the start-up "
                          "backlog (first calls, JIT, discovery) has drained [s]")
@@ -764,11 +766,12 @@ def run(args) -> dict:
                 _write(out, results)
         if args.latency_rate > 0:
             # Latency at a fixed rate (the target), not at the edge of saturation where queues are deep.
-            bench.log(f"latency: graph at {args.latency_rate:,.0f} S/s, 1024 blocks, {args.trial_s:.0f} s")
+            bench.log(f"latency: graph and relay chain at {args.latency_rate:,.0f} S/s, 1024 blocks, "
+                      f"{args.latency_s:.0f} s each")
             # The relay chain at the same rate, right after: the transport's and scheduler's own
             # per-hop latency under the same load, the floor under the graph's.
             for kind, key in (("graph", "latency_trial"), ("relay", "latency_trial_relay")):
-                r = bench.streaming_trial(kind, args.latency_rate, 1024, args.trial_s, args.latency_warmup_s)
+                r = bench.streaming_trial(kind, args.latency_rate, 1024, args.latency_s, args.latency_warmup_s)
                 results[key] = _trial_dict(r)
                 bench.log(f"latency ({kind}): {'PASS' if r.ok else 'FAIL'} ({r.reason})")
         if args.soak:
