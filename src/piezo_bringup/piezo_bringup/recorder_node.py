@@ -81,6 +81,10 @@ class Recorder(Node):
         return dict(self.writer.counts)
 
 
+DRAIN_IDLE_S = 0.5   # on Ctrl-C: stop draining after this long without a message ...
+DRAIN_MAX_S = 4.0    # ... or after this long (a live graph never goes idle), > one heartbeat period
+
+
 def main(args=None) -> int:
     # Our own SIGINT/SIGTERM handling: on Ctrl-C keep spinning until what the subscriptions
     # already hold is written, then close the bag (rclpy's handler would stop at once).
@@ -96,16 +100,18 @@ def main(args=None) -> int:
         executor.add_node(node)
         while not stop.is_set():
             executor.spin_once(timeout_sec=0.1)
-        # Drain what the subscriptions already hold: take ready messages without waiting
-        # until a few passes in a row write nothing (at most 1 s: on a live graph new
-        # blocks keep arriving, and those came after the stop).
-        deadline = time.monotonic() + 1.0
-        last, idle_passes = sum(node.writer.counts.values()), 0
-        while time.monotonic() < deadline and idle_passes < 3:
-            executor.spin_once(timeout_sec=0.0)
+        # Drain: keep taking messages until none has come for DRAIN_IDLE_S, or DRAIN_MAX_S.
+        # A reader that was behind (busy, stopped) also has blocks still to come from the
+        # writers' histories: the reliable protocol resends what the transport dropped only
+        # on the writer's next heartbeat (Fast DDS: every 3 s), so "nothing ready right now"
+        # does not mean "nothing published before the stop is missing".
+        deadline = time.monotonic() + DRAIN_MAX_S
+        last, last_change = sum(node.writer.counts.values()), time.monotonic()
+        while time.monotonic() < deadline and time.monotonic() - last_change < DRAIN_IDLE_S:
+            executor.spin_once(timeout_sec=0.02)
             total = sum(node.writer.counts.values())
-            idle_passes = idle_passes + 1 if total == last else 0
-            last = total
+            if total != last:
+                last, last_change = total, time.monotonic()
     except (ValueError, OSError, rclpy.exceptions.ParameterException) as exc:
         print(f"recorder: {exc}", file=sys.stderr, flush=True)
         status = 2
