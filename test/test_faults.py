@@ -116,7 +116,10 @@ def test_feedforward_killed_and_restarted_gap_is_reported_and_drive_stays_within
     # The drive: finite everywhere, within the slew limit everywhere including across the gap.
     # (the drive subscription may be a few blocks ahead of measured_position)
     d_first = firsts_of(drive)
-    assert d_first[:len(firsts)] == firsts, "drive and measured_position blocks differ"
+    # This node may still be behind on either stream when the graph stops: compare what both hold.
+    n_common = min(len(d_first), len(firsts))
+    assert n_common >= n_before + 20, (len(d_first), len(firsts), n_before)
+    assert d_first[:n_common] == firsts[:n_common], "drive and measured_position blocks differ"
     assert d_first[len(firsts):] == [firsts[-1] + i * BLOCK for i in range(1, len(d_first) - len(firsts) + 1)]
     u = drive_of(drive)
     assert len(u) == len(d_first) * BLOCK

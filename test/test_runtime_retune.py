@@ -25,11 +25,12 @@ def set_param(test_node, name, value):
 
 def test_mode_and_weight_changes_take_effect_smoothly(test_node, tmp_path):
     u_blocks = test_node.collect(Waveform, "amplifier_input")
+    desired = test_node.collect(Waveform, "desired_position")
     drive = test_node.collect(Waveform, "drive")
     overrides = {"trajectory_generator": {"frequency_hz": 75.0, "duration_s": 0.0, "max_blocks_ahead": 64},
                  "tube_sim": {"hysteresis_enabled": False, "sensor_noise_rms": 0.0}}
     with graph(test_node, feedforward_mode="dc_gain", overrides=overrides, log_dir=tmp_path,
-               extra_subscribers={"amplifier_input": 1, "drive": 1}) as procs:
+               extra_subscribers={"amplifier_input": 1, "drive": 1, "desired_position": 1}) as procs:
         assert test_node.spin_until(lambda: len(u_blocks) >= 40, 60, procs)
         refused = set_param(test_node, "mode", "bogus")
         assert not refused.successful and "mode must be one of" in refused.reason
@@ -45,9 +46,16 @@ def test_mode_and_weight_changes_take_effect_smoothly(test_node, tmp_path):
     u = np.concatenate([samples_of(m) for m in u_blocks])
     assert np.all(np.isfinite(u))
     # DC gain before, optimal inverse after: the inverse's vibration-cancelling content appears.
+    # Where the switch took effect is read from the data (u = y_d / G(0) exactly until then):
+    # this node may be many blocks behind the feedforward when it asks for the switch.
     g0 = 0.30071037
+    y_d = {m.first_sample: samples_of(m) for m in desired}
+    switch = next(m.first_sample // 1024 for m in u_blocks  # amplifier_input is contiguous from 0 (above)
+                  if m.first_sample in y_d and np.max(np.abs(samples_of(m) - y_d[m.first_sample] / g0)) > 1e-5)
+    assert switch >= switched_after, (switch, switched_after)   # never before it was asked for
+    assert len(u_blocks) >= switch + 50, (len(u_blocks), switch)
     before = u[:1024 * 30]
-    after = u[1024 * (switched_after + 30):1024 * (switched_after + 50)]
+    after = u[1024 * (switch + 30):1024 * (switch + 50)]
     assert np.max(np.abs(before)) < 2.0 / g0 * 1.001
     assert np.max(np.abs(np.diff(after))) > 2 * np.max(np.abs(np.diff(before)))
     # The transitions add no step beyond the amplifier's slew limit (expressed at its input, 20 V/V).
