@@ -366,3 +366,27 @@ def test_stream_peaks_flags_a_step_and_charge_drive_current():
     assert big["current_exceeded"] and "A > limit 0.1 A" in big["warning"]
     with pytest.raises(ValueError, match="drive"):
         stream_peaks(u, fs, c_s, drive="current")
+
+
+@pytest.mark.parametrize("segment", [1, 7, 37, 64])
+def test_partitioned_streaming_equals_direct_convolution(segment):
+    # Any taps, any segment size (one partition, many, segment > taps), any push sizes:
+    # u[n] = sum_k h[k] y_d[n + preview - k] with y_d held at its first value before the start.
+    from types import SimpleNamespace
+
+    rng = np.random.default_rng(segment)
+    preview, tail = 20, 16
+    fir = SimpleNamespace(taps=rng.standard_normal(preview + tail + 1), preview_samples=preview, tail_samples=tail)
+    y = rng.standard_normal(1500)
+    s = StreamingInverse(fir, segment_samples=segment, start_sample=0)
+    out, pos = [], 0
+    for n in rng.integers(1, 90, size=400):
+        out.append(s.push(y[pos:pos + n]))
+        pos += n
+        if pos >= len(y):
+            break
+    got = np.concatenate(out)
+    ref = np.convolve(np.r_[np.full(tail, y[0]), y], fir.taps, mode="valid")
+    assert len(got) == (len(ref) // segment) * segment and len(got) > 1000
+    np.testing.assert_allclose(got, ref[:len(got)], rtol=0, atol=1e-12)
+    assert s.next_output_sample == len(got)
