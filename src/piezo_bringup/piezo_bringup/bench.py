@@ -289,6 +289,17 @@ def _cpu_ticks(pid: int) -> float:
         return float("nan")
 
 
+def _cpu_snapshot(procs) -> tuple[float, dict]:
+    """(monotonic time, CPU time of each node [s]) for :func:`_cpu_percent`."""
+    return time.monotonic(), {n: _cpu_ticks(p.pid) for n, p in procs.procs.items()}
+
+
+def _cpu_percent(start, end) -> dict:
+    """CPU share of each node between two :func:`_cpu_snapshot` [% of one core]."""
+    (t0, c0), (t1, c1) = start, end
+    return {n: round(100 * (c1[n] - c0[n]) / (t1 - t0), 1) for n in c0} if t1 > t0 else {}
+
+
 class Probe:
     """The bench's own node: subscribes to the four waveform topics and /diagnostics."""
 
@@ -486,14 +497,11 @@ class Bench:
             t_end = t_start + window_s
             while time.time() < t_start:
                 time.sleep(0.02)
-            cpu0 = {n: _cpu_ticks(p.pid) for n, p in procs.procs.items()}
-            c0 = time.monotonic()
+            cpu_start = _cpu_snapshot(procs)
             while time.time() < t_end + 0.3:   # grace for in-flight blocks and diagnostics
                 procs.check_alive()
                 time.sleep(0.1)
-            span = time.monotonic() - c0
-            cpu1 = {n: _cpu_ticks(p.pid) for n, p in procs.procs.items()}
-            res.cpu_percent = {n: round(100 * (cpu1[n] - cpu0[n]) / span, 1) for n in cpu0}
+            res.cpu_percent = _cpu_percent(cpu_start, _cpu_snapshot(procs))
         except GraphError as exc:
             res.reason = f"graph error: {exc}"
             return res
@@ -574,15 +582,15 @@ class Bench:
             me = rec["stamps"]["measured_position"]
             deadline = time.monotonic() + self.args.start_timeout_s + 10 * signal_s
             last, last_change = -1, time.monotonic()
-            cpu0 = c0 = None
+            cpu_start = cpu_end = None
             while True:
                 procs.check_alive()
                 time.sleep(0.05)
                 if len(me) != last:
                     last, last_change = len(me), time.monotonic()
-                    if cpu0 is None and me:   # CPU shares from the first measured block on
-                        cpu0, c0 = {n: _cpu_ticks(p.pid) for n, p in procs.procs.items()}, last_change
-                    cpu1, c1 = {n: _cpu_ticks(p.pid) for n, p in procs.procs.items()}, last_change
+                    if cpu_start is None and me:   # CPU shares from the first measured block on
+                        cpu_start = _cpu_snapshot(procs)
+                    cpu_end = _cpu_snapshot(procs)
                 idle = time.monotonic() - last_change
                 if len(me) >= expected and idle > 0.5:
                     break
@@ -594,8 +602,8 @@ class Bench:
         finally:
             self.probe.stop_spinning()
             procs.stop()
-        if cpu0 is not None and c1 > c0:
-            res.cpu_percent = {n: round(100 * (cpu1[n] - cpu0[n]) / (c1 - c0), 1) for n in cpu0}
+        if cpu_start is not None:
+            res.cpu_percent = _cpu_percent(cpu_start, cpu_end)
         me = rec["stamps"]["measured_position"]
         res.measured_blocks, res.expected_blocks = len(me), expected
         res.lost_blocks = count_lost(me, block) + max(0, expected - len(me))
@@ -798,17 +806,19 @@ def run(args) -> dict:
     return results
 
 
+def _worst_hop_p99(latency: dict) -> float | None:
+    """The largest p99 [ms] over the hops (feedforward, amplifier, tube_sim, -> reader) of a summary."""
+    hops = [latency.get(k, {}).get("p99_ms") for k in ("feedforward", "amplifier", "tube_sim", "transport_measured")]
+    hops = [h for h in hops if h is not None and math.isfinite(h)]
+    return max(hops) if hops else None
+
+
 def headline(results: dict) -> dict:
     s = results.get("streaming", {}).get("1024", {})
     g, rl = s.get("graph", {}), s.get("relay", {})
     lat_trial = results.get("latency_trial")
     lat = lat_trial["latency"] if lat_trial else g.get("latency", {})
-    hops = [lat.get(k, {}).get("p99_ms") for k in ("feedforward", "amplifier", "tube_sim", "transport_measured")]
-    hops = [h for h in hops if h is not None and math.isfinite(h)]
     relay_lat = (results.get("latency_trial_relay") or {}).get("latency", {})
-    relay_hops = [relay_lat.get(k, {}).get("p99_ms") for k in ("feedforward", "amplifier", "tube_sim",
-                                                                "transport_measured")]
-    relay_hops = [h for h in relay_hops if h is not None and math.isfinite(h)]
     batch = results.get("batch") or {}
     by_block = {b["block"]: b.get("realtime_factor") for b in results.get("batch_trials", [])}
     core = results.get("core", {})
@@ -819,8 +829,8 @@ def headline(results: dict) -> dict:
         "batch_realtime_factor": batch.get("realtime_factor"),
         "batch_block": batch.get("block"),
         "batch_realtime_factor_1024": by_block.get(1024),
-        "p99_hop_latency_ms": max(hops) if hops else None,
-        "relay_p99_hop_latency_ms": max(relay_hops) if relay_hops else None,
+        "p99_hop_latency_ms": _worst_hop_p99(lat),
+        "relay_p99_hop_latency_ms": _worst_hop_p99(relay_lat),
         "latency_measured_at_sps": lat_trial["rate"] if lat_trial else g.get("latency_at_sps"),
         "e2e_p99_ms_excl_preview": lat.get("e2e", {}).get("p99_ms"),
         "e2e_processing_p99_ms": lat.get("e2e_processing", {}).get("p99_ms"),

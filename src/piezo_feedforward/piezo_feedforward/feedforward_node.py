@@ -364,8 +364,6 @@ class Feedforward(Node):
             return
         stretch = np.concatenate([self._last_u, *self.recent])
         self._last_u, self.recent, self._recent_n = stretch[-1:], [], 0
-        if len(stretch) < 2:
-            return
         pred = stream_peaks(stretch, self.p["sample_rate_hz"], self.model.amplifier_gain,
                             voltage_limit_v=self.p["output_voltage_limit"],
                             current_limit_a=self.p["output_current_limit"],

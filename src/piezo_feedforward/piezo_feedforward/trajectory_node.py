@@ -91,7 +91,10 @@ def parse_topic_counts(entries) -> list[tuple[str, int]]:
     """
     out = []
     for entry in entries:
-        topic, sep, count = str(entry).strip().rpartition(":") if ":" in str(entry) else (str(entry).strip(), "", "")
+        text = str(entry).strip()
+        topic, sep, count = text.rpartition(":")
+        if not sep:
+            topic = text
         if not topic:
             continue
         n = 1
