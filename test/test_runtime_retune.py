@@ -23,6 +23,16 @@ def set_param(test_node, name, value):
     return future.result().results[0]
 
 
+G0_UM_PER_V = 0.30071037   # Table 1's DC gain: dc_gain mode outputs y_d / G(0)
+
+
+def switch_block(u_blocks, desired):
+    """Index of the first amplifier_input block that is not y_d / G(0) (None while all are)."""
+    y_d = {m.first_sample: samples_of(m) for m in desired}
+    return next((m.first_sample // 1024 for m in u_blocks if m.first_sample in y_d
+                 and np.max(np.abs(samples_of(m) - y_d[m.first_sample] / G0_UM_PER_V)) > 1e-5), None)
+
+
 def test_mode_and_weight_changes_take_effect_smoothly(test_node, tmp_path):
     u_blocks = test_node.collect(Waveform, "amplifier_input")
     desired = test_node.collect(Waveform, "desired_position")
@@ -36,7 +46,10 @@ def test_mode_and_weight_changes_take_effect_smoothly(test_node, tmp_path):
         assert not refused.successful and "mode must be one of" in refused.reason
         switched_after = len(u_blocks)
         assert set_param(test_node, "mode", "optimal_inverse").successful
-        assert test_node.spin_until(lambda: len(u_blocks) >= switched_after + 60, 60, procs)
+        # R changes only once this node has seen 60 blocks of the new mode, so the window
+        # below (30..50 blocks after the switch) is the optimal inverse at R as configured.
+        assert test_node.spin_until(lambda: (k := switch_block(u_blocks, desired)) is not None
+                                    and len(u_blocks) >= k + 60, 60, procs)
         assert set_param(test_node, "input_weight_r", 1e-3).successful
         n = len(u_blocks)
         assert test_node.spin_until(lambda: len(u_blocks) >= n + 40, 60, procs)
@@ -48,15 +61,12 @@ def test_mode_and_weight_changes_take_effect_smoothly(test_node, tmp_path):
     # DC gain before, optimal inverse after: the inverse's vibration-cancelling content appears.
     # Where the switch took effect is read from the data (u = y_d / G(0) exactly until then):
     # this node may be many blocks behind the feedforward when it asks for the switch.
-    g0 = 0.30071037
-    y_d = {m.first_sample: samples_of(m) for m in desired}
-    switch = next(m.first_sample // 1024 for m in u_blocks  # amplifier_input is contiguous from 0 (above)
-                  if m.first_sample in y_d and np.max(np.abs(samples_of(m) - y_d[m.first_sample] / g0)) > 1e-5)
+    switch = switch_block(u_blocks, desired)   # amplifier_input is contiguous from 0 (above)
     assert switch >= switched_after, (switch, switched_after)   # never before it was asked for
     assert len(u_blocks) >= switch + 50, (len(u_blocks), switch)
     before = u[:1024 * 30]
     after = u[1024 * (switch + 30):1024 * (switch + 50)]
-    assert np.max(np.abs(before)) < 2.0 / g0 * 1.001
+    assert np.max(np.abs(before)) < 2.0 / G0_UM_PER_V * 1.001
     assert np.max(np.abs(np.diff(after))) > 2 * np.max(np.abs(np.diff(before)))
     # The transitions add no step beyond the amplifier's slew limit (expressed at its input, 20 V/V).
     assert np.max(np.abs(np.diff(u))) < SLEW_PER_SAMPLE_V / 20.0
