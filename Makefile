@@ -33,8 +33,9 @@ $(BUILD_STAMP): $(VENV_STAMP) $(SOURCES)
 demo: build
 	./env.sh piezo-experiment demo --out $(OUT)/demo
 
-lint: $(VENV_STAMP)
-	./env.sh ruff check src test
+lint: build
+	./env.sh ruff check src test tools
+	./env.sh lint-imports
 
 unit: build
 	./env.sh python -m pytest -q src
@@ -43,11 +44,12 @@ graph: build
 	./env.sh python -m pytest -q test
 
 test: build
-	./env.sh ruff check src test
+	./env.sh ruff check src test tools
+	./env.sh lint-imports
 	./env.sh python -m pytest -q src test
 
 bench: build
-	./env.sh python -m piezo_bringup.bench --out $(OUT)/bench $(BENCH_ARGS)
+	./env.sh python -m piezo_experiments.bench --out $(OUT)/bench $(BENCH_ARGS)
 
 report: build
 	./env.sh piezo-experiment report --out $(OUT)/report

@@ -67,12 +67,15 @@ _GAP_RE = re.compile(r"samples (\d+)\.\.(\d+) never arrived \((\d+) samples\)")
 
 
 def gap_details(status_list: list) -> list[tuple[int, int]]:
-    """(first missing sample, number missing) of every 'gap:' message."""
+    """(first missing sample, number missing) of every gap reported (message or ``last_gap`` value)."""
     out = []
     for s in status_list:
-        m = _GAP_RE.search(s.message) if s.message.startswith("gap:") else None
-        if m:
-            out.append((int(m.group(1)), int(m.group(3))))
+        texts = [s.message[len("gap:"):]] if s.message.startswith("gap:") else []
+        texts += [kv.value for kv in s.values if kv.key == "last_gap"]
+        for text in texts:
+            m = _GAP_RE.search(text)
+            if m:
+                out.append((int(m.group(1)), int(m.group(3))))
     return sorted(set(out))
 
 

@@ -67,15 +67,15 @@ class TestNode:
 @contextmanager
 def graph(test_node: TestNode, drive_mode="voltage", feedforward_mode="dc_gain", overrides=None,
           namespace="/piezo", log_dir=None, params_files=None, extra_subscribers=None, with_monitor=True,
-          with_recorder=False, recorder_parameters=None):
-    """Start the positioning graph (all nodes active) and stop it afterwards."""
+          with_recorder=False, recorder_parameters=None, hardware="sim", realtime=False):
+    """Start the positioning graph (all nodes active) and stop it afterwards (safely: ramps first)."""
     specs = positioning_graph(drive_mode, feedforward_mode, overrides, with_monitor=with_monitor,
                               with_recorder=with_recorder, recorder_parameters=recorder_parameters,
-                              extra_subscribers=extra_subscribers)
+                              extra_subscribers=extra_subscribers, hardware=hardware, realtime=realtime)
     files = [default_params_file()] + list(params_files or [])
     procs = GraphProcesses(specs, namespace, files, env=dict(os.environ), log_dir=log_dir)
     try:
-        procs.start(test_node.lifecycle().activate)
+        procs.start(test_node.lifecycle())
         yield procs
     finally:
         procs.stop()

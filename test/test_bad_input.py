@@ -15,10 +15,8 @@ followed by a valid block. Per case it checks (documented in
   through, nothing valid is lost);
 - NaN/Inf: the output is finite everywhere (the last finite value is held).
 
-The cases are split so that one stream sees only ERROR-level events (refused blocks) and
-another only WARN-level ones (accepted irregular blocks): a node that reports a WARN and
-then an ERROR event currently crashes (see LOGGER_BUG). test_mixed_bad_blocks_in_one_stream
-is the issue's scenario on one stream and is expected to fail until that is fixed.
+The cases run in three groups: refused blocks only (ERROR-level events), accepted irregular ones
+only (WARN level), and every kind mixed on one stream, WARN and ERROR events interleaved.
 """
 
 from __future__ import annotations
@@ -64,10 +62,10 @@ CONSUMERS = [
     Consumer("piezo_charge_amp", "amplifier", "amplifier", True, "amplifier_input", "drive", "voltage", "V", 1.0,
              "nonfinite_replaced", False, ("charge", "C"), ("voltage", "mV")),
     Consumer("piezo_plant_sim", "tube_sim", "tube_sim", True, "drive", "measured_position", "voltage", "V", 20.0,
-             "nonfinite_drive", True, ("position", "um"), ("voltage", "C"),
+             "nonfinite", True, ("position", "um"), ("voltage", "C"),
              ("-p", "hysteresis_enabled:=false", "-p", "sensor_noise_rms:=0.0")),
     Consumer("piezo_feedforward", "feedforward", "feedforward", False, "desired_position", "amplifier_input",
-             "position", "um", 1.0, "nonfinite_desired", True, ("voltage", "V"), ("position", "nm"),
+             "position", "um", 1.0, "nonfinite", True, ("voltage", "V"), ("position", "nm"),
              ("-p", "mode:=dc_gain")),
 ]
 
@@ -308,15 +306,11 @@ def run_cases(test_node, c: Consumer, tmp_path, cases) -> list[str]:
 
 
 IDS = [c.name for c in CONSUMERS]
-LOGGER_BUG = ("DiagnosticsReporter.event (piezo_waveform/ros_glue.py) logs WARN and ERROR events from one call "
-              "site, `(log.error if ... else log.warning)(..., throttle_duration_sec=1.0)`; rclpy raises "
-              "ValueError('Logger severity cannot be changed between calls.') on the first event whose "
-              "severity differs from the first one, and main() turns it into exit code 2")
 
 
 @pytest.mark.parametrize("c", CONSUMERS, ids=IDS)
 def test_refused_blocks_are_diagnosed_and_no_valid_block_is_lost(test_node, tmp_path, c):
-    # Only ERROR-level events in this stream (see test_mixed_bad_blocks_in_one_stream for why).
+    # Only ERROR-level events in this stream.
     cases = [case_bad_rate, case_bad_kind, case_duplicate, case_empty, case_oversize, case_huge]
     if c.nonfinite_refused_level:
         cases.insert(0, case_nonfinite)
@@ -325,7 +319,7 @@ def test_refused_blocks_are_diagnosed_and_no_valid_block_is_lost(test_node, tmp_
 
 @pytest.mark.parametrize("c", CONSUMERS, ids=IDS)
 def test_irregular_but_accepted_blocks_are_diagnosed_and_resumed(test_node, tmp_path, c):
-    # Only WARN-level events in this stream (see test_mixed_bad_blocks_in_one_stream for why).
+    # Only WARN-level events in this stream.
     cases = [case_overlap, case_gap, case_restart]
     if not c.nonfinite_refused_level:
         cases.insert(0, case_nonfinite)
@@ -334,8 +328,8 @@ def test_irregular_but_accepted_blocks_are_diagnosed_and_resumed(test_node, tmp_
 
 @pytest.mark.parametrize("c", CONSUMERS, ids=IDS)
 def test_mixed_bad_blocks_in_one_stream(test_node, tmp_path, c):
-    """The issue's scenario: every kind on one stream, a WARN event followed by an ERROR one (the reordered
-    pair: gap then duplicate). The node must survive and lose nothing."""
+    """Every kind on one stream, WARN events followed by ERROR ones (the reordered pair: gap then duplicate).
+    The node must survive and lose nothing."""
     run_cases(test_node, c, tmp_path, [case_nonfinite, case_gap, case_duplicate, case_reordered, case_bad_rate,
                                        case_overlap, case_bad_kind, case_restart, case_empty, case_oversize])
 
@@ -353,8 +347,7 @@ def test_tube_sim_refused_quantity_switch_at_a_gap_loses_no_later_block(test_nod
         ahead = r.next + 5000
         r.bad("bad_kind", True, lambda: r.send(ahead, np.full(BLOCK, 1e-6), quantity="charge", unit="C"),
               increment=1)
-        # The valid voltage block at the expected position: it must come out. (With the bug it is
-        # refused at once as a duplicate; wait for either outcome.)
+        # The valid voltage block at the expected position must come out, not be taken for a duplicate.
         first = r.next
         dup = r.count("duplicate")
         r.send(first, np.full(BLOCK, c.value))

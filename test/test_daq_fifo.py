@@ -1,32 +1,46 @@
-"""tube_sim in real-time mode behaves like a DAQ output FIFO: prefill, paced output, counted underruns."""
+"""tube_sim in real-time mode behaves like a DAQ output FIFO on a wall-time clock.
+
+Prefill, one transfer per block period, underruns counted and held, late blocks dropped (never
+played late), and output resumes at the clock's own position with the drive held in between.
+"""
+
+import math
+import time
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
 from graph_helpers import start_executable, stop_process, waveform
-from piezo_waveform.ros_glue import samples_of
+from piezo_waveform.ros_glue import samples_of, waveform_qos
 
 from piezo_msgs.msg import Waveform
 
 BLOCK = 1024
+FS = 63000.0
 
 
-def underruns(diags) -> int:
+def counter(diags, key: str) -> int:
     best = 0
     for arr in diags:
         for st in arr.status:
             if "tube_sim" in st.name:
                 for kv in st.values:
-                    if kv.key in ("underrun", "underruns"):
-                        best = max(best, int(kv.value))
+                    if kv.key == key:
+                        best = max(best, int(float(kv.value)))
     return best
 
 
-def test_realtime_fifo_prefills_counts_underruns_and_holds(test_node, tmp_path):
+def test_realtime_fifo_prefills_counts_underruns_drops_late_blocks_and_holds(test_node, tmp_path):
     proc = start_executable("piezo_plant_sim", "tube_sim", "-p", "realtime:=true", "-p", "prefill_blocks:=3",
                             "-p", "hysteresis_enabled:=false", "-p", "sensor_noise_rms:=0.0",
                             "-p", "wait_for_subscribers:=1", log_path=tmp_path / "tube_sim.log")
     try:
-        measured = test_node.collect(Waveform, "measured_position")
+        measured, arrivals = [], []
+
+        def on_measured(m):
+            measured.append(m)
+            arrivals.append(time.time())
+
+        test_node.node.create_subscription(Waveform, "measured_position", on_measured, waveform_qos())
         diags = test_node.collect(DiagnosticArray, "/diagnostics", qos=100)
         test_node.lifecycle().activate("/piezo/tube_sim", 60.0)
         pub = test_node.node.create_publisher(Waveform, "drive", 100)
@@ -40,21 +54,30 @@ def test_realtime_fifo_prefills_counts_underruns_and_holds(test_node, tmp_path):
         send(BLOCK)
         test_node.spin_for(0.5)
         assert measured == []
-        # The third completes the prefill: the DAQ starts and plays all three, one per block period.
+        # The third completes the prefill: the clock starts at sample 0 and plays one block per period.
         send(2 * BLOCK)
         assert test_node.spin_until(lambda: len(measured) >= 3, 10)
-        # Starved for many block periods: underruns are counted, nothing is published for them.
+        t0 = arrivals[0]
+        assert arrivals[2] - arrivals[0] > 1.5 * BLOCK / FS   # paced, not all at once
+        # Starved: underruns are counted, nothing is published for them, the clock runs on.
         test_node.spin_for(1.0)
         assert len(measured) == 3
-        assert test_node.spin_until(lambda: underruns(diags) >= 5, 10), underruns(diags)
-        # Fed again: output resumes at the next block's first_sample, continuous (held drive, no jump).
+        assert test_node.spin_until(lambda: counter(diags, "underrun") >= 5, 10), counter(diags, "underrun")
+        # Blocks whose time has passed are dropped and counted, never played late.
         for k in range(3, 6):
             send(k * BLOCK)
+        assert test_node.spin_until(lambda: counter(diags, "late_dropped") >= 3 * BLOCK, 10)
+        test_node.spin_for(0.3)
+        assert len(measured) == 3
+        # Blocks ahead of the clock are queued and played when due, at their own indices.
+        ahead = math.ceil((time.time() - t0 + 0.3) * FS / BLOCK) * BLOCK
+        for k in range(3):
+            send(ahead + k * BLOCK)
         assert test_node.spin_until(lambda: len(measured) >= 6, 10)
     finally:
         assert stop_process(proc) == 0
 
-    assert [m.first_sample for m in measured] == [k * BLOCK for k in range(6)]
+    assert [m.first_sample for m in measured] == [0, BLOCK, 2 * BLOCK] + [ahead + k * BLOCK for k in range(3)]
     y = [samples_of(m) for m in measured]
     # During the underruns the DAQ held 50 V: the tube went on settling towards 50 V x 0.01504 um/V
     # (it neither stopped nor dropped to zero), so output resumes at the settled position.

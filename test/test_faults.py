@@ -69,7 +69,7 @@ def test_feedforward_killed_and_restarted_gap_is_reported_and_drive_stays_within
     procs = GraphProcesses(specs, "/piezo", [default_params_file()], env=dict(os.environ), log_dir=tmp_path)
     ff = ff2 = None
     try:
-        procs.start(test_node.lifecycle().activate)
+        procs.start(test_node.lifecycle())
         ff = start_executable("piezo_feedforward", "feedforward", *ff_args, log_path=tmp_path / "ff1.log")
         assert test_node.spin_until(lambda: len(measured) >= 40, START_S, procs), len(measured)
         # SIGKILL: no clean shutdown, no last block.
@@ -105,29 +105,45 @@ def test_feedforward_killed_and_restarted_gap_is_reported_and_drive_stays_within
     assert d_firsts == [d_firsts[0] + i * BLOCK for i in range(len(d_firsts))]
     assert d_firsts[0] == firsts[0]
 
-    # /diagnostics: the amplifier and the tube_sim each report exactly this gap.
-    missing = after[0] - end_before
+    # The drive resumes where the restarted feedforward's first block lands. Real time means now:
+    # the blocks the new feedforward held until the amplifier matched it arrive after their due time
+    # at the DAQ FIFO, which drops them (counted) instead of playing the past, so measured_position
+    # may resume a little later than the drive.
+    drive_firsts = firsts_of(drive)
+    drive_resume = next(f for f in drive_firsts if f >= end_before)
+    assert drive_resume <= after[0]
+    # /diagnostics: the amplifier and the tube_sim each report exactly the drive's gap ...
+    missing = drive_resume - end_before
     for node in ("/piezo/amplifier", "/piezo/tube_sim"):
         gaps = gap_details(statuses(diags, node))
         assert gaps == [(end_before, missing)], (node, gaps, end_before, missing)
-    mon = [s for s in statuses(diags, "/piezo/tracking_monitor") if s.message.startswith("measured_gap:")]
-    assert mon and f"samples {end_before}..{after[0] - 1} never arrived" in mon[0].message
+    # ... the tube_sim the late blocks it dropped, and the monitor the measured stream's gap.
+    if after[0] > drive_resume:
+        late = max([int(kv.value) for st in statuses(diags, "/piezo/tube_sim") for kv in st.values
+                    if kv.key == "late_dropped"] or [0])
+        assert late >= after[0] - drive_resume, (late, after[0] - drive_resume)
+    mon = [kv.value for st in statuses(diags, "/piezo/tracking_monitor") for kv in st.values
+           if kv.key == "last_measured_gap"]
+    assert mon and f"samples {end_before}..{after[0] - 1} never arrived" in mon[0], mon
 
+    # Every measured block is a drive block (same index); the drive is contiguous on each side.
+    assert set(firsts) <= set(drive_firsts)
+    before = [f for f in drive_firsts if f < end_before]
+    resumed = [f for f in drive_firsts if f >= end_before]
+    assert before == [before[0] + i * BLOCK for i in range(len(before))]
+    assert resumed == [resumed[0] + i * BLOCK for i in range(len(resumed))]
     # The drive: finite everywhere, within the slew limit everywhere including across the gap.
-    # (the drive subscription may be a few blocks ahead of measured_position)
-    d_first = firsts_of(drive)
-    # This node may still be behind on either stream when the graph stops: compare what both hold.
-    n_common = min(len(d_first), len(firsts))
-    assert n_common >= n_before + 20, (len(d_first), len(firsts), n_before)
-    assert d_first[:n_common] == firsts[:n_common], "drive and measured_position blocks differ"
-    assert d_first[len(firsts):] == [firsts[-1] + i * BLOCK for i in range(1, len(d_first) - len(firsts) + 1)]
     u = drive_of(drive)
-    assert len(u) == len(d_first) * BLOCK
+    # Regular blocks, then the ramp to zero of the safe stop (any length): the last drive is 0 V.
+    lengths = [len(m.samples) for m in sorted(drive, key=lambda m: m.first_sample)]
+    ramp_from = next((i for i, n in enumerate(lengths) if n != BLOCK), len(lengths))
+    assert ramp_from >= len(lengths) - 2, lengths[-5:]
+    assert u[-1] == 0.0, u[-5:]
     assert np.all(np.isfinite(u))
     steps = np.abs(np.diff(u))
     assert steps.max() <= SLEW_V_PER_SAMPLE * (1 + 1e-9), steps.max()
     # Not vacuous: the drive moves, and on both sides of the gap.
-    assert np.ptp(u[: n_before * BLOCK]) > 1.0 and np.ptp(u[n_before * BLOCK:]) > 1.0
+    assert np.ptp(u[: len(before) * BLOCK]) > 1.0 and np.ptp(u[len(before) * BLOCK:]) > 1.0
     assert np.all(np.abs(u) <= 200.0)
 
 
@@ -174,7 +190,7 @@ def test_two_axes_in_two_namespaces_run_concurrently_without_cross_talk(test_nod
         return {"trajectory_generator": {"frequency_hz": ax["f"], "amplitude_um": ax["a"], "duration_s": duration_s,
                                          "frame_id": ax["frame"]},
                 "tube_sim": {"hysteresis_enabled": False, "sensor_noise_rms": 0.002},
-                "tracking_monitor": {"frequency_hz": ax["f"], "range_um": 2 * ax["a"]}}
+                "tracking_monitor": {"range_um": 2 * ax["a"]}}
 
     (ns_x, ax_x), (ns_y, ax_y) = axes.items()
     with graph(test_node, overrides=overrides(ax_x), namespace=ns_x, log_dir=tmp_path / "x",
@@ -335,7 +351,7 @@ def test_generator_waits_for_the_chains_own_readers_not_for_a_probe_or_recorder(
 
 
 def test_wait_for_topics_entries_parse_and_refuse_with_a_reason():
-    from piezo_feedforward.trajectory_node import parse_topic_counts
+    from piezo_feedforward.generator import parse_topic_counts
 
     assert parse_topic_counts(["amplifier_input", "drive:3", "", " /ns/x:2 "]) == [
         ("amplifier_input", 1), ("drive", 3), ("/ns/x", 2)]

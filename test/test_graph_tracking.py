@@ -14,7 +14,6 @@ def test_slow_triangle_tracks_within_half_a_percent(test_node, tmp_path):
     overrides = {
         "trajectory_generator": {"frequency_hz": 1.0, "duration_s": 2.0},
         "tube_sim": {"hysteresis_enabled": False, "sensor_noise_rms": 0.002},
-        "tracking_monitor": {"frequency_hz": 1.0},
     }
     with graph(test_node, overrides=overrides, log_dir=tmp_path,
                extra_subscribers={"desired_position": 1, "measured_position": 1}) as procs:

@@ -106,10 +106,11 @@ def test_ranged_parameters_refuse_out_of_range_values(test_node, tmp_path, packa
                             else "range_um:=4.0", log_path=tmp_path / f"{executable}.log")
     try:
         names, ranged = discover(test_node, fqn)
-        assert "sample_rate_hz" in names
-        # Every node declares ranges (the sample rate at least) and their reason is the range.
+        # Every node declares ranges (the sample rate at least: the monitor takes it from the streams,
+        # its range_um instead) and their reason is the range.
+        key = "range_um" if executable == "tracking_monitor" else "sample_rate_hz"
         assert len(ranged) >= 3, ranged
-        assert "sample_rate_hz" in [r.name for r in ranged]
+        assert key in names and key in [r.name for r in ranged]
         for r in ranged:
             before = get_param(test_node, fqn, r.name)
             assert r.low <= before <= r.high, (r, before)  # the default is in range

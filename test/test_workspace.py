@@ -15,10 +15,12 @@ INSTALL = ROOT / "install"
 
 PACKAGES = {
     "piezo_msgs": "ros.ament_cmake",
+    "piezo_model": "ros.ament_python",
     "piezo_feedforward": "ros.ament_python",
     "piezo_charge_amp": "ros.ament_python",
     "piezo_plant_sim": "ros.ament_python",
     "piezo_bringup": "ros.ament_python",
+    "piezo_experiments": "ros.ament_python",
 }
 
 EXECUTABLES = [
@@ -28,13 +30,14 @@ EXECUTABLES = [
     ("piezo_plant_sim", "tube_sim"),
     ("piezo_bringup", "tracking_monitor"),
     ("piezo_bringup", "recorder"),
-    ("piezo_bringup", "experiment"),
     ("piezo_bringup", "launcher"),
     ("piezo_bringup", "relay"),
+    ("piezo_experiments", "experiment"),
+    ("piezo_experiments", "bench"),
 ]
 
 
-def test_colcon_lists_the_five_packages_with_their_build_types():
+def test_colcon_lists_every_package_with_its_build_type():
     res = subprocess.run([str(ROOT / "env.sh"), "colcon", "list"], cwd=ROOT, env=dict(os.environ),
                          capture_output=True, text=True, timeout=120)
     assert res.returncode == 0, res.stderr
@@ -63,8 +66,11 @@ def test_ament_index_marker_exists(package):
 
 
 def test_messages_import_and_have_their_fields():
-    from piezo_msgs.msg import TrackingReport, Waveform
+    from piezo_msgs.msg import DriveLimits, LearningState, TrackingReport, TrajectoryInfo, Waveform
 
+    assert TrajectoryInfo().period_samples == 0 and "first_sample" in TrajectoryInfo.get_fields_and_field_types()
+    assert DriveLimits.get_fields_and_field_types()["output_voltage_limit_v"] == "double"
+    assert LearningState.get_fields_and_field_types()["state"] == "string"
     w = Waveform()
     assert w.first_sample == 0 and w.sample_rate == 0.0 and len(w.samples) == 0
     r = TrackingReport()

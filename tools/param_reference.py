@@ -1,21 +1,24 @@
 """Print (or check) the README's node/parameter reference, generated from the nodes' declarations.
 
-    ./env.sh python tools/param_reference.py           # print the Markdown
-    ./env.sh python tools/param_reference.py --check   # exit 1 if README.md is out of date
+./env.sh python tools/param_reference.py           # print the Markdown
+./env.sh python tools/param_reference.py --check   # exit 1 if README.md is out of date
 """
 
 import argparse
-import importlib
 import sys
 from pathlib import Path
 
+from piezo_model.parameters import NODE_PARAMETERS
+
+# (package, executable, node name): the node's table lives in piezo_model.parameters.
 NODES = [
-    ("piezo_feedforward", "trajectory_generator", "piezo_feedforward.trajectory_node"),
-    ("piezo_feedforward", "feedforward", "piezo_feedforward.feedforward_node"),
-    ("piezo_charge_amp", "amplifier", "piezo_charge_amp.amplifier_node"),
-    ("piezo_plant_sim", "tube_sim", "piezo_plant_sim.tube_sim_node"),
-    ("piezo_bringup", "tracking_monitor", "piezo_bringup.monitor_node"),
-    ("piezo_bringup", "recorder", "piezo_bringup.recorder_node"),
+    ("piezo_feedforward", "trajectory_generator", "trajectory_generator"),
+    ("piezo_feedforward", "feedforward", "feedforward"),
+    ("piezo_charge_amp", "amplifier", "amplifier"),
+    ("piezo_plant_sim", "tube_sim", "tube_sim"),
+    ("piezo_bringup", "tracking_monitor", "tracking_monitor"),
+    ("piezo_bringup", "recorder", "recorder"),
+    ("piezo_bringup", "relay", "relay"),
 ]
 BEGIN, END = "<!-- BEGIN PARAMETER REFERENCE -->", "<!-- END PARAMETER REFERENCE -->"
 
@@ -28,16 +31,23 @@ def _fmt(value) -> str:
     return repr(value) if isinstance(value, str) else str(value)
 
 
+def _allowed(spec) -> str:
+    if spec.range is not None:
+        return f"{_fmt(spec.range[0])} .. {_fmt(spec.range[1])}"
+    if spec.choices:
+        return ", ".join(f"`{c}`" for c in spec.choices)
+    return ""
+
+
 def reference() -> str:
     out = []
-    for package, executable, module in NODES:
-        params = importlib.import_module(module).PARAMETERS
+    for package, executable, node in NODES:
         out.append(f"#### `{executable}` ({package})\n")
-        out.append("| parameter | default | range | description |")
-        out.append("|---|---|---|---|")
-        for name, spec in params.items():
-            rng = f"{_fmt(spec[2][0])} .. {_fmt(spec[2][1])}" if len(spec) > 2 else ""
-            out.append(f"| `{name}` | `{_fmt(spec[0])}` | {rng} | {spec[1]} |")
+        out.append("| parameter | type | default | allowed | at run time | description |")
+        out.append("|---|---|---|---|---|---|")
+        for spec in NODE_PARAMETERS[node]:
+            out.append(f"| `{spec.name}` | {spec.type_name} | `{_fmt(spec.default)}` | {_allowed(spec)} | "
+                       f"{'yes' if spec.dynamic else 'no'} | {spec.description} |")
         out.append("")
     return "\n".join(out).rstrip() + "\n"
 

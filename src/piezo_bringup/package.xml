@@ -2,8 +2,8 @@
 <?xml-model href="http://download.ros.org/schema/package_format3.xsd" schematypens="http://www.w3.org/2001/XMLSchema"?>
 <package format="3">
   <name>piezo_bringup</name>
-  <version>0.1.0</version>
-  <description>Launch, parameters, tracking monitor, rosbag2 recorder and the paper's experiments for the piezo positioning stack.</description>
+  <version>0.2.0</version>
+  <description>The run layer of the piezo positioning stack: graph description, launch file, launcher, tracking monitor, rosbag2 recorder, relay, analysis of recorded runs.</description>
   <maintainer email="maintainers@piezo-positioning.org">Piezo positioning maintainers</maintainer>
   <license>Apache-2.0</license>
 
@@ -13,15 +13,13 @@
   <exec_depend>lifecycle_msgs</exec_depend>
   <exec_depend>rcl_interfaces</exec_depend>
   <exec_depend>piezo_msgs</exec_depend>
+  <exec_depend>piezo_model</exec_depend>
   <exec_depend>piezo_feedforward</exec_depend>
   <exec_depend>piezo_charge_amp</exec_depend>
   <exec_depend>piezo_plant_sim</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
-  <exec_depend>python3-scipy</exec_depend>
-  <exec_depend>python3-matplotlib</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-rosbags</exec_depend>
-  <exec_depend>python3-tqdm</exec_depend>
   <exec_depend>launch</exec_depend>
   <exec_depend>launch_ros</exec_depend>
 

@@ -11,29 +11,28 @@ package_name = "piezo_bringup"
 
 setup(
     name=package_name,
-    version="0.1.0",
+    version="0.2.0",
     packages=find_packages(exclude=["test"]),
     data_files=[
         ("share/ament_index/resource_index/packages", ["resource/" + package_name]),
         ("share/" + package_name, ["package.xml"]),
         ("share/" + package_name + "/launch", glob("launch/*.launch.py")),
         ("share/" + package_name + "/config", glob("config/*.yaml")),
-        ("bin", ["scripts/piezo-experiment"]),
+        ("bin", ["scripts/piezo-launch"]),
     ],
     install_requires=["setuptools"],
     zip_safe=False,
     maintainer="Piezo positioning maintainers",
     maintainer_email="maintainers@piezo-positioning.org",
     description=(
-        "Launch, parameters, tracking monitor, rosbag2 recorder and the paper's experiments for the "
-        "piezo positioning stack."
+        "The run layer of the piezo positioning stack: graph description, launch file, launcher, "
+        "tracking monitor, rosbag2 recorder, relay, analysis of recorded runs."
     ),
     license="Apache-2.0",
     entry_points={
         "console_scripts": [
             "tracking_monitor = piezo_bringup.monitor_node:main",
             "recorder = piezo_bringup.recorder_node:main",
-            "experiment = piezo_bringup.experiment:main",
             "launcher = piezo_bringup.launcher:main",
             "relay = piezo_bringup.relay_node:main",
         ],

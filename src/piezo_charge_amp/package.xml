@@ -2,7 +2,7 @@
 <?xml-model href="http://download.ros.org/schema/package_format3.xsd" schematypens="http://www.w3.org/2001/XMLSchema"?>
 <package format="3">
   <name>piezo_charge_amp</name>
-  <version>0.1.0</version>
+  <version>0.2.0</version>
   <description>Voltage, charge and DC-accurate grounded-load charge amplifier emulation (paper eqs. 1-5) as a lifecycle node.</description>
   <maintainer email="maintainers@piezo-positioning.org">Piezo positioning maintainers</maintainer>
   <license>Apache-2.0</license>
@@ -13,7 +13,7 @@
   <exec_depend>lifecycle_msgs</exec_depend>
   <exec_depend>rcl_interfaces</exec_depend>
   <exec_depend>piezo_msgs</exec_depend>
-  <exec_depend>piezo_feedforward</exec_depend>
+  <exec_depend>piezo_model</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
 

@@ -2,7 +2,7 @@
 <?xml-model href="http://download.ros.org/schema/package_format3.xsd" schematypens="http://www.w3.org/2001/XMLSchema"?>
 <package format="3">
   <name>piezo_feedforward</name>
-  <version>0.1.0</version>
+  <version>0.2.0</version>
   <description>Trajectory generation and optimal-inverse feedforward (paper eqs. 6-8) on streamed waveform blocks.</description>
   <maintainer email="maintainers@piezo-positioning.org">Piezo positioning maintainers</maintainer>
   <license>Apache-2.0</license>
@@ -12,10 +12,10 @@
   <exec_depend>diagnostic_msgs</exec_depend>
   <exec_depend>rcl_interfaces</exec_depend>
   <exec_depend>piezo_msgs</exec_depend>
+  <exec_depend>piezo_model</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
-  <exec_depend>python3-control</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
 

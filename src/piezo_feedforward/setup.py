@@ -3,22 +3,18 @@
 Executables install to lib/piezo_feedforward (setup.cfg) so that `ros2 run` finds them.
 """
 
-from glob import glob
-
 from setuptools import find_packages, setup
 
 package_name = "piezo_feedforward"
 
 setup(
     name=package_name,
-    version="0.1.0",
+    version="0.2.0",
     packages=find_packages(exclude=["test"]),
     data_files=[
         ("share/ament_index/resource_index/packages", ["resource/" + package_name]),
         ("share/" + package_name, ["package.xml"]),
-        ("share/" + package_name + "/models", glob("piezo_feedforward/models/*.yaml")),
     ],
-    package_data={package_name: ["models/*.yaml"]},
     install_requires=["setuptools"],
     zip_safe=False,
     maintainer="Piezo positioning maintainers",

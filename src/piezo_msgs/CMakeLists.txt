@@ -39,10 +39,13 @@ endforeach()
 rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/Waveform.msg"
   "msg/TrackingReport.msg"
+  "msg/DriveLimits.msg"
+  "msg/TrajectoryInfo.msg"
+  "msg/LearningState.msg"
   DEPENDENCIES std_msgs
 )
 
-# The block-stream contract (sequencing, stateful filtering) as a plain Python package,
+# The block-stream contract (sequencing, intake, fades) as a plain Python package,
 # so every node, and any DAQ driver that replaces the emulators, shares one implementation.
 ament_python_install_package(piezo_waveform PACKAGE_DIR python/piezo_waveform)
 

@@ -3,7 +3,6 @@
 Executables install to lib/piezo_plant_sim (setup.cfg) so that `ros2 run` finds them.
 """
 
-from glob import glob
 
 from setuptools import find_packages, setup
 
@@ -11,12 +10,11 @@ package_name = "piezo_plant_sim"
 
 setup(
     name=package_name,
-    version="0.1.0",
+    version="0.2.0",
     packages=find_packages(exclude=["test"]),
     data_files=[
         ("share/ament_index/resource_index/packages", ["resource/" + package_name]),
         ("share/" + package_name, ["package.xml"]),
-        ("share/" + package_name + "/config", glob("config/*.yaml")),
     ],
     install_requires=["setuptools"],
     zip_safe=False,

@@ -1,15 +1,20 @@
 """Launch the positioning graph on a ROS 2 install (``ros2 launch piezo_bringup positioning.launch.py``).
 
-The nodes and their parameters come from :func:`piezo_bringup.graph.positioning_graph`,
-the same description the process launcher (``launcher``) uses where launch_ros is not
-available. The managed nodes (amplifier, tube_sim) are configured as soon as they start
-and activated once inactive, as nav2's lifecycle manager does. If any node exits, the
-launch shuts down.
+The nodes and their parameters come from :func:`piezo_bringup.graph.positioning_graph`, the same
+description ``piezo-launch`` uses where launch_ros is not available. It behaves like a driver stack:
 
-Arguments: ``namespace`` (default /piezo), ``params_file`` (default the shipped
-config/params.yaml), ``drive_mode`` (voltage | charge | charge_dc_accurate),
-``feedforward_mode`` (dc_gain | exact_inverse | optimal_inverse), ``record`` (true adds
-the rosbag2 recorder node; ``ros2 bag record`` on the same topics works as well).
+- the managed nodes (amplifier, tube_sim, or a DAQ driver) are configured once at start and
+  activated once, after that first configure: a later ``ros2 lifecycle set ... deactivate`` stays;
+  a refused configure is logged and the node is left unconfigured;
+- if any node exits on its own, the whole launch shuts down (once; Ctrl-C exits 0);
+- a second launch in the same namespace refuses to start (each node checks for a live twin).
+
+Arguments: ``namespace`` (/piezo), ``params_file`` (the shipped config/params.yaml; node-specific
+sections of your own file win over it), ``drive_mode`` (voltage | charge | charge_dc_accurate),
+``feedforward_mode`` (dc_gain | exact_inverse | optimal_inverse | iterative), ``hardware`` (sim:
+our amplifier and tube_sim; external: your DAQ driver, started separately; daq: piezo_daq's
+driver), ``realtime`` (true: every node paced by the wall clock; false: batch, as fast as the
+graph goes), ``record`` (true adds the rosbag2 recorder).
 
 Example::
 
@@ -18,51 +23,143 @@ Example::
         params_file:=$(ros2 pkg prefix piezo_bringup)/share/piezo_bringup/config/paper.yaml
 """
 
+import asyncio
 import os
+import tempfile
 
 import launch
 from ament_index_python.packages import get_package_share_directory
 from launch import LaunchDescription
-from launch.actions import DeclareLaunchArgument, EmitEvent, OpaqueFunction, RegisterEventHandler, Shutdown
+from launch.actions import DeclareLaunchArgument, OpaqueFunction, RegisterEventHandler, Shutdown
 from launch.event_handlers import OnProcessExit
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import LifecycleNode, Node
-from launch_ros.event_handlers import OnStateTransition
-from launch_ros.events.lifecycle import ChangeState
-from lifecycle_msgs.msg import Transition
-from piezo_bringup.graph import DEFAULT_NAMESPACE, positioning_graph
+from launch_ros.ros_adapters import get_ros_node
+from lifecycle_msgs.msg import State, Transition
+from lifecycle_msgs.srv import ChangeState, GetState
+from piezo_bringup.graph import (
+    DEFAULT_NAMESPACE,
+    DRIVE_MODES,
+    FEEDFORWARD_MODES,
+    HARDWARE,
+    positioning_graph,
+    write_params_file,
+)
+
+TRUE = ("1", "true", "yes", "on")
+_SHUTDOWN = object()
 
 
 def _lifecycle_actions(node):
-    """Configure at start, activate when inactive."""
-    matcher = launch.events.matches_action(node)
-    return [
-        RegisterEventHandler(OnStateTransition(
-            target_lifecycle_node=node, goal_state="inactive",
-            entities=[EmitEvent(event=ChangeState(lifecycle_node_matcher=matcher,
-                                                  transition_id=Transition.TRANSITION_ACTIVATE))])),
-        node,
-        EmitEvent(event=ChangeState(lifecycle_node_matcher=matcher, transition_id=Transition.TRANSITION_CONFIGURE)),
-    ]
+    """The node, then its bring-up: configure once, activate once if that configure succeeded."""
+    return [node, OpaqueFunction(function=_start_bring_up, args=[node])]
+
+
+def _start_bring_up(context, node):
+    """Drive configure -> activate from a coroutine on launch's own event loop.
+
+    Not with launch_ros ChangeState events: launch_ros 0.26 serves each of them in a worker thread
+    that polls Client.wait_for_service, and a Ctrl-C during start-up destroys that client under the
+    thread (launch then exits 1 with 'cannot use Destroyable because destruction was requested').
+    Not with an OnStateTransition(goal_state='inactive') handler either: it fires again after a
+    user's deactivate and re-activates the node. Here every use of a client happens on the launch
+    loop after checking context.is_shutdown, and activation is the second and last step of this one
+    coroutine: a later manual deactivate, cleanup or configure is left alone.
+    """
+    ros_node = get_ros_node(context)
+    name = node.node_name  # expanded: the LifecycleNode action has executed already
+    get_state = ros_node.create_client(GetState, f"{name}/get_state")
+    change_state = ros_node.create_client(ChangeState, f"{name}/change_state")
+    logger = launch.logging.get_logger("launch.lifecycle")
+    loop = context.asyncio_loop
+
+    async def call(client, request, timeout=None):
+        """The response, None on timeout, or _SHUTDOWN; never touches the client after shutdown."""
+        while True:
+            if context.is_shutdown:
+                return _SHUTDOWN
+            if client.service_is_ready():
+                break
+            await asyncio.sleep(0.1)
+        future = client.call_async(request)
+        deadline = None if timeout is None else loop.time() + timeout
+        while not future.done():
+            if context.is_shutdown:
+                return _SHUTDOWN
+            if deadline is not None and loop.time() > deadline:
+                client.remove_pending_request(future)
+                return None
+            await asyncio.sleep(0.05)
+        return future.result()
+
+    async def bring_up():
+        # get_state is safe to repeat: retry until the live node answers (the endpoint of a node that
+        # died within the DDS lease time looks ready but never replies).
+        while True:
+            state = await call(get_state, GetState.Request(), timeout=1.0)
+            if state is _SHUTDOWN:
+                return
+            if state is not None:
+                break
+        if state.current_state.id != State.PRIMARY_STATE_UNCONFIGURED:
+            logger.warning(f"{name} is already '{state.current_state.label}': not configuring it")
+            return
+        for transition_id, label in ((Transition.TRANSITION_CONFIGURE, "configure"),
+                                     (Transition.TRANSITION_ACTIVATE, "activate")):
+            result = await call(change_state, ChangeState.Request(transition=Transition(id=transition_id)))
+            if result is _SHUTDOWN:
+                return
+            if not result.success:
+                logger.error(f"{name}: transition '{label}' refused (see the node's log); leaving the node as it is")
+                return
+
+    context.add_completion_future(loop.create_task(bring_up()))
+
+
+def _shutdown_on_first_exit():
+    """OnProcessExit callback: the first node that exits on its own shuts the launch down.
+
+    Exits while the launch is already shutting down (Ctrl-C, or the Shutdown this emitted) emit
+    nothing: a second Shutdown would make launch_ros shut its ROS adapter down twice ('Cannot
+    shutdown a ROS adapter that is not running', exit 1).
+    """
+    emitted = False
+
+    def on_exit(event, context):
+        nonlocal emitted
+        if emitted or context.is_shutdown:
+            return None
+        emitted = True
+        return Shutdown(reason=f"{event.process_name} exited with code {event.returncode}")
+
+    return on_exit
 
 
 def _setup(context):
-    namespace = LaunchConfiguration("namespace").perform(context)
+    namespace = "/" + LaunchConfiguration("namespace").perform(context).strip("/")
     params_file = LaunchConfiguration("params_file").perform(context)
     drive_mode = LaunchConfiguration("drive_mode").perform(context)
     feedforward_mode = LaunchConfiguration("feedforward_mode").perform(context)
-    record = LaunchConfiguration("record").perform(context).lower() in ("1", "true", "yes")
-    specs = positioning_graph(drive_mode, feedforward_mode, with_recorder=record)
+    hardware = LaunchConfiguration("hardware").perform(context)
+    realtime = LaunchConfiguration("realtime").perform(context).lower() in TRUE
+    record = LaunchConfiguration("record").perform(context).lower() in TRUE
+    specs = positioning_graph(drive_mode, feedforward_mode, with_recorder=record, hardware=hardware,
+                              realtime=realtime)
+    own = tempfile.mkdtemp(prefix="piezo_launch_")
     actions = []
     for spec in specs:
+        files = [params_file]
+        if spec.parameters:
+            # Node-qualified, after the user's file: the graph's own values (counts, modes) win over
+            # wildcard and /**/name sections, as a launch argument should.
+            files.append(str(write_params_file(os.path.join(own, f"{spec.name}.yaml"), namespace, [spec])))
         kwargs = dict(package=spec.package, executable=spec.executable, name=spec.name, namespace=namespace,
-                      parameters=[params_file, spec.parameters], output="screen")
+                      parameters=files, output="screen")
         if spec.lifecycle:
             actions += _lifecycle_actions(LifecycleNode(**kwargs))
         else:
             actions.append(Node(**kwargs))
-    # One node down means the positioning chain is broken: stop everything.
-    actions.append(RegisterEventHandler(OnProcessExit(on_exit=[Shutdown(reason="a positioning node exited")])))
+    actions.append(RegisterEventHandler(OnProcessExit(on_exit=_shutdown_on_first_exit())))
     return actions
 
 
@@ -72,10 +169,13 @@ def generate_launch_description():
         DeclareLaunchArgument("namespace", default_value=DEFAULT_NAMESPACE, description="Namespace of the axis"),
         DeclareLaunchArgument("params_file", default_value=os.path.join(share, "config", "params.yaml"),
                               description="ROS 2 parameters file for every node"),
-        DeclareLaunchArgument("drive_mode", default_value="voltage",
-                              description="voltage | charge | charge_dc_accurate"),
-        DeclareLaunchArgument("feedforward_mode", default_value="dc_gain",
-                              description="dc_gain | exact_inverse | optimal_inverse"),
+        DeclareLaunchArgument("drive_mode", default_value="voltage", choices=list(DRIVE_MODES),
+                              description="Amplifier drive mode"),
+        DeclareLaunchArgument("feedforward_mode", default_value="dc_gain", choices=list(FEEDFORWARD_MODES),
+                              description="Feedforward mode"),
+        DeclareLaunchArgument("hardware", default_value="sim", choices=list(HARDWARE),
+                              description="sim: our amplifier and tube_sim; external: your DAQ driver; daq: piezo_daq"),
+        DeclareLaunchArgument("realtime", default_value="true", description="Pace every node by the wall clock"),
         DeclareLaunchArgument("record", default_value="false", description="Also start the rosbag2 recorder"),
         OpaqueFunction(function=_setup),
     ])

@@ -33,6 +33,8 @@ __all__ = [
 
 WAVEFORM_MSGTYPE = "piezo_msgs/msg/Waveform"
 TRACKING_REPORT_MSGTYPE = "piezo_msgs/msg/TrackingReport"
+#: The other piezo_msgs messages a bag may hold (their .msg files are registered when found).
+PIEZO_MESSAGES = ("TrackingReport", "TrajectoryInfo", "DriveLimits", "LearningState")
 
 #: Fallback definition, used only when ``piezo_msgs/msg/Waveform.msg`` cannot be found.
 WAVEFORM_MSG = """\
@@ -79,15 +81,16 @@ def waveform_typestore(store: Stores = Stores.ROS2_JAZZY) -> Typestore:
     Returns
     -------
     Typestore
-        Typestore knowing ``piezo_msgs/msg/Waveform`` and, if its ``.msg`` file is
-        found, ``piezo_msgs/msg/TrackingReport``.
+        Typestore knowing ``piezo_msgs/msg/Waveform`` and the other piezo_msgs messages whose
+        ``.msg`` files are found.
 
     """
     typestore = get_typestore(store)
     types = dict(get_types_from_msg(_read_msg("Waveform") or WAVEFORM_MSG, WAVEFORM_MSGTYPE))
-    report = _read_msg("TrackingReport")
-    if report is not None:
-        types.update(get_types_from_msg(report, TRACKING_REPORT_MSGTYPE))
+    for name in PIEZO_MESSAGES:
+        text = _read_msg(name)
+        if text is not None:
+            types.update(get_types_from_msg(text, f"piezo_msgs/msg/{name}"))
     typestore.register(types)
     return typestore
 

@@ -1,23 +1,31 @@
 """Process launcher for the graph, for machines without launch_ros (and for tests and experiments).
 
-Each node runs as its own process, resolved as ``ros2 run`` resolves it: the package's
-prefix from the ament index (``AMENT_PREFIX_PATH``), then ``<prefix>/lib/<pkg>/<exe>``.
-Each process gets its own process group so Ctrl-C (SIGINT) can be forwarded to it, and
-a process that ignores SIGINT is killed after a timeout. If any node dies, everything
-is stopped and the launcher exits non-zero. Managed (lifecycle) nodes are taken to
-*active* over their lifecycle services, as nav2's lifecycle manager does.
+Each node runs as its own process, resolved as ``ros2 run`` resolves it: the package's prefix
+from the ament index (``AMENT_PREFIX_PATH``), then ``<prefix>/lib/<pkg>/<exe>``. Each process
+gets its own process group, so Ctrl-C (SIGINT) reaches it through the launcher, and a process
+that ignores SIGINT is killed after a timeout. Managed (lifecycle) nodes are taken to *active*
+over their lifecycle services once, at start, as nav2's lifecycle manager does.
+
+Stopping is safe, whatever stops the graph (Ctrl-C once or twice, SIGTERM, a node that died):
+the generator stops first, the managed nodes are deactivated (the amplifier ramps its output to
+zero within the slew limit), then every node gets SIGINT. Exit status: 0 after Ctrl-C or SIGTERM,
+1 if a node died or could not be started, 2 for bad arguments or parameters, 3 if a graph already
+runs in the namespace (it is left alone).
 
 Usage::
 
-    launcher [--namespace /piezo] [--params-file FILE] [--drive-mode voltage]
-             [--feedforward-mode dc_gain] [-p node.param:=value ...]
+    piezo-launch [--namespace /piezo] [--params-file FILE ...] [--drive-mode voltage]
+                 [--feedforward-mode dc_gain] [--hardware sim|external|daq] [--batch] [--record]
+                 [-p node.param:=value ...]
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import ctypes
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -25,21 +33,39 @@ import tempfile
 import time
 from pathlib import Path
 
+import rclpy
+import yaml
+from lifecycle_msgs.msg import Transition
+from lifecycle_msgs.srv import ChangeState, GetState
+from piezo_waveform.ros_glue import NAMESPACE_CHECKED_ENV, find_running
+
 from piezo_bringup.graph import (
     DEFAULT_NAMESPACE,
     DRIVE_MODES,
     FEEDFORWARD_MODES,
+    GRAPH_NODE_NAMES,
+    HARDWARE,
     NodeSpec,
     default_params_file,
     positioning_graph,
     write_params_file,
 )
 
-__all__ = ["GraphError", "GraphProcesses", "localhost_environment", "resolve_executable", "main"]
+__all__ = ["EXIT_ALREADY_RUNNING", "GraphError", "GraphProcesses", "GraphRunning", "LifecycleClient",
+           "localhost_environment", "main", "resolve_executable"]
+
+EXIT_NODE_FAILED = 1
+EXIT_BAD_ARGUMENTS = 2
+EXIT_ALREADY_RUNNING = 3
+TMP_PREFIX = "piezo_graph_"
 
 
 class GraphError(RuntimeError):
     """A node could not be started, configured or activated, or died."""
+
+
+class GraphRunning(GraphError):
+    """A graph already runs in this domain and namespace."""
 
 
 def resolve_executable(package: str, executable: str, environ: dict | None = None) -> Path:
@@ -72,13 +98,33 @@ def _interrupt_when_parent_dies() -> None:
     """In the child before exec: SIGINT it when the starting thread dies (Linux PR_SET_PDEATHSIG).
 
     The nodes run in sessions of their own (a Ctrl-C in the terminal reaches the launcher, which
-    stops them in order); this keeps a launcher, benchmark or test that is itself killed
-    (SIGKILL, a CI timeout) from leaving a graph running on the machine.
+    stops them in order); this keeps a launcher, benchmark or test that is itself killed (SIGKILL,
+    a CI timeout) from leaving a graph running on the machine. SIGINT, not SIGKILL: a managed node
+    then still ramps its output to zero before it exits.
     """
-    try:
+    with contextlib.suppress(OSError, AttributeError):   # not Linux: no such guard
         ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGINT)   # 1 = PR_SET_PDEATHSIG
-    except (OSError, AttributeError):
-        pass   # not Linux: no such guard
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def remove_stale_temp_dirs(root: str | None = None) -> list[Path]:
+    """Remove ``piezo_graph_<pid>_*`` directories whose launcher is gone (it was SIGKILLed)."""
+    removed = []
+    for d in Path(root or tempfile.gettempdir()).glob(TMP_PREFIX + "*"):
+        parts = d.name[len(TMP_PREFIX):].split("_", 1)
+        if d.is_dir() and parts[0].isdigit() and not _pid_alive(int(parts[0])):
+            shutil.rmtree(d, ignore_errors=True)
+            removed.append(d)
+    return removed
 
 
 class GraphProcesses:
@@ -96,6 +142,8 @@ class GraphProcesses:
         Environment of the node processes.
     log_dir : path, optional
         Where each node's output goes (``<name>.log``); ``None`` inherits the terminal.
+    stop_timeout_s : float
+        How long a node may take to exit after SIGINT before it is killed.
 
     """
 
@@ -108,9 +156,14 @@ class GraphProcesses:
         self.log_dir = Path(log_dir) if log_dir else None
         self.stop_timeout_s = stop_timeout_s
         self.procs: dict[str, subprocess.Popen] = {}
+        self.lifecycle: LifecycleClient | None = None
         self._logs = []
-        self._tmp = tempfile.TemporaryDirectory(prefix="piezo_graph_")
+        remove_stale_temp_dirs()
+        self._tmp = tempfile.TemporaryDirectory(prefix=f"{TMP_PREFIX}{os.getpid()}_")
         self._stopping = False
+
+    def fqn(self, spec: NodeSpec) -> str:
+        return f"{self.namespace.rstrip('/')}/{spec.name}"
 
     # ------------------------------------------------------------------ start
     def command(self, spec: NodeSpec) -> list[str]:
@@ -137,32 +190,37 @@ class GraphProcesses:
         self.procs[spec.name] = proc
         return proc
 
-    def start(self, lifecycle_manager=None, activate_timeout_s: float = 30.0) -> None:
-        """Start every node; managed nodes are configured and activated before the rest start.
+    def start(self, lifecycle: LifecycleClient | None = None, activate_timeout_s: float = 30.0) -> None:
+        """Start every node; managed nodes are configured and activated once.
 
-        ``lifecycle_manager`` is a callable ``(fully_qualified_name, timeout_s) -> None``
-        that takes a managed node to *active* (see :class:`LifecycleClient`); without it,
-        managed nodes are left unconfigured.
+        ``lifecycle`` (a :class:`LifecycleClient`) takes the managed nodes to *active*, and deactivates
+        them on :meth:`stop`; without it, managed nodes are left unconfigured.
         """
+        if lifecycle is not None and not isinstance(lifecycle, LifecycleClient):
+            raise TypeError(f"lifecycle must be a LifecycleClient, got {type(lifecycle).__name__}")
         # All at once: start-up dominates a short run, and every producer holds its first
         # blocks until its readers are matched (managed nodes subscribe only when active).
+        self.lifecycle = lifecycle
         for spec in self.specs:
             self.start_node(spec)
-        managed = [f"{self.namespace.rstrip('/')}/{s.name}" for s in self.specs if s.lifecycle]
-        if lifecycle_manager is not None and managed:
+        managed = [self.fqn(s) for s in self.specs if s.lifecycle]
+        if lifecycle is not None and managed:
             self.check_alive()
-            owner = getattr(lifecycle_manager, "__self__", None)
-            if isinstance(owner, LifecycleClient):  # all managed nodes at once
-                owner.activate_all(managed, activate_timeout_s)
-            else:
-                for fqn in managed:
-                    lifecycle_manager(fqn, activate_timeout_s)
+            lifecycle.activate_all(managed, activate_timeout_s, alive=self.check_alive)
             self.check_alive()
 
     # -------------------------------------------------------------- supervise
     def dead(self) -> dict[str, int]:
         """Nodes whose process has exited, with their exit codes."""
         return {name: p.returncode for name, p in self.procs.items() if p.poll() is not None}
+
+    def wait(self, poll_s: float = 0.2) -> int:
+        """Block until a node exits; 0 if every exited node exited with 0, else 1."""
+        while True:
+            dead = self.dead()
+            if dead:
+                return 0 if all(c == 0 for c in dead.values()) else 1
+            time.sleep(poll_s)
 
     def check_alive(self) -> None:
         dead = self.dead()
@@ -181,18 +239,20 @@ class GraphProcesses:
                 tails.append(f"\n--- {n} (last lines of {log}):\n" + "\n".join(lines))
         return "".join(tails)
 
-    def wait(self, poll_s: float = 0.2) -> int:
-        """Block until a node exits; return 0 if none failed, else 1 (then stop the rest)."""
-        while True:
-            dead = self.dead()
-            if dead:
-                return 0 if all(c == 0 for c in dead.values()) else 1
-            time.sleep(poll_s)
-
     # ------------------------------------------------------------------ stop
     def stop(self) -> dict[str, int]:
-        """SIGINT every process group (the source first), SIGKILL what outlives the timeout."""
+        """Stop safely: the generator first, then deactivate the managed nodes (ramp to zero), then SIGINT all.
+
+        What outlives ``stop_timeout_s`` after SIGINT is killed. Idempotent.
+        """
+        if self._stopping and not self.procs:
+            return {}
         self._stopping = True
+        try:
+            self._stop_generator_and_ramp()
+        except Exception as exc:  # noqa: BLE001 - whatever happened, every process is stopped below
+            print(f"[launcher] safe stop incomplete ({type(exc).__name__}: {exc}); the nodes ramp on SIGINT",
+                  file=sys.stderr, flush=True)
         order = sorted(self.procs, key=lambda n: 0 if n == "trajectory_generator" else 1)
         for name in order:
             self._signal(self.procs[name], signal.SIGINT)
@@ -211,13 +271,25 @@ class GraphProcesses:
         self._tmp.cleanup()
         return codes
 
+    def _stop_generator_and_ramp(self) -> None:
+        # The source first, so that nothing new arrives; then each managed node deactivates, which
+        # ramps its output to zero while the process still runs.
+        gen = self.procs.get("trajectory_generator")
+        if gen is not None:
+            self._signal(gen, signal.SIGINT)
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                gen.wait(timeout=self.stop_timeout_s)
+        if self.lifecycle is not None:
+            for spec in self.specs:
+                proc = self.procs.get(spec.name)
+                if spec.lifecycle and proc is not None and proc.poll() is None:
+                    self.lifecycle.deactivate(self.fqn(spec), timeout_s=3.0)
+
     @staticmethod
     def _signal(proc: subprocess.Popen, sig) -> None:
         if proc.poll() is None:
-            try:
+            with contextlib.suppress(ProcessLookupError):
                 os.killpg(proc.pid, sig)
-            except ProcessLookupError:
-                pass
 
     def __enter__(self):
         return self
@@ -228,16 +300,20 @@ class GraphProcesses:
 
 
 class LifecycleClient:
-    """Takes managed nodes to *active* over ``<node>/change_state`` (lifecycle_msgs)."""
+    """Takes managed nodes through their transitions over ``<node>/change_state`` (lifecycle_msgs)."""
 
     def __init__(self, node, executor=None):
         self.node = node
         self.executor = executor
 
+    def _spin(self, timeout_s: float) -> None:
+        if self.executor is not None:
+            self.executor.spin_once(timeout_sec=timeout_s)
+        else:
+            rclpy.spin_once(self.node, timeout_sec=timeout_s)
+
     def _call(self, service_type, name: str, request, timeout_s: float, attempt_s: float = 2.0):
         """Call a service, retrying: a request sent right after discovery can be lost."""
-        import rclpy
-
         client = self.node.create_client(service_type, name)
         deadline = time.monotonic() + timeout_s
         try:
@@ -245,11 +321,9 @@ class LifecycleClient:
                 raise GraphError(f"{name} not available after {timeout_s:.0f} s")
             while True:
                 future = client.call_async(request)
-                wait = min(attempt_s, max(0.1, deadline - time.monotonic()))
-                if self.executor is not None:
-                    self.executor.spin_until_future_complete(future, timeout_sec=wait)
-                else:
-                    rclpy.spin_until_future_complete(self.node, future, timeout_sec=wait)
+                end = time.monotonic() + min(attempt_s, max(0.1, deadline - time.monotonic()))
+                while not future.done() and time.monotonic() < end:
+                    self._spin(0.02)
                 if future.done():
                     return future.result()
                 client.remove_pending_request(future)
@@ -259,23 +333,16 @@ class LifecycleClient:
             self.node.destroy_client(client)
 
     def state(self, fqn: str, timeout_s: float = 10.0) -> str:
-        from lifecycle_msgs.srv import GetState
-
         return self._call(GetState, f"{fqn}/get_state", GetState.Request(), timeout_s).current_state.label
 
-    def transition(self, fqn: str, transition_id: int, timeout_s: float = 10.0) -> None:
-        from lifecycle_msgs.msg import Transition
-        from lifecycle_msgs.srv import ChangeState
-
+    def transition(self, fqn: str, transition_id: int, timeout_s: float = 10.0) -> bool:
+        """Request one transition; True if the node took it (False: refused, see the node's log)."""
         req = ChangeState.Request()
         req.transition = Transition(id=transition_id)
-        if not self._call(ChangeState, f"{fqn}/change_state", req, timeout_s).success:
-            raise GraphError(f"{fqn}: lifecycle transition {transition_id} refused (see the node's log for why)")
+        return bool(self._call(ChangeState, f"{fqn}/change_state", req, timeout_s).success)
 
     def activate(self, fqn: str, timeout_s: float = 30.0) -> None:
         """Configure (if unconfigured) then activate; re-reads the state if a reply was lost."""
-        from lifecycle_msgs.msg import Transition
-
         steps = {"unconfigured": Transition.TRANSITION_CONFIGURE, "inactive": Transition.TRANSITION_ACTIVATE}
         deadline = time.monotonic() + timeout_s
         while True:
@@ -284,41 +351,45 @@ class LifecycleClient:
                 return
             if state not in steps or time.monotonic() > deadline:
                 raise GraphError(f"{fqn} is {state!r}, cannot be made active (see its log)")
-            try:
-                self.transition(fqn, steps[state], max(1.0, deadline - time.monotonic()))
-            except GraphError:
-                # A refused transition is final unless the state moved on meanwhile.
-                if self.state(fqn, timeout_s) == state:
-                    raise
+            took = self.transition(fqn, steps[state], max(1.0, deadline - time.monotonic()))
+            if not took and self.state(fqn, timeout_s) == state:
+                raise GraphError(f"{fqn}: {'configure' if state == 'unconfigured' else 'activate'} refused "
+                                 "(see the node's log for why)")
 
+    def deactivate(self, fqn: str, timeout_s: float = 3.0) -> bool:
+        """Deactivate an active node (it ramps its output to zero); False if it could not be reached."""
+        try:
+            if self.state(fqn, timeout_s) != "active":
+                return True
+            return self.transition(fqn, Transition.TRANSITION_DEACTIVATE, timeout_s)
+        except GraphError:
+            return False
 
-    def activate_all(self, fqns, timeout_s: float = 30.0) -> None:
+    def activate_all(self, fqns, timeout_s: float = 30.0, alive=None) -> None:
         """Take several managed nodes to *active* at once (each step sent to all, then awaited).
 
         Falls back to :meth:`activate` one by one if a concurrent step does not complete.
+        ``alive`` (callable) is checked while waiting, so a node that died is reported at once.
         """
-        import rclpy
-        from lifecycle_msgs.msg import Transition
-        from lifecycle_msgs.srv import ChangeState
-
         fqns = list(fqns)
         clients = {f: self.node.create_client(ChangeState, f"{f}/change_state") for f in fqns}
         try:
+            deadline = time.monotonic() + timeout_s
             for f, c in clients.items():
-                if not c.wait_for_service(timeout_sec=timeout_s):
-                    raise GraphError(f"{f}/change_state not available after {timeout_s:.0f} s")
+                while not c.wait_for_service(timeout_sec=0.2):
+                    if alive is not None:
+                        alive()
+                    if time.monotonic() > deadline:
+                        raise GraphError(f"{f}/change_state not available after {timeout_s:.0f} s")
             for tid in (Transition.TRANSITION_CONFIGURE, Transition.TRANSITION_ACTIVATE):
                 futures = {}
                 for f, c in clients.items():
                     req = ChangeState.Request()
                     req.transition = Transition(id=tid)
                     futures[f] = c.call_async(req)
-                deadline = time.monotonic() + 2.0
-                while time.monotonic() < deadline and not all(x.done() for x in futures.values()):
-                    if self.executor is not None:
-                        self.executor.spin_once(timeout_sec=0.02)
-                    else:
-                        rclpy.spin_once(self.node, timeout_sec=0.02)
+                end = time.monotonic() + 2.0
+                while time.monotonic() < end and not all(x.done() for x in futures.values()):
+                    self._spin(0.02)
                 if not all(x.done() and x.result().success for x in futures.values()):
                     break
             else:
@@ -330,68 +401,99 @@ class LifecycleClient:
             self.activate(f, timeout_s)
 
 
+def check_not_running(context, namespace: str, names=GRAPH_NODE_NAMES, wait_s: float = 1.5) -> None:
+    """Raise :class:`GraphRunning` if a node of ``names`` already runs in ``namespace`` (this domain)."""
+    running = find_running(context, names, namespace, wait_s)
+    if running:
+        raise GraphRunning(
+            f"a positioning graph already runs in {namespace} (ROS_DOMAIN_ID={os.environ.get('ROS_DOMAIN_ID', '0')}): "
+            f"{', '.join(running)}. Change it with `ros2 param set {running[0]} ...`, stop it first, or use another "
+            "--namespace.")
+
+
 def run_graph(specs: list[NodeSpec], namespace: str, params_files, env: dict | None = None) -> int:
-    """Run a graph in the foreground until Ctrl-C or until a node dies; the exit status says which."""
-    import rclpy
+    """Run a graph in the foreground until Ctrl-C, SIGTERM or until a node dies; the exit status says which."""
+    stop_requests: list[int] = []
 
-    procs = GraphProcesses(specs, namespace, params_files, env=env)
-    interrupted = False
+    def on_signal(signum, _frame):
+        if stop_requests:
+            print("[launcher] already stopping: the managed nodes ramp to zero first, then every node exits",
+                  file=sys.stderr, flush=True)
+        stop_requests.append(signum)
 
-    def on_sigint(*_):
-        nonlocal interrupted
-        interrupted = True
-
+    previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
     rclpy.init(args=None, signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
     node = rclpy.create_node("piezo_launcher", namespace=namespace)
-    old = signal.signal(signal.SIGINT, on_sigint)
-    old_term = signal.signal(signal.SIGTERM, on_sigint)  # a SIGTERM stops the graph the same way
     status = 0
+    procs = None
     try:
-        procs.start(LifecycleClient(node).activate)
+        check_not_running(node.context, namespace, [s.name for s in specs])
+        env = dict(os.environ if env is None else env, **{NAMESPACE_CHECKED_ENV: "1"})
+        procs = GraphProcesses(specs, namespace, params_files, env=env)
+        procs.start(LifecycleClient(node))
         print(f"[launcher] {len(procs.procs)} nodes running in {namespace}; Ctrl-C stops them", flush=True)
-        while not interrupted:
+        while not stop_requests:
             dead = procs.dead()
             if dead:
                 print(f"[launcher] node exited: {dead}; stopping the graph", file=sys.stderr, flush=True)
-                status = 1
+                status = EXIT_NODE_FAILED
                 break
             time.sleep(0.2)
+    except GraphRunning as exc:
+        print(f"[launcher] refused: {exc}", file=sys.stderr, flush=True)
+        status = EXIT_ALREADY_RUNNING
     except GraphError as exc:
         print(f"[launcher] {exc}", file=sys.stderr, flush=True)
-        status = 1
+        status = EXIT_NODE_FAILED
     finally:
-        signal.signal(signal.SIGINT, old)
-        signal.signal(signal.SIGTERM, old_term)
-        procs.stop()
+        if procs is not None:
+            codes = procs.stop()
+            print(f"[launcher] stopped: {codes}", flush=True)
         node.destroy_node()
-        rclpy.shutdown()
+        rclpy.try_shutdown()
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
     return status
 
 
 def parse_overrides(items) -> dict:
-    """``node.param:=value`` strings to ``{node: {param: value}}`` (values parsed as YAML)."""
-    import yaml
-
+    """``node.param:=value`` strings to ``{node: {param: value}}`` (values parsed as YAML, as ros2 param does)."""
     out: dict = {}
     for item in items or []:
         key, sep, value = item.partition(":=")
         node, dot, param = key.partition(".")
         if not sep or not dot:
-            raise SystemExit(f"bad override {item!r}: expected node.param:=value")
+            raise ValueError(f"bad override {item!r}: expected node.param:=value")
         out.setdefault(node, {})[param] = yaml.safe_load(value)
     return out
 
 
-def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(prog="launcher", description=__doc__.split("\n\n")[0])
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="piezo-launch", description=__doc__.split("\n\n")[0])
     parser.add_argument("--namespace", default=DEFAULT_NAMESPACE)
-    parser.add_argument("--params-file", default=str(default_params_file()))
+    parser.add_argument("--params-file", action="append", default=None,
+                        help="ROS 2 parameters file (repeatable; default the shipped config/params.yaml)")
     parser.add_argument("--drive-mode", choices=DRIVE_MODES, default="voltage")
     parser.add_argument("--feedforward-mode", choices=FEEDFORWARD_MODES, default="dc_gain")
+    parser.add_argument("--hardware", choices=HARDWARE, default="sim",
+                        help="sim: our amplifier and tube_sim; external: your DAQ driver; daq: piezo_daq's driver")
+    parser.add_argument("--batch", action="store_true",
+                        help="run as fast as the graph goes, with flow control (default: real time)")
+    parser.add_argument("--record", action="store_true", help="also start the rosbag2 recorder")
     parser.add_argument("-p", "--param", action="append", metavar="NODE.PARAM:=VALUE", help="override a parameter")
-    args = parser.parse_args(argv)
-    specs = positioning_graph(args.drive_mode, args.feedforward_mode, parse_overrides(args.param))
-    return run_graph(specs, args.namespace, [args.params_file])
+    return parser
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        specs = positioning_graph(args.drive_mode, args.feedforward_mode, parse_overrides(args.param),
+                                  with_recorder=args.record, hardware=args.hardware, realtime=not args.batch)
+    except ValueError as exc:
+        print(f"[launcher] {exc}", file=sys.stderr, flush=True)
+        return EXIT_BAD_ARGUMENTS
+    files = args.params_file or [str(default_params_file())]
+    return run_graph(specs, args.namespace, files)
 
 
 if __name__ == "__main__":

@@ -18,12 +18,12 @@ from pathlib import Path
 
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
-from piezo_waveform.ros_glue import declare_parameters, waveform_qos
+from piezo_model.parameters import RECORDER
+from piezo_waveform.ros_glue import declare_parameters, latched_qos, waveform_qos
 from rclpy.node import Node
 
 from piezo_bringup.bagio import BagWriter
-from piezo_bringup.graph import RECORDER_DEFAULT_TOPICS
-from piezo_msgs.msg import TrackingReport, Waveform
+from piezo_msgs.msg import DriveLimits, LearningState, TrackingReport, TrajectoryInfo, Waveform
 
 KNOWN_TYPES = {
     "desired_position": "piezo_msgs/msg/Waveform",
@@ -31,17 +31,15 @@ KNOWN_TYPES = {
     "drive": "piezo_msgs/msg/Waveform",
     "measured_position": "piezo_msgs/msg/Waveform",
     "tracking": "piezo_msgs/msg/TrackingReport",
+    "trajectory": "piezo_msgs/msg/TrajectoryInfo",
+    "drive_limits": "piezo_msgs/msg/DriveLimits",
+    "learning_state": "piezo_msgs/msg/LearningState",
     "/diagnostics": "diagnostic_msgs/msg/DiagnosticArray",
 }
 CLASSES = {"piezo_msgs/msg/Waveform": Waveform, "piezo_msgs/msg/TrackingReport": TrackingReport,
-           "diagnostic_msgs/msg/DiagnosticArray": DiagnosticArray}
-
-PARAMETERS = {
-    "topics": (list(RECORDER_DEFAULT_TOPICS),
-               "Topics to record (relative names resolve in the node's namespace)"),
-    "output": ("", "Bag directory to create; '' makes piezo_<date>_<time> in the working directory"),
-    "storage": ("mcap", "Storage plug-in: mcap or sqlite3"),
-}
+           "piezo_msgs/msg/TrajectoryInfo": TrajectoryInfo, "piezo_msgs/msg/DriveLimits": DriveLimits,
+           "piezo_msgs/msg/LearningState": LearningState, "diagnostic_msgs/msg/DiagnosticArray": DiagnosticArray}
+LATCHED = {"piezo_msgs/msg/TrajectoryInfo", "piezo_msgs/msg/DriveLimits"}
 
 
 def message_class(msgtype: str):
@@ -55,23 +53,27 @@ class Recorder(Node):
 
     def __init__(self):
         super().__init__("recorder")
-        self.p = declare_parameters(self, PARAMETERS)
-        if self.p["storage"] not in ("mcap", "sqlite3"):
-            raise ValueError(f"storage must be mcap or sqlite3, got {self.p['storage']!r}")
-        out = self.p["output"] or time.strftime("piezo_%Y%m%d_%H%M%S")
+        self.params = declare_parameters(self, RECORDER)
+        if self.params["storage"] not in ("mcap", "sqlite3"):
+            raise ValueError(f"storage must be mcap or sqlite3, got {self.params['storage']!r}")
+        out = self.params["output"] or time.strftime("piezo_%Y%m%d_%H%M%S")
         self.path = Path(out).expanduser().resolve()
-        self.writer = BagWriter(self.path, storage=self.p["storage"])
+        self.writer = BagWriter(self.path, storage=self.params["storage"])
         self.writer.open()
-        for topic in self.p["topics"]:
+        for topic in self.params["topics"]:
             name = self.resolve_topic_name(topic)
             msgtype = KNOWN_TYPES.get(topic) or KNOWN_TYPES.get(name.rsplit("/", 1)[-1])
             if msgtype is None:
                 raise ValueError(f"topic {topic!r}: unknown message type (known: {sorted(KNOWN_TYPES)})")
             cls = CLASSES.get(msgtype) or message_class(msgtype)
             self.writer.add_topic(name, msgtype)
-            qos = waveform_qos() if msgtype == "piezo_msgs/msg/Waveform" else 100
+            if msgtype == "piezo_msgs/msg/Waveform":
+                qos = waveform_qos()
+            else:
+                qos = latched_qos() if msgtype in LATCHED else 100
             self.create_subscription(cls, name, lambda data, n=name: self._on_raw(n, data), qos, raw=True)
-        self.get_logger().info(f"recording {len(self.p['topics'])} topics to {self.path} ({self.p['storage']})")
+        self.get_logger().info(f"recording {len(self.params['topics'])} topics to {self.path} "
+                               f"({self.params['storage']})")
 
     def _on_raw(self, topic: str, data: bytes) -> None:
         self.writer.write_raw(topic, data, self.get_clock().now().nanoseconds)

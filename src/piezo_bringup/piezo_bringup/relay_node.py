@@ -6,15 +6,11 @@ measures the transport's own limit (``make bench`` compares the two side by side
 
 from __future__ import annotations
 
+from piezo_model.parameters import RELAY
 from piezo_waveform.ros_glue import MatchedPublisher, declare_parameters, run_node, waveform_qos
 from rclpy.node import Node
 
 from piezo_msgs.msg import Waveform
-
-PARAMETERS = {
-    "wait_for_subscribers": (1, "Hold the first messages until output has this many subscriptions", (0, 100)),
-    "stamp_output": (False, "Put the publish time in each output header, as the graph's nodes do (per-hop latency)"),
-}
 
 
 class Relay(Node):
@@ -22,11 +18,11 @@ class Relay(Node):
 
     def __init__(self):
         super().__init__("relay")
-        self.p = declare_parameters(self, PARAMETERS)
+        self.params = declare_parameters(self, RELAY)
         self.pub = MatchedPublisher(self.create_publisher(Waveform, "output", waveform_qos()),
-                                    self.p["wait_for_subscribers"])
+                                    self.params["wait_for_subscribers"])
         self.create_timer(0.05, self.pub.flush)
-        self.create_subscription(Waveform, "input", self.on_input if self.p["stamp_output"] else self.pub.publish,
+        self.create_subscription(Waveform, "input", self.on_input if self.params["stamp_output"] else self.pub.publish,
                                  waveform_qos())
 
     def on_input(self, msg: Waveform) -> None:

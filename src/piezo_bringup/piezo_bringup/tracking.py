@@ -501,8 +501,11 @@ class TrackingAligner:
         while self._pending and self._next is not None and (flush or self._ready(self._next)):
             k = self._next
             if k not in self._pending:
-                nxt = min(self._pending)
-                if nxt - k > self.max_empty_windows:
+                # Skip a long run of empty windows only up to a window both streams reached: a
+                # lone block far ahead on one stream must not drag the grid away from the other.
+                both = [j for j, w in self._pending.items() if min(w.received) > 0]
+                nxt = min(both) if both else None
+                if nxt is not None and nxt - k > self.max_empty_windows:
                     self.skipped_windows += nxt - k
                     self._next, self._lookback = nxt, None
                     continue
@@ -530,3 +533,17 @@ class TrackingAligner:
     def flush(self) -> list[TrackingStats]:
         """Emit all pending windows (a trailing partial window reports its missing samples)."""
         return self._emit_ready(flush=True)
+
+    def flush_before(self, end_sample: int) -> list[TrackingStats]:
+        """Emit the pending windows that end at or before ``end_sample``; drop those that cross it.
+
+        Used when the trajectory changes at ``end_sample``: windows of the old trajectory that reach
+        into the new one are not statistics of either.
+        """
+        last = (int(end_sample) - self._start) // self._length   # windows k < last end before end_sample
+        for k in [k for k in self._pending if k >= last]:
+            del self._pending[k]
+        out = []
+        while self._pending and self._next is not None and self._next < last:
+            out.append(self._emit(self._next))
+        return out

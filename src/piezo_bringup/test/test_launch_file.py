@@ -1,8 +1,10 @@
 """positioning.launch.py describes the same graph as the process launcher.
 
-launch/launch_ros are not installable here, so they are replaced by recording stubs:
-the test checks which nodes the launch file creates, with which parameters, and that
-the managed nodes get configure/activate transitions.
+launch/launch_ros are not installable here, so they are replaced by recording stubs: the test
+checks which nodes the launch file creates, with which parameters, that each managed node gets its
+one bring-up, and that only the first process exit shuts the launch down. The behaviour under the
+real ``ros2 launch`` (Ctrl-C exit 0, a manual deactivate that stays) was checked by hand with the
+official tools (README, "Running on a real ROS 2 install").
 """
 
 import importlib.util
@@ -11,6 +13,7 @@ import types
 from pathlib import Path
 
 import pytest
+import yaml
 
 LAUNCH_FILE = Path(__file__).resolve().parents[1] / "launch" / "positioning.launch.py"
 
@@ -21,7 +24,7 @@ class _Recorder:
 
 
 def _stub_modules(monkeypatch):
-    created = {"nodes": [], "events": []}
+    created = {"nodes": [], "functions": [], "events": []}
 
     class Node(_Recorder):
         def __init__(self, **kwargs):
@@ -31,14 +34,17 @@ def _stub_modules(monkeypatch):
     class LifecycleNode(Node):
         pass
 
+    class OpaqueFunction(_Recorder):
+        def __init__(self, **kwargs):
+            super().__init__(**kwargs)
+            created["functions"].append(self)
+
     class EmitEvent(_Recorder):
         def __init__(self, event):
             super().__init__(event=event)
             created["events"].append(event)
 
     class LaunchConfiguration:
-        values = {}
-
         def __init__(self, name):
             self.name = name
 
@@ -46,51 +52,79 @@ def _stub_modules(monkeypatch):
             return context[self.name]
 
     mods = {
-        "launch": types.SimpleNamespace(events=types.SimpleNamespace(matches_action=lambda node: ("match", node))),
+        "launch": types.SimpleNamespace(events=types.SimpleNamespace(matches_action=lambda node: ("match", node)),
+                                        logging=types.SimpleNamespace(get_logger=lambda name: None),
+                                        LaunchDescription=_Recorder),
         "launch.actions": types.SimpleNamespace(DeclareLaunchArgument=_Recorder, EmitEvent=EmitEvent,
-                                                OpaqueFunction=_Recorder, RegisterEventHandler=_Recorder,
+                                                OpaqueFunction=OpaqueFunction, RegisterEventHandler=_Recorder,
                                                 Shutdown=_Recorder),
         "launch.event_handlers": types.SimpleNamespace(OnProcessExit=_Recorder),
         "launch.substitutions": types.SimpleNamespace(LaunchConfiguration=LaunchConfiguration),
+        "launch_ros": types.SimpleNamespace(),
         "launch_ros.actions": types.SimpleNamespace(LifecycleNode=LifecycleNode, Node=Node),
-        "launch_ros.event_handlers": types.SimpleNamespace(OnStateTransition=_Recorder),
-        "launch_ros.events.lifecycle": types.SimpleNamespace(ChangeState=_Recorder),
+        "launch_ros.ros_adapters": types.SimpleNamespace(get_ros_node=lambda context: None),
         "ament_index_python.packages": types.SimpleNamespace(get_package_share_directory=lambda p: f"/share/{p}"),
     }
-    mods["launch"].LaunchDescription = _Recorder
     for name, mod in mods.items():
         monkeypatch.setitem(sys.modules, name, mod)
-    monkeypatch.setitem(sys.modules, "launch_ros", types.SimpleNamespace())
-    monkeypatch.setitem(sys.modules, "launch_ros.events", types.SimpleNamespace())
     return created, LifecycleNode
 
 
-@pytest.mark.parametrize("drive_mode,ff_mode", [("voltage", "dc_gain"), ("charge_dc_accurate", "optimal_inverse")])
-def test_launch_file_starts_the_graph(monkeypatch, drive_mode, ff_mode):
+def _run_setup(monkeypatch, **args):
     created, lifecycle_cls = _stub_modules(monkeypatch)
     spec = importlib.util.spec_from_file_location("positioning_launch", LAUNCH_FILE)
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     description = module.generate_launch_description()
     declared = {a.args[0] for a in description.args[0] if a.args}
-    assert {"namespace", "params_file", "drive_mode", "feedforward_mode", "record"} <= declared
+    assert {"namespace", "params_file", "drive_mode", "feedforward_mode", "hardware", "realtime", "record"} <= declared
     setup = description.args[0][-1].kwargs["function"]
-    context = {"namespace": "/piezo_y", "params_file": "/tmp/p.yaml", "drive_mode": drive_mode,
-               "feedforward_mode": ff_mode, "record": "false"}
-    setup(context)
+    created["functions"].clear()
+    context = {"namespace": "/piezo_y", "params_file": "/tmp/p.yaml", "drive_mode": "voltage",
+               "feedforward_mode": "dc_gain", "hardware": "sim", "realtime": "true", "record": "false", **args}
+    created["actions"] = setup(context)
+    return created, lifecycle_cls
+
+
+def _own(node) -> dict:
+    """The parameters the launch file wrote for a node (its node-qualified file after the user's)."""
+    files = node.kwargs["parameters"]
+    assert files[0] == "/tmp/p.yaml" and len(files) == 2
+    data = yaml.safe_load(Path(files[1]).read_text())
+    return data[f"/piezo_y/{node.kwargs['name']}"]["ros__parameters"]
+
+
+@pytest.mark.parametrize("drive_mode,ff_mode", [("voltage", "dc_gain"), ("charge_dc_accurate", "optimal_inverse")])
+def test_launch_file_starts_the_graph(monkeypatch, drive_mode, ff_mode):
+    created, lifecycle_cls = _run_setup(monkeypatch, drive_mode=drive_mode, feedforward_mode=ff_mode)
     nodes = {n.kwargs["executable"]: n for n in created["nodes"]}
     assert set(nodes) == {"trajectory_generator", "feedforward", "amplifier", "tube_sim", "tracking_monitor"}
     assert {e for e, n in nodes.items() if isinstance(n, lifecycle_cls)} == {"amplifier", "tube_sim"}
     for n in nodes.values():
         assert n.kwargs["namespace"] == "/piezo_y"
-        assert n.kwargs["parameters"][0] == "/tmp/p.yaml"
-    assert nodes["amplifier"].kwargs["parameters"][1]["drive_mode"] == drive_mode
-    assert nodes["feedforward"].kwargs["parameters"][1]["mode"] == ff_mode
-    # Each managed node: configure emitted at start, activate from its on-inactive handler.
-    from lifecycle_msgs.msg import Transition
+    assert _own(nodes["amplifier"])["drive_mode"] == drive_mode
+    assert _own(nodes["feedforward"])["mode"] == ff_mode
+    # realtime:=true reaches both ends, and the hardware side waits only for the readers that exist.
+    assert _own(nodes["trajectory_generator"])["realtime"] is True and _own(nodes["tube_sim"])["realtime"] is True
+    assert _own(nodes["tube_sim"])["wait_for_subscribers"] == 1   # the monitor; no flow control in real time
+    # One bring-up (configure, then activate once) for each managed node, and no transition events.
+    bring_ups = [f for f in created["functions"] if f.kwargs["function"].__name__ == "_start_bring_up"]
+    assert sorted(f.kwargs["args"][0].kwargs["executable"] for f in bring_ups) == ["amplifier", "tube_sim"]
+    assert created["events"] == []
+    # The first process exit shuts the launch down; later ones (and any during a shutdown) do not.
+    on_exit = created["actions"][-1].args[0].kwargs["on_exit"]
+    event = types.SimpleNamespace(process_name="tube_sim-1", returncode=-9)
+    running, stopping = types.SimpleNamespace(is_shutdown=False), types.SimpleNamespace(is_shutdown=True)
+    assert on_exit(event, stopping) is None
+    first = on_exit(event, running)
+    assert "tube_sim-1 exited with code -9" in first.kwargs["reason"]
+    assert on_exit(event, running) is None
 
-    pairs = sorted((e.kwargs["lifecycle_node_matcher"][1].kwargs["executable"], e.kwargs["transition_id"])
-                   for e in created["events"])
-    expected = [(node, t) for node in ("amplifier", "tube_sim")
-                for t in (Transition.TRANSITION_CONFIGURE, Transition.TRANSITION_ACTIVATE)]
-    assert pairs == sorted(expected)
+
+def test_launch_file_external_hardware_leaves_the_emulators_out(monkeypatch):
+    created, _ = _run_setup(monkeypatch, hardware="external", realtime="false")
+    nodes = {n.kwargs["executable"]: n for n in created["nodes"]}
+    assert set(nodes) == {"trajectory_generator", "feedforward", "tracking_monitor"}
+    gen = _own(nodes["trajectory_generator"])
+    assert gen["wait_for_topics"] == ["amplifier_input:1"] and gen["realtime"] is False
+    assert [f for f in created["functions"] if f.kwargs["function"].__name__ == "_start_bring_up"] == []

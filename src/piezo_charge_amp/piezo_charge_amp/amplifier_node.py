@@ -1,51 +1,33 @@
 """``amplifier``: the piezo amplifier emulation, a managed (lifecycle) node like a driver.
 
-Subscribes ``amplifier_input`` [V] (the DAQ's output voltage), publishes ``drive``: the
-voltage across the piezo [V] (``drive_mode: voltage``) or the charge into it [C]
-(``charge``, ``charge_dc_accurate``), one block per input block with the same
-``first_sample``.
+Subscribes ``amplifier_input`` [V] (the DAQ's output voltage), publishes ``drive``: the voltage
+across the piezo [V] (``drive_mode: voltage``) or the charge into it [C] (``charge``,
+``charge_dc_accurate``), one block per input block with the same ``first_sample``; and, latched,
+``drive_limits`` (piezo_msgs/DriveLimits), what it can put out, for the feedforward's
+saturation check. The work is :class:`piezo_charge_amp.core.AmplifierCore`; this node does ROS.
 
-Lifecycle: ``configure`` loads the model and validates parameters; ``activate`` starts
-output; ``deactivate`` ramps the output to zero within the slew limit and stops;
-``cleanup``/``shutdown`` release everything.
+Lifecycle: ``configure`` builds the amplifier from the parameters (refusing bad ones with the
+reason) and publishes ``drive_limits``; ``activate`` subscribes the input; ``deactivate`` ramps the
+output to zero within the slew limit and unsubscribes; ``cleanup``/``shutdown`` release everything.
+Parameters change only while unconfigured, as on real hardware. SIGINT/SIGTERM deactivate first.
 """
 
 from __future__ import annotations
 
-import numpy as np
-from diagnostic_msgs.msg import DiagnosticStatus
-from piezo_feedforward.lti_model import load_model
-from piezo_waveform import BlockSequencer
+from piezo_model.parameters import AMPLIFIER, validate_all
 from piezo_waveform.ros_glue import (
     DiagnosticsReporter,
     ManagedWaveformNode,
-    declare_parameters,
+    ParameterHandler,
+    latched_qos,
     run_node,
     samples_of,
     waveform_msg,
 )
-from rcl_interfaces.msg import SetParametersResult
 from rclpy.lifecycle import LifecycleState, TransitionCallbackReturn
 
-from piezo_charge_amp.amplifiers import DRIVE_MODES, AmplifierLimits, make_amplifier
-from piezo_msgs.msg import Waveform
-
-MODEL_FOR_DRIVE = {"voltage": "table1_voltage", "charge": "table2_charge", "charge_dc_accurate": "table2_charge"}
-
-PARAMETERS = {
-    "drive_mode": ("voltage", "voltage | charge (classic, Fig. 1(a)) | charge_dc_accurate (Fig. 1(b))"),
-    "model_file": ("", "Model file whose `amplifier` section gives gain and bandwidth poles; '' picks Table 1 "
-                   "(voltage) or Table 2 (charge modes)"),
-    "sample_rate_hz": (63000.0, "Expected sample rate of amplifier_input [Hz]", (1.0e3, 1.0e7)),
-    "output_voltage_limit": (300.0, "Largest voltage the amplifier puts across the piezo [V]", (1.0, 5000.0)),
-    "output_current_limit": (0.1, "Largest current into the piezo [A] (slew limit = I / C_L)", (1.0e-6, 100.0)),
-    "load_capacitance_f": (15e-9, "Piezo capacitance C_L [F]", (1.0e-12, 1.0e-3)),
-    "load_resistance_ohm": (10.0e6, "Leakage resistance R_L of eq. 2 [ohm] (charge modes)", (1.0, 1.0e15)),
-    "time_constant_mismatch": (0.0, "DC-accurate amplifier: C_s R_s / (C_L R_L) - 1 (eq. 4; 0 gives eq. 5)",
-                               (-0.99, 100.0)),
-    "max_block_samples": (1 << 20, "Larger input blocks are refused", (1, 1 << 26)),
-    "wait_for_subscribers": (1, "Hold the first blocks until drive has this many subscriptions", (0, 100)),
-}
+from piezo_charge_amp.core import AmplifierCore
+from piezo_msgs.msg import DriveLimits, Waveform
 
 
 class Amplifier(ManagedWaveformNode):
@@ -53,100 +35,75 @@ class Amplifier(ManagedWaveformNode):
 
     def __init__(self):
         super().__init__("amplifier")
-        self.p = declare_parameters(self, PARAMETERS)
-        self.add_on_set_parameters_callback(self._on_set_parameters)
-        self.model = None
-        self.active = False
+        self.params = ParameterHandler(self, AMPLIFIER, self._validate)
         self.diag = DiagnosticsReporter(self, "amplifier")
+        self.core: AmplifierCore | None = None
+        self.limits_pub = self.create_publisher(DriveLimits, "drive_limits", latched_qos())
 
-    # ---------------------------------------------------------------- lifecycle
+    # ------------------------------------------------------------------ parameters
+    def _validate(self, changes: dict) -> str | None:
+        reasons = validate_all(AMPLIFIER, changes)
+        if reasons:
+            return "; ".join(reasons)
+        if self.lifecycle_state != "unconfigured":
+            return (f"amplifier parameters change only while unconfigured (now {self.lifecycle_state}: "
+                    "deactivate and clean up first), as on real hardware")
+        return None
+
+    # ------------------------------------------------------------------ lifecycle
     def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
         try:
-            self._build()
+            self.core = AmplifierCore(self.params.values, self.diag.event)
         except (ValueError, OSError) as exc:
             self.get_logger().error(f"configure refused: {exc}")
+            self.diag.event("configure_refused", str(exc))
             return TransitionCallbackReturn.FAILURE
-        self.open_output("drive", self.p["wait_for_subscribers"])
-        self.get_logger().info(f"configured: {self.p['drive_mode']} from {self.model_name}, "
-                               f"limits {self.p['output_voltage_limit']} V / {self.p['output_current_limit']} A")
+        self.open_output("drive", self.params.values["wait_for_subscribers"])
+        self.limits_pub.publish(self._limits_msg())
+        v = self.params.values
+        self.get_logger().info(f"configured: {v['drive_mode']} from {self.core.model_name}, limits "
+                               f"{v['output_voltage_limit_v']} V / {v['output_current_limit_a']} A into "
+                               f"{v['load_capacitance_f']:.3g} F")
+        self.diag.condition(message="")
         return super().on_configure(state)
 
     def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
-        self.active = True
-        self.seq.reset()
         self.subscribe_input("amplifier_input", self._on_input)
         return super().on_activate(state)
 
     def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
-        # Ramp to zero within the slew limit before the output stops.
-        if self.seq.expected is not None:
-            ramp = self.amp.ramp_to_zero(n_max=int(self.p["sample_rate_hz"]))
-            if len(ramp):
-                self.pub.publish(self._msg(self.seq.expected, ramp))
-                self.seq.expected += len(ramp)
-        self.active = False
+        # The ramp leaves while the lifecycle publisher is still enabled.
+        for first, ramp in self.core.ramp_to_zero():
+            self.pub.publish(self._msg(first, ramp))
         self.unsubscribe_input()
+        self.get_logger().info(f"deactivated: output at {self.core.last_output:g} {self.core.output_unit}")
         return super().on_deactivate(state)
 
     def release(self) -> None:
         super().release()
-        self.active = False
+        self.core = None
 
-    # ------------------------------------------------------------------ model
-    def _build(self) -> None:
-        mode = self.p["drive_mode"]
-        if mode not in DRIVE_MODES:
-            raise ValueError(f"drive_mode must be one of {DRIVE_MODES}, got {mode!r}")
-        self.model_name = self.p["model_file"] or MODEL_FOR_DRIVE[mode]
-        self.model = load_model(self.model_name)
-        limits = AmplifierLimits(output_voltage_limit_v=self.p["output_voltage_limit"],
-                                 output_current_limit_a=self.p["output_current_limit"],
-                                 load_capacitance_f=self.p["load_capacitance_f"])
-        extra = {}
-        if mode != "voltage":
-            extra["load_resistance_ohm"] = self.p["load_resistance_ohm"]
-        if mode == "charge_dc_accurate":
-            extra["time_constant_mismatch"] = self.p["time_constant_mismatch"]
-        self.amp = make_amplifier(mode, self.model, self.p["sample_rate_hz"], limits, **extra)
-        self.seq = BlockSequencer(self.p["sample_rate_hz"], {"voltage": {"V"}},
-                                  max_block_samples=self.p["max_block_samples"])
-        self.totals = {"voltage_clipped": 0, "current_clipped": 0, "nonfinite_replaced": 0, "input_clipped": 0}
+    # ------------------------------------------------------------------ stream
+    def _limits_msg(self) -> DriveLimits:
+        lim = self.core.drive_limits
+        msg = DriveLimits(drive_quantity=lim.drive_quantity, drive_unit=lim.drive_unit, gain=lim.gain,
+                          output_voltage_limit_v=lim.amplifier.output_voltage_limit_v,
+                          output_current_limit_a=lim.amplifier.output_current_limit_a,
+                          load_capacitance_f=lim.amplifier.load_capacitance_f, input_range_v=0.0)
+        msg.header.stamp = self.get_clock().now().to_msg()
+        return msg
 
-    def _on_set_parameters(self, params) -> SetParametersResult:
-        for p in params:
-            if p.name == "drive_mode" and p.value not in DRIVE_MODES:
-                return SetParametersResult(successful=False, reason=f"drive_mode must be one of {DRIVE_MODES}")
-        if self.model is not None and any(p.name in PARAMETERS for p in params):
-            return SetParametersResult(successful=False,
-                                       reason="amplifier parameters change only while unconfigured "
-                                       "(deactivate and clean up first), as on real hardware")
-        self.p.update({p.name: p.value for p in params})
-        return SetParametersResult(successful=True)
-
-    # ---------------------------------------------------------------- stream
-    def _msg(self, first_sample: int, out: np.ndarray) -> Waveform:
-        return waveform_msg(first_sample, out, self.p["sample_rate_hz"], self.amp.output_quantity,
-                            self.amp.output_unit, stamp=self.get_clock().now().to_msg())
+    def _msg(self, first_sample: int, out) -> Waveform:
+        return waveform_msg(first_sample, out, self.core.sample_rate_hz, self.core.output_quantity,
+                            self.core.output_unit, stamp=self.get_clock().now().to_msg())
 
     def _on_input(self, msg: Waveform) -> None:
-        if not self.active:
+        if self.core is None:
             return
-        verdict = self.seq.check(msg.first_sample, len(msg.samples), msg.sample_rate, msg.quantity, msg.unit)
-        if verdict.kind not in ("ok", "first"):
-            level = DiagnosticStatus.WARN if verdict.accept else DiagnosticStatus.ERROR
-            self.diag.event(verdict.kind, verdict.detail, level)
-        if not verdict.accept:
-            return
-        u = samples_of(msg)[verdict.skip:]
-        out, stats = self.amp.process(u)
-        for key in self.totals:
-            value = getattr(stats, key)
-            if value:
-                self.totals[key] += value
-                self.diag.event(key, f"{value} samples in block {msg.first_sample} "
-                                f"({self.totals[key]} so far)", DiagnosticStatus.WARN, count=value)
-        self.pub.publish(self._msg(msg.first_sample + verdict.skip, out))
-        for key, value in self.totals.items():
+        result = self.core.process(msg.first_sample, samples_of(msg), msg.sample_rate, msg.quantity, msg.unit)
+        if result is not None:
+            self.pub.publish(self._msg(*result))
+        for key, value in self.core.totals.items():
             self.diag.set_value(f"total_{key}", value)
         self.diag.publish()
 

@@ -56,8 +56,9 @@ import dataclasses
 from pathlib import Path
 
 import numpy as np
-
-from piezo_feedforward.inverse import input_weight, periodic_inverse, predict_limits
+from piezo_model.inverse import input_weight, periodic_inverse
+from piezo_model.limits import DriveLimits, predict_limits
+from piezo_waveform.fades import fade_weight
 
 __all__ = ["InputLimits", "IterativeLearner", "LearningConfig", "LearningStream", "convergence_factor",
            "load_wave_table", "period_statistics", "save_wave_table", "uncertainty_bound"]
@@ -101,34 +102,23 @@ class LearningConfig:
 
 @dataclasses.dataclass(frozen=True)
 class InputLimits:
-    """What the learned table must respect: DAQ output range and the amplifier's voltage/current.
+    """What the learned table must respect: the hardware side's drive limits, with a margin.
 
-    ``drive``/``amplifier_gain`` as in :func:`piezo_feedforward.inverse.predict_limits`. A table is
-    accepted if every predicted peak is at most ``margin`` times its limit.
+    ``drive`` is what the amplifier (or the DAQ driver) announces on ``drive_limits``
+    (:class:`piezo_model.limits.DriveLimits`: gain, rails, current, C_L and the DAQ's input range).
+    A table is accepted if its predicted peak input, drive voltage and current are each at most
+    ``margin`` times the limit.
     """
 
-    drive: str = "voltage"
-    amplifier_gain: float = 20.0
-    daq_limit_v: float = float("inf")   # DAQ output range [V] (inf: none of its own)
-    voltage_limit_v: float = 200.0
-    current_limit_a: float = 0.1
-    load_capacitance_f: float = 15e-9
+    drive: DriveLimits = dataclasses.field(default_factory=DriveLimits)
     margin: float = 0.9
 
-    @classmethod
-    def for_model(cls, model, **kw) -> InputLimits:
-        return cls(drive=model.drive, amplifier_gain=model.amplifier_gain, **kw)
-
     def check(self, u, sample_rate_hz: float) -> tuple[bool, dict]:
-        pred = predict_limits(u, sample_rate_hz, self.amplifier_gain, voltage_limit_v=self.voltage_limit_v,
-                              current_limit_a=self.current_limit_a, load_capacitance_f=self.load_capacitance_f,
-                              drive=self.drive)
-        m = self.margin
-        ok = pred["peak_input_v"] <= m * self.daq_limit_v
-        if pred["peak_output_v"] is not None:
-            ok = ok and pred["peak_output_v"] <= m * self.voltage_limit_v
-        if pred["peak_current_a"] is not None:
-            ok = ok and pred["peak_current_a"] <= m * self.current_limit_a
+        pred = predict_limits(u, sample_rate_hz, self.drive)
+        m, amp = self.margin, self.drive.amplifier
+        ok = (pred["peak_input_v"] <= m * self.drive.input_range_v
+              and pred["peak_output_v"] <= m * amp.output_voltage_limit_v
+              and pred["peak_current_a"] <= m * amp.output_current_limit_a)
         return bool(ok), pred
 
 
@@ -195,7 +185,7 @@ class IterativeLearner:
         One period of the desired position [um] (sample 0 = an index that is a multiple of P).
     config : LearningConfig
     limits : InputLimits, optional
-        Default: :meth:`InputLimits.for_model` with the paper's amplifier limits.
+        Default: the default amplifier's limits (:class:`piezo_model.limits.DriveLimits`) for the model's drive.
     initial_u : array_like, optional
         Starting table (e.g. a loaded wave table); default the optimal inverse of y_d
         (``inverse_params``: mode and weights of :func:`~piezo_feedforward.inverse.inverse_response`).
@@ -211,7 +201,7 @@ class IterativeLearner:
         if self.y_d.ndim != 1 or len(self.y_d) < 4 or not np.all(np.isfinite(self.y_d)):
             raise ValueError("y_d_period must be a finite 1-D array of at least 4 samples")
         p = self.period_samples = len(self.y_d)
-        self.limits = limits or InputLimits.for_model(model)
+        self.limits = limits or InputLimits(DriveLimits(drive_quantity=model.drive, gain=model.amplifier_gain))
         f = np.arange(p // 2 + 1) * self.fs / p
         nyq = p // 2 if p % 2 == 0 else None
         in_band = f <= cfg.max_frequency_hz
@@ -259,6 +249,17 @@ class IterativeLearner:
         self.best = None            # (band_rms, iteration, u, E)
         self.stall = 0
         self.history: list[dict] = []
+
+    # ----------------------------------------------------------------- control
+    def set_enabled(self, enabled: bool) -> None:
+        """Disable learning (the table is kept and replayed), or enable it again after a disable.
+
+        A learner that stopped on its own (no improvement, max iterations) stays stopped.
+        """
+        if not enabled and not self.stopped:
+            self.stopped, self.stop_reason = True, "learning_disabled"
+        elif enabled and self.stop_reason == "learning_disabled":
+            self.stopped, self.stop_reason, self.stall = False, "", 0
 
     # ----------------------------------------------------------------- info
     @property
@@ -407,15 +408,16 @@ class LearningStream:
             raise ValueError(f"period_samples must be an integer >= 4, got {period_samples!r}")
         if periods_per_iteration < 1 or settle_samples < 0 or crossfade_samples < 0:
             raise ValueError("need periods_per_iteration >= 1, settle_samples >= 0, crossfade_samples >= 0")
-        self.model, self.fs, self.p = model, float(sample_rate_hz), int(period_samples)
+        self.model, self.fs, self.period_samples = model, float(sample_rate_hz), int(period_samples)
         self.config = config or LearningConfig()
         self.limits, self.inverse_params = limits, inverse_params
         self.settle = int(settle_samples)
         self.m = int(periods_per_iteration)
-        self.fade = min(int(crossfade_samples), self.p)
+        self.fade = min(int(crossfade_samples), self.period_samples)
         self.initial_u = None if initial_u is None else np.asarray(initial_u, float)
-        if self.initial_u is not None and len(self.initial_u) != self.p:
-            raise ValueError(f"initial wave table holds {len(self.initial_u)} samples, the period is {self.p}")
+        if self.initial_u is not None and len(self.initial_u) != self.period_samples:
+            raise ValueError(f"initial wave table holds {len(self.initial_u)} samples, "
+                             f"the period is {self.period_samples}")
         self.learning_enabled = bool(learning_enabled)
         self.tol = float(tolerance_um)
         self.learner: IterativeLearner | None = None
@@ -442,6 +444,21 @@ class LearningStream:
     def ready(self) -> bool:
         return self.learner is not None
 
+    def set_learning_enabled(self, enabled: bool) -> None:
+        """Learn (True) or only replay the current table (False); takes effect at the next period."""
+        self.learning_enabled = bool(enabled)
+        if self.learner is not None:
+            self.learner.set_enabled(self.learning_enabled)
+
+    @property
+    def state(self) -> str:
+        """collecting, learning, replay or stopped (``piezo_msgs/LearningState.state``)."""
+        if self.learner is None:
+            return "collecting"
+        if self.learner.stopped:
+            return "replay" if self.learner.stop_reason == "learning_disabled" else "stopped"
+        return "learning"
+
     @property
     def table(self) -> np.ndarray | None:
         return None if self.learner is None else self.learner.u
@@ -450,7 +467,7 @@ class LearningStream:
         self.learner = IterativeLearner(self.model, self.fs, self.y_d, self.config, self.limits, self.initial_u,
                                         self.inverse_params)
         if not self.learning_enabled:
-            self.learner.stopped, self.learner.stop_reason = True, "learning_disabled"
+            self.learner.set_enabled(False)
         self.version = _Version(-(1 << 62), self.learner.u.copy(), None, 0)
         self._measure_from = None   # set by the first output
         ev = {"kind": "learning_started", **self.learner.summary(),
@@ -460,12 +477,10 @@ class LearningStream:
     def _table_samples(self, first: int, n: int) -> np.ndarray:
         v = self.version
         idx = np.arange(first, first + n, dtype=np.int64)
-        ph = np.mod(idx, self.p)
+        ph = np.mod(idx, self.period_samples)
         out = v.table[ph]
         if v.previous is not None and v.fade > 0:
-            k = idx - v.start
-            w = 0.5 - 0.5 * np.cos(np.pi * np.clip((k + 1) / (v.fade + 1), 0.0, 1.0))
-            w = np.where(k < 0, 0.0, w)
+            w = fade_weight(idx - v.start, v.fade)
             out = w * out + (1 - w) * v.previous[ph]
         return out
 
@@ -476,7 +491,7 @@ class LearningStream:
         first = int(first)
         events: list[dict] = []
         if self.learner is not None and len(x):
-            ref = self.y_d[np.mod(np.arange(first, first + len(x), dtype=np.int64), self.p)]
+            ref = self.y_d[np.mod(np.arange(first, first + len(x), dtype=np.int64), self.period_samples)]
             bad = ~np.isfinite(x) | (np.abs(np.where(np.isfinite(x), x, 0.0) - ref) > self.tol)
             if np.any(np.isfinite(x) & bad):
                 events.append({"kind": "trajectory_changed", "first_sample": first,
@@ -493,11 +508,12 @@ class LearningStream:
                 self._collect = np.concatenate([self._collect, x])
             self._held.append((first, x))
             self.blocks_held += 1
-            if len(self._collect) < self.p:
+            if len(self._collect) < self.period_samples:
                 return [], events
-            seg = self._collect[: self.p]
-            table = np.empty(self.p)
-            table[np.mod(np.arange(self._collect_first, self._collect_first + self.p), self.p)] = seg
+            seg = self._collect[: self.period_samples]
+            table = np.empty(self.period_samples)
+            phase = np.arange(self._collect_first, self._collect_first + self.period_samples)
+            table[np.mod(phase, self.period_samples)] = seg
             self.y_d = table
             events += self._start_learning()
             held, self._held = self._held, []
@@ -512,7 +528,7 @@ class LearningStream:
         return outs, events
 
     def _boundary(self, n: int) -> int:
-        return -(-int(n) // self.p) * self.p
+        return -(-int(n) // self.period_samples) * self.period_samples
 
     # ---------------------------------------------------------------- measured
     def push_measured(self, first: int, y) -> list[dict]:
@@ -541,10 +557,10 @@ class LearningStream:
             first = start
             self._mbuf_start, self._mbuf = first, np.zeros(0)
         self._mbuf = np.concatenate([self._mbuf, y])
-        while len(self._mbuf) >= self.p:
-            period, self._mbuf = self._mbuf[: self.p], self._mbuf[self.p:]
+        while len(self._mbuf) >= self.period_samples:
+            period, self._mbuf = self._mbuf[: self.period_samples], self._mbuf[self.period_samples:]
             start = self._mbuf_start
-            self._mbuf_start += self.p
+            self._mbuf_start += self.period_samples
             if not np.all(np.isfinite(period)):
                 self.periods_skipped += 1
                 events.append({"kind": "period_gap", "first_sample": int(start),

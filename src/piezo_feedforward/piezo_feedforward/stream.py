@@ -1,51 +1,146 @@
 """The feedforward on a live stream: block in, block out, with run-time re-tuning.
 
-:class:`FeedforwardStream` wraps :class:`~piezo_feedforward.inverse.StreamingInverse`
-(two-sided FIR by overlap-save, output index = input index) and adds what a node needs:
+:class:`StreamingInverse` applies the two-sided FIR of ``piezo_model.inverse.InverseFIR`` (the
+stable non-causal inverse of eq. 6 or eq. 8) block by block, by uniformly partitioned overlap-save,
+with the output indexed like the input: u[n] is aligned with y_d[n].
 
-- non-finite input samples are held at the last finite value (and counted), so a NaN
-  never reaches the amplifier;
+:class:`FeedforwardStream` wraps it with what a node needs:
+
+- non-finite input samples are held at the last finite value (``piezo_waveform.hold``) and
+  counted, so a NaN never reaches the amplifier;
 - :meth:`FeedforwardStream.switch` installs a new filter (new mode, Q or R) at a block
   boundary: the new filter is primed with the recent input history so its output is
   already in steady state, then the output cross-fades from old to new over
-  ``crossfade_samples`` with a raised cosine. The cross-fade adds at most
+  ``crossfade_samples`` (``piezo_waveform.fades``). The cross-fade adds at most
   ``pi / 2 * max|u_old - u_new| / crossfade_samples`` to the per-sample step.
 - :meth:`FeedforwardStream.restart` starts again at a new sample index after a gap (the
   outputs still waiting for preview samples that will never come are dropped).
 
-Pure numpy: no rclpy.
+Pure numpy/scipy: no rclpy.
 """
 
 from __future__ import annotations
 
 import numpy as np
+import scipy.fft
+from piezo_model.inverse import InverseFIR
+from piezo_waveform.fades import fade_weight
+from piezo_waveform.hold import hold_last_finite
 
-from piezo_feedforward.inverse import InverseFIR, StreamingInverse
-from piezo_feedforward.lti_model import load_model
-
-__all__ = ["MODES", "FeedforwardStream", "design"]
-
-MODES = ("dc_gain", "exact_inverse", "optimal_inverse")
+__all__ = ["FeedforwardStream", "StreamingInverse"]
 
 
-def design(p: dict) -> tuple[InverseFIR, object]:
-    """The FIR the feedforward node's parameters ``p`` describe, and the model G.
+class StreamingInverse:
+    """Block-by-block two-sided FIR with carried state (uniformly partitioned overlap-save).
 
-    Raises ValueError with a reason for an unknown mode, a missing model or bad weights.
+    ``push(block)`` appends contiguous input samples y_d and returns the outputs that are now
+    complete. u[n] = sum_m h[m] y_d[n - m], m = -preview .. tail, so u[n] needs y_d up to
+    n + preview: output lags input by at least the preview. Output index n is aligned with input
+    index n (``first_output_sample`` is the index of the first sample the last push returned).
+    Before the first input sample, the input is held at that sample's value.
+
+    Output is computed in fixed internal segments of B = ``segment_samples`` outputs, so the
+    result is bit-identical whatever the block sizes pushed; outputs are returned in whole
+    segments (a push may return nothing). Choose ``segment_samples`` equal to the node's block
+    size to add no wall-time delay. The taps are split into P = ceil(taps / B) partitions of B;
+    each segment costs one FFT and one inverse FFT of 2B points and P spectral multiply-adds
+    over a delay line of the past input spectra (Wefers, *Partitioned convolution algorithms
+    for real-time auralization*, 2015), instead of one FFT pair over B + taps points per segment:
+    at 200-400 kS/s, where the preview alone is 10-20 k taps, that is several times cheaper.
+
+    Parameters
+    ----------
+    fir : InverseFIR
+    segment_samples : int
+        Outputs per internal segment.
+    start_sample : int
+        Sample index of the first input sample.
+
     """
-    if p["mode"] not in MODES:
-        raise ValueError(f"mode must be one of {MODES}, got {p['mode']!r}")
-    model = load_model(p["model_file"])
-    weights = {}
-    if p["mode"] == "optimal_inverse":
-        weights = dict(error_weight_q=p["error_weight_q"], input_weight_r=p["input_weight_r"],
-                       r_corner_hz=p["r_corner_hz"], r_order=p["r_order"])
-    fir = InverseFIR(model, p["sample_rate_hz"], mode=p["mode"],
-                     preview_samples=None if p["preview_samples"] < 0 else p["preview_samples"],
-                     tail_samples=None if p["tail_samples"] < 0 else p["tail_samples"], **weights)
-    return fir, model
 
+    def __init__(self, fir: InverseFIR, segment_samples: int = 1024, start_sample: int = 0):
+        if int(segment_samples) != segment_samples or segment_samples < 1:
+            raise ValueError(f"segment_samples must be a positive integer, got {segment_samples!r}")
+        self.fir = fir
+        self.segment_samples = int(segment_samples)
+        self._taps = np.asarray(fir.taps, dtype=float)
+        seg, n_taps = self.segment_samples, len(self._taps)
+        self._partitions = -(-n_taps // seg)
+        padded = np.zeros(self._partitions * seg)
+        padded[:n_taps] = self._taps
+        # H_p = FFT_2B of partition p (taps p B .. p B + B - 1), one row per partition.
+        self._taps_spectra = scipy.fft.rfft(padded.reshape(self._partitions, seg), 2 * seg, axis=1)
+        self.reset(start_sample)
 
+    def reset(self, start_sample: int = 0) -> None:
+        """Forget all input; the next push starts at ``start_sample`` (held before it)."""
+        seg, p = self.segment_samples, self._partitions
+        self._pending = np.zeros(0)              # input not yet forming a whole segment
+        self._previous = np.zeros(seg)           # the last whole input segment
+        # Delay line of input spectra, stored twice so that rows w .. w + P - 1 are always
+        # X_k, X_(k-1), ..., X_(k-P+1) as one contiguous view (no copy per segment).
+        self._spectra = np.zeros((2 * p, seg + 1), dtype=complex)
+        self._write = 0
+        self._discard = 0
+        self._started = False
+        self.next_input_sample = int(start_sample)
+        self.next_output_sample = int(start_sample)
+        self.first_output_sample = int(start_sample)
+
+    @property
+    def latency_samples(self) -> int:
+        return self.fir.preview_samples
+
+    def _segment(self, x: np.ndarray) -> np.ndarray:
+        """One input segment in, the output segment aligned with it out."""
+        seg, p = self.segment_samples, self._partitions
+        spectrum = scipy.fft.rfft(np.concatenate([self._previous, x]), 2 * seg)
+        self._previous = x
+        self._write = (self._write - 1) % p
+        self._spectra[self._write] = spectrum
+        self._spectra[self._write + p] = spectrum
+        acc = np.einsum("pk,pk->k", self._spectra[self._write:self._write + p], self._taps_spectra)
+        return scipy.fft.irfft(acc, 2 * seg)[seg:]
+
+    def push(self, block) -> np.ndarray:
+        """Append input samples; return the newly completed output samples (may be empty).
+
+        The returned array covers sample indices ``first_output_sample`` ..
+        ``first_output_sample + len - 1`` (aligned with the input indices).
+        """
+        x = np.asarray(block, dtype=float).ravel()
+        if not np.all(np.isfinite(x)):
+            raise ValueError("input block holds non-finite values")
+        self.first_output_sample = self.next_output_sample
+        if len(x) == 0:
+            return np.zeros(0)
+        seg, n_taps = self.segment_samples, len(self._taps)
+        if not self._started:
+            # The filter's input stream starts tail samples before the first input, held at x[0];
+            # output n = start is the causal FIR h at stream position n_taps - 1. Segments are
+            # aligned so that the P-th is [n_taps - 1, n_taps - 1 + B); the P before it only fill
+            # the delay line (their outputs are discarded) and reach below the stream's start,
+            # where nothing but the zero padding of the last partition meets them: zeros there.
+            lead = self._partitions * seg - (n_taps - 1)
+            self._pending = np.concatenate([np.zeros(lead), np.full(self.fir.tail_samples, x[0])])
+            self._discard = self._partitions
+            self._started = True
+        self._pending = np.concatenate([self._pending, x])
+        self.next_input_sample += len(x)
+        n_segments = len(self._pending) // seg
+        outs = []
+        for i in range(n_segments):
+            y = self._segment(self._pending[i * seg:(i + 1) * seg].copy())
+            if self._discard:
+                self._discard -= 1
+            else:
+                outs.append(y)
+        self._pending = self._pending[n_segments * seg:].copy()
+        if not outs:
+            return np.zeros(0)
+        out = np.concatenate(outs)
+        self.next_output_sample += len(out)
+        return out
 
 
 class _Pending:
@@ -110,7 +205,7 @@ class FeedforwardStream:
         self.history_samples = int(history_samples)
         self.nonfinite_replaced = 0
         self.fir = fir
-        self._last_finite = None
+        self._last_finite = 0.0
         self._install(fir, start_sample)
 
     def _install(self, fir: InverseFIR, start_sample: int) -> None:
@@ -136,15 +231,8 @@ class FeedforwardStream:
         self._install(self.fir, start_sample)
 
     def _clean(self, block) -> np.ndarray:
-        x = np.array(block, dtype=float)
-        bad = ~np.isfinite(x)
-        if bad.any():
-            self.nonfinite_replaced += int(bad.sum())
-            last = self._last_finite if self._last_finite is not None else 0.0
-            for i in np.flatnonzero(bad):  # hold the last finite value
-                x[i] = x[i - 1] if i > 0 else last
-        if len(x):
-            self._last_finite = float(x[-1])
+        x, replaced, self._last_finite = hold_last_finite(block, self._last_finite)
+        self.nonfinite_replaced += replaced
         return x
 
     def _history_keep(self) -> int:
@@ -172,9 +260,9 @@ class FeedforwardStream:
             u_new = self._pending.take(first, n)
             u_old = old_pending.take(first, n)
             k = np.arange(first, first + n) - fade_start
-            w = 0.5 - 0.5 * np.cos(np.pi * np.clip((k + 1) / self.crossfade_samples, 0.0, 1.0))
+            w = fade_weight(k, self.crossfade_samples)
             out = w * u_new + (1.0 - w) * u_old
-            if n and k[-1] + 1 >= self.crossfade_samples:
+            if n and k[-1] >= self.crossfade_samples:  # w = 1 from k = L on: the fade is over
                 self._old = None
         else:
             first = self._next_out

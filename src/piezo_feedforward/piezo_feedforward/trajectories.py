@@ -18,6 +18,7 @@ import math
 from pathlib import Path
 
 import numpy as np
+from piezo_model.defaults import SAMPLE_RATE_HZ as DEFAULT_SAMPLE_RATE_HZ
 
 __all__ = [
     "DEFAULT_SAMPLE_RATE_HZ",
@@ -25,12 +26,12 @@ __all__ = [
     "Chirp",
     "FilteredTriangle",
     "Multisine",
+    "Ramp",
     "Sine",
+    "Staircase",
     "Trajectory",
     "make_trajectory",
 ]
-
-DEFAULT_SAMPLE_RATE_HZ = 63000.0
 
 
 def _check_rate(sample_rate_hz) -> float:
@@ -280,7 +281,9 @@ class Chirp(_TableTrajectory):
         self.method = methods[method]
         self.period_samples = int(p)
         t = np.arange(p) / fs
-        import scipy.signal  # on use: scipy.signal costs ~0.5 s of every node's start-up
+        # Imported on use, the one exception to imports at the top: scipy.signal costs the generator
+        # node 0.8 s of its start-up (a third of it), and only the chirp needs it.
+        import scipy.signal
 
         table = scipy.signal.chirp(t, f0_hz, p / fs, f1_hz, method=self.method, phi=-90.0)
         self._table = _check_finite("amplitude_um", amplitude_um) * table + _check_finite("offset_um", offset_um)
@@ -354,6 +357,78 @@ class ArbitraryWaveform(_TableTrajectory):
             self.max_frequency_hz = 0.0
 
 
+def _raised(x: np.ndarray) -> np.ndarray:
+    """Raised-cosine step 0 -> 1 over x in [0, 1] (zero slope at both ends)."""
+    return 0.5 - 0.5 * np.cos(np.pi * np.clip(x, 0.0, 1.0))
+
+
+class Ramp(_PhaseTrajectory):
+    """Saw for the slow axis of a raster: a linear rise from offset - A to offset + A, then a smooth return.
+
+    Over one period the first ``1 - flyback_fraction`` rises linearly; the rest returns to the start
+    along a raised cosine (zero slope at its ends), so the flyback does not step.
+    """
+
+    def __init__(self, frequency_hz: float, amplitude_um: float = 2.0, offset_um: float = 0.0,
+                 flyback_fraction: float = 0.1, sample_rate_hz: float = DEFAULT_SAMPLE_RATE_HZ):
+        self.sample_rate_hz = _check_rate(sample_rate_hz)
+        self.frequency_hz = _check_finite("frequency_hz", frequency_hz)
+        if self.frequency_hz <= 0 or self.frequency_hz >= self.sample_rate_hz / 2:
+            raise ValueError(f"frequency_hz must be in (0, Nyquist), got {frequency_hz!r}")
+        self.amplitude_um = _check_finite("amplitude_um", amplitude_um)
+        self.offset_um = _check_finite("offset_um", offset_um)
+        self.flyback_fraction = _check_finite("flyback_fraction", flyback_fraction)
+        if not 0 < self.flyback_fraction < 1:
+            raise ValueError(f"flyback_fraction must be in (0, 1), got {flyback_fraction!r}")
+        self.period_samples = _integer_period(self.frequency_hz, self.sample_rate_hz)
+        # The flyback's raised cosine has its energy below about 1 / (flyback time).
+        self.max_frequency_hz = self.frequency_hz / self.flyback_fraction
+
+    def _at(self, idx):
+        phase = self._cycles(idx)
+        rise = 1.0 - self.flyback_fraction
+        up = -1.0 + 2.0 * phase / rise
+        down = 1.0 - 2.0 * _raised((phase - rise) / self.flyback_fraction)
+        return self.offset_um + self.amplitude_um * np.where(phase < rise, up, down)
+
+
+class Staircase(_PhaseTrajectory):
+    """Line-by-line slow axis of a raster: ``steps`` levels from offset - A to offset + A per period.
+
+    Level j (0 .. steps-1) is held for one step of the period; the move to the next level (and from
+    the last back to the first) takes the last ``flyback_fraction`` of a step, along a raised cosine.
+    """
+
+    def __init__(self, frequency_hz: float, steps: int = 64, amplitude_um: float = 2.0, offset_um: float = 0.0,
+                 flyback_fraction: float = 0.1, sample_rate_hz: float = DEFAULT_SAMPLE_RATE_HZ):
+        self.sample_rate_hz = _check_rate(sample_rate_hz)
+        self.frequency_hz = _check_finite("frequency_hz", frequency_hz)
+        if self.frequency_hz <= 0 or self.frequency_hz >= self.sample_rate_hz / 2:
+            raise ValueError(f"frequency_hz must be in (0, Nyquist), got {frequency_hz!r}")
+        if int(steps) != steps or steps < 2:
+            raise ValueError(f"steps must be an integer >= 2, got {steps!r}")
+        self.steps = int(steps)
+        self.amplitude_um = _check_finite("amplitude_um", amplitude_um)
+        self.offset_um = _check_finite("offset_um", offset_um)
+        self.flyback_fraction = _check_finite("flyback_fraction", flyback_fraction)
+        if not 0 < self.flyback_fraction < 1:
+            raise ValueError(f"flyback_fraction must be in (0, 1), got {flyback_fraction!r}")
+        self.period_samples = _integer_period(self.frequency_hz, self.sample_rate_hz)
+        self.max_frequency_hz = self.frequency_hz * self.steps / self.flyback_fraction
+
+    def _at(self, idx):
+        pos = self._cycles(idx) * self.steps
+        j = np.floor(pos)
+        frac = pos - j
+        levels = -1.0 + 2.0 * np.arange(self.steps + 1) / (self.steps - 1)
+        levels[-1] = -1.0   # the last step moves back to the first level
+        ji = j.astype(np.int64)
+        hold = 1.0 - self.flyback_fraction
+        w = _raised((frac - hold) / self.flyback_fraction)
+        value = levels[ji] + (levels[ji + 1] - levels[ji]) * w
+        return self.offset_um + self.amplitude_um * value
+
+
 def _read_text_columns(path: Path) -> np.ndarray:
     """Numbers from a CSV / whitespace text file; one non-numeric header line is allowed."""
     first = path.read_text().lstrip().split("\n", 2)
@@ -370,11 +445,13 @@ _KINDS = {
     "multisine": Multisine,
     "chirp": Chirp,
     "file": ArbitraryWaveform,
+    "ramp": Ramp,
+    "staircase": Staircase,
 }
 
 
 def make_trajectory(kind: str, **params) -> Trajectory:
-    """Build a trajectory by name: 'triangle', 'sine', 'multisine', 'chirp' or 'file'.
+    """Build a trajectory by name: 'triangle', 'sine', 'multisine', 'chirp', 'file', 'ramp' or 'staircase'.
 
     ``params`` are the constructor's keyword arguments; an unknown kind or parameter
     raises ValueError naming it.

@@ -12,8 +12,9 @@ from piezo_feedforward.learning import (
     save_wave_table,
     uncertainty_bound,
 )
-from piezo_feedforward.lti_model import load_model
 from piezo_feedforward.trajectories import make_trajectory
+from piezo_model.limits import DriveLimits
+from piezo_model.lti import load_model
 
 FS = 63000.0
 
@@ -127,20 +128,20 @@ def test_learned_input_never_exceeds_the_limits():
     y_d = triangle(50.0)
     lr0 = IterativeLearner(model, FS, y_d)
     peak0 = np.max(np.abs(lr0.u))
-    limits = InputLimits.for_model(model, daq_limit_v=1.2 * peak0 / 0.9, margin=0.9)
+    limits = InputLimits(DriveLimits("voltage", model.amplifier_gain, input_range_v=1.2 * peak0 / 0.9), margin=0.9)
     lr = IterativeLearner(model, FS, y_d, LearningConfig(max_iterations=20, patience=20), limits=limits)
     recs = run(lr, periodic_plant(truth), 20, noise=0.01)
     for _ in recs:
         pass
     assert any(r["action"] == "limited" for r in recs)
     ok, pred = limits.check(lr.u, FS)
-    assert ok and pred["peak_input_v"] <= 0.9 * limits.daq_limit_v + 1e-12
+    assert ok and pred["peak_input_v"] <= 0.9 * limits.drive.input_range_v + 1e-12
     # And every table the learner produced on the way.
     lr = IterativeLearner(model, FS, y_d, LearningConfig(max_iterations=20, patience=20), limits=limits)
     y_of = periodic_plant(truth)
     for _ in range(20):
         lr.update(y_of(lr.u)[None, :])
-        assert np.max(np.abs(lr.u)) <= 0.9 * limits.daq_limit_v + 1e-12
+        assert np.max(np.abs(lr.u)) <= 0.9 * limits.drive.input_range_v + 1e-12
         assert limits.check(lr.u, FS)[0]
 
 
@@ -177,7 +178,7 @@ def _stream_sim(ls, truth, n_blocks, block=1000, latency=7, drop_measured=(), f=
         for f0, u in outs:
             outs_all.append((f0, u))
             # steady-state response of the table version in use (quasi-static, fine for a linear check)
-            ph = np.mod(np.arange(f0, f0 + len(u)), ls.p)
+            ph = np.mod(np.arange(f0, f0 + len(u)), ls.period_samples)
             y = y_of(ls.version.table)[ph] if ls.version is not None else np.zeros(len(u))
             queue.append((f0, y))
         while len(queue) > latency:

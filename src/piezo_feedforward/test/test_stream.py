@@ -2,9 +2,10 @@
 
 import numpy as np
 import pytest
-from piezo_feedforward.inverse import StreamingInverse, periodic_inverse
-from piezo_feedforward.stream import FeedforwardStream, design
+from piezo_feedforward.stream import FeedforwardStream, StreamingInverse
 from piezo_feedforward.trajectories import make_trajectory
+from piezo_model.builders.feedforward import feedforward_design_from_params as design
+from piezo_model.inverse import periodic_inverse
 
 FS = 63000.0
 P = 840  # 75 Hz

@@ -1,1 +1,1 @@
-"""Pure-Python core of the piezo tube simulator: PI hysteresis, tube dynamics, inductive sensor."""
+"""The simulated tube behind a DAQ, as streams and a lifecycle node; the tube models are in ``piezo_model``."""

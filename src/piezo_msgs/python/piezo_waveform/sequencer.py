@@ -17,11 +17,17 @@ kind           condition                                                    acce
                block that arrives after a later one)
 ``empty``      no samples                                                   no
 ``oversize``   more than ``max_block_samples`` samples                       no
+``index_range`` it ends beyond ``MAX_SAMPLE_INDEX`` (2^63): the uint64 index  no
+               would leave the range where index arithmetic is defined
 ``bad_rate``   ``sample_rate`` differs from the stream's                     no
 ``bad_kind``   ``quantity`` or ``unit`` is not one the consumer accepts       no
 =============  ===========================================================  ========
 
 A rejected block leaves the expected position unchanged, so nothing after it is lost.
+
+Indices are uint64 on the wire; every index a node computes (a block's end, the next expected
+sample, a ramp appended after the last block) stays below 2^64 because accepted blocks end at or
+below ``MAX_SAMPLE_INDEX`` = 2^63.
 """
 
 from __future__ import annotations
@@ -29,7 +35,10 @@ from __future__ import annotations
 import dataclasses
 from collections import Counter
 
-__all__ = ["BlockSequencer", "BlockVerdict"]
+__all__ = ["MAX_SAMPLE_INDEX", "BlockSequencer", "BlockVerdict"]
+
+#: One past the last sample index an accepted block may cover.
+MAX_SAMPLE_INDEX = 1 << 63
 
 
 @dataclasses.dataclass(frozen=True)
@@ -106,6 +115,9 @@ class BlockSequencer:
         if n > self.max_block_samples:
             return BlockVerdict(False, "oversize", f"block at {first} has {n} samples, more than "
                                 f"max_block_samples={self.max_block_samples}")
+        if first < 0 or first + n > MAX_SAMPLE_INDEX:
+            return BlockVerdict(False, "index_range", f"block at {first} with {n} samples ends beyond sample "
+                                f"{MAX_SAMPLE_INDEX} (2^63), where index arithmetic stops")
         if not rate > 0 or (self.sample_rate is not None and abs(rate - self.sample_rate) > 1e-9 * self.sample_rate):
             return BlockVerdict(False, "bad_rate",
                                 f"block at {first}: sample_rate {rate} Hz, expected {self.sample_rate} Hz")

@@ -1,0 +1,119 @@
+"""The benchmark's headline numbers against their targets, and its Markdown."""
+
+from __future__ import annotations
+
+import math
+
+from piezo_experiments.bench.stats import format_table
+
+__all__ = ["TARGETS", "headline", "render"]
+
+TARGETS = {"max_rate_sps": 200_000.0, "ratio": 0.5, "batch_realtime_factor": 20.0, "p99_hop_latency_ms": 2.0,
+           "stall_return_s": 1.0}
+
+
+def _worst_hop_p99(latency: dict) -> float | None:
+    """The largest p99 [ms] over the hops (feedforward, amplifier, tube_sim, -> reader) of a summary."""
+    hops = [latency.get(k, {}).get("p99_ms") for k in ("feedforward", "amplifier", "tube_sim", "transport_measured")]
+    hops = [h for h in hops if h is not None and math.isfinite(h)]
+    return max(hops) if hops else None
+
+
+def headline(results: dict) -> dict:
+    s = results.get("streaming", {}).get("1024", {})
+    g, rl = s.get("graph", {}), s.get("relay", {})
+    lat_trial = results.get("latency_trial")
+    lat = lat_trial["latency"] if lat_trial else g.get("latency", {})
+    relay_lat = (results.get("latency_trial_relay") or {}).get("latency", {})
+    batch = results.get("batch") or {}
+    by_block = {b["block"]: b.get("realtime_factor") for b in results.get("batch_trials", [])}
+    core = results.get("core", {})
+    return {
+        "max_rate_sps": g.get("rate_sps"),
+        "relay_max_rate_sps": rl.get("rate_sps"),
+        "ratio": s.get("ratio"),
+        "batch_realtime_factor": batch.get("realtime_factor"),
+        "batch_block": batch.get("block"),
+        "batch_realtime_factor_1024": by_block.get(1024),
+        "p99_hop_latency_ms": _worst_hop_p99(lat),
+        "relay_p99_hop_latency_ms": _worst_hop_p99(relay_lat),
+        "latency_measured_at_sps": lat_trial["rate"] if lat_trial else g.get("latency_at_sps"),
+        "e2e_p99_ms_excl_preview": lat.get("e2e", {}).get("p99_ms"),
+        "e2e_processing_p99_ms": lat.get("e2e_processing", {}).get("p99_ms"),
+        "feedforward_1s_at_100ksps_ms": core.get("feedforward_1s_at_100ksps_ms"),
+        "simulator_ns_per_sample": core.get("simulator_ns_per_sample"),
+        "confirmed": bool(g.get("confirmed")),
+        "soak_ok": (results.get("soak") or {}).get("ok"),
+    }
+
+
+def render(results: dict) -> str:
+    lines = ["## Benchmarks (`make bench`)", ""]
+    rows = []
+    for block, e in results.get("streaming", {}).items():
+        g, rl = e["graph"], e["relay"]
+        rows.append([int(block), g.get("rate_sps"), rl.get("rate_sps"), e.get("ratio"),
+                     {True: "60 s ok", False: "failed", None: "search only"}[g.get("confirmed")]])
+    if rows:
+        lines += ["Streaming throughput (S/s; 0 underruns and 0 lost blocks; ratio = graph / relay chain, "
+                  "measured interleaved in one run):", "",
+                  format_table(rows, ["block", "full graph", "relay chain", "ratio", "confirmation"]), ""]
+    lat_rows = []
+    for block, e in results.get("streaming", {}).items():
+        lat = e["graph"].get("latency", {})
+        for hop in ("feedforward", "amplifier", "tube_sim", "transport_measured", "e2e", "e2e_processing"):
+            if hop in lat:
+                lat_rows.append([int(block), e["graph"].get("latency_at_sps"), hop, lat[hop]["p50_ms"],
+                                 lat[hop]["p99_ms"], lat[hop]["max_ms"]])
+    for key, label in (("latency_trial", "graph"), ("latency_trial_relay", "relay chain")):
+        lt = results.get(key)
+        if lt:
+            for hop, v in lt["latency"].items():
+                if hop != "daq_fifo":
+                    lat_rows.append([f"{lt['block']} ({label}, latency trial)", lt["rate"], hop, v["p50_ms"],
+                                     v["p99_ms"], v["max_ms"]])
+    if lat_rows:
+        lines += ["Latency from header stamps (ms; feedforward and e2e exclude the preview window, tube_sim "
+                  "excludes the DAQ FIFO wait, e2e_processing excludes both):", "",
+                  format_table(lat_rows, ["block", "at S/s", "hop", "p50", "p99", "max"]), ""]
+    cpu_rows = []
+    for block, e in results.get("streaming", {}).items():
+        for kind in ("graph", "relay"):
+            for node, pct in (e[kind].get("cpu_percent") or {}).items():
+                cpu_rows.append([int(block), kind, e[kind].get("latency_at_sps"), node, pct])
+    if cpu_rows:
+        lines += ["CPU per node at the highest passing rate (% of one core):", "",
+                  format_table(cpu_rows, ["block", "chain", "S/s", "node", "cpu %"]), ""]
+    h = results.get("summary") or headline(results)
+    t = TARGETS
+
+    def verdict(v, target, higher=True):
+        if v is None:
+            return "not measured"
+        ok = v >= target if higher else v <= target
+        return "met" if ok else f"missed by {abs(v - target) / target:.0%}"
+
+    b = results.get("batch") or {}
+    summary = [
+        ["sustained rate, 1024 blocks [S/s]", h["max_rate_sps"], f">= {t['max_rate_sps']:,.0f}",
+         verdict(h["max_rate_sps"], t["max_rate_sps"])],
+        ["graph / relay chain", h["ratio"], f">= {t['ratio']}", verdict(h["ratio"], t["ratio"])],
+        [f"batch real-time factor at 50 kS/s, {h.get('batch_block')}-sample blocks", h["batch_realtime_factor"],
+         f">= {t['batch_realtime_factor']:g}", verdict(h["batch_realtime_factor"], t["batch_realtime_factor"])],
+    ]
+    summary += [[f"batch real-time factor at 50 kS/s, {b_['block']}-sample blocks", b_["realtime_factor"], "", ""]
+                for b_ in results.get("batch_trials", []) if b_["block"] != h.get("batch_block")]
+    summary += [
+        ["p99 per-hop latency, 1024 blocks [ms]", h["p99_hop_latency_ms"], f"<= {t['p99_hop_latency_ms']}",
+         verdict(h["p99_hop_latency_ms"], t["p99_hop_latency_ms"], higher=False)],
+        ["p99 per-hop latency of the relay chain, same rate [ms]", h.get("relay_p99_hop_latency_ms"), "", ""],
+        ["feedforward, 1 s at 100 kS/s [ms]", h["feedforward_1s_at_100ksps_ms"], "", ""],
+        ["simulator with hysteresis [ns/sample]", h["simulator_ns_per_sample"], "", ""],
+        ["batch lost blocks", b.get("lost_blocks"), "0", ""],
+    ]
+    if results.get("soak"):
+        s = results["soak"]
+        summary.append([f"soak {s['duration_s']:.0f} s at {s['rate']:,.0f} S/s", s["reason"], "0 loss",
+                        "met" if s["ok"] else "missed"])
+    lines += ["Summary:", "", format_table(summary, ["figure", "value", "target", "verdict"]), ""]
+    return "\n".join(lines)

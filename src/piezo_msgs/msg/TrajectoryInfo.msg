@@ -1,0 +1,30 @@
+# The trajectory the generator streams on desired_position, published latched (reliable,
+# transient local, depth 1) on `trajectory` at start and on every run-time change. The
+# tracking monitor windows its statistics on it and the iterative feedforward learns on its
+# period, so the frequency is set once, on the generator.
+
+std_msgs/Header header
+
+# triangle, sine, multisine, chirp, file, ramp or staircase.
+string kind
+
+# Sample rate of the stream [Hz].
+float64 sample_rate
+
+# Fundamental frequency [Hz] (1 / period); 0 if aperiodic.
+float64 frequency_hz
+
+# Period on the sample grid [samples]; 0 if the trajectory has no whole-sample period.
+uint64 period_samples
+
+# The sample where this description takes effect (the stream's start, or the block boundary of
+# a change; a cross-fade of transition_samples follows) [samples]. Periods are counted from
+# sample 0: period k covers [k P, (k + 1) P).
+uint64 first_sample
+
+# Length of the cross-fade from the previous trajectory [samples]; 0 at the start.
+uint64 transition_samples
+
+# Peak amplitude about the offset [um], and the offset [um].
+float64 amplitude_um
+float64 offset_um
