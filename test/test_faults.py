@@ -1,5 +1,5 @@
 """Faults: a node killed and restarted mid-run, two axes side by side, the recorder stopped
-with Ctrl-C, and the launcher when a node dies or the user presses Ctrl-C.
+with Ctrl-C (the launcher's stops are in test_safe_stop.py).
 
 Every test starts the real executables (graph_helpers) and checks numbers: sample indices,
 block counts, volts.
@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import os
 import signal
-import subprocess
 import time
 
 import numpy as np
@@ -19,7 +18,6 @@ from fault_helpers import (
     SLEW_V_PER_SAMPLE,
     alive,
     cmdline,
-    descendants,
     drive_of,
     firsts_of,
     gap_details,
@@ -27,7 +25,7 @@ from fault_helpers import (
 )
 from graph_helpers import graph, start_executable, stop_process
 from piezo_bringup.graph import default_params_file, positioning_graph
-from piezo_bringup.launcher import GraphError, GraphProcesses, resolve_executable
+from piezo_bringup.launcher import GraphError, GraphProcesses
 from piezo_waveform.ros_glue import samples_of
 
 from piezo_msgs.msg import Waveform
@@ -95,7 +93,11 @@ def test_feedforward_killed_and_restarted_gap_is_reported_and_drive_stays_within
     firsts = firsts_of(measured)
     assert all(b == a + BLOCK for a, b in zip(firsts[:n_before - 1], firsts[1:n_before])), "gap before the kill"
     after = firsts[n_before:]
-    assert after == [after[0] + i * BLOCK for i in range(len(after))], "not contiguous after the restart"
+    # After the restart the stream settles to contiguous blocks (the first ones may still meet the
+    # backlog the new feedforward worked through: late at the DAQ, dropped and counted, below).
+    tail = after[-20:]
+    assert tail == [tail[0] + i * BLOCK for i in range(len(tail))], "not contiguous after the restart"
+    holes = sum((b - a) // BLOCK - 1 for a, b in zip(after, after[1:]))
     # Resumed beyond the gap: the blocks the generator sent while the feedforward was dead
     # (at least 1.5 s of them, 92 blocks) never came.
     assert after[0] >= end_before + int(1.5 * FS) // BLOCK * BLOCK, (end_before, after[0])
@@ -118,10 +120,9 @@ def test_feedforward_killed_and_restarted_gap_is_reported_and_drive_stays_within
         gaps = gap_details(statuses(diags, node))
         assert gaps == [(end_before, missing)], (node, gaps, end_before, missing)
     # ... the tube_sim the late blocks it dropped, and the monitor the measured stream's gap.
-    if after[0] > drive_resume:
-        late = max([int(kv.value) for st in statuses(diags, "/piezo/tube_sim") for kv in st.values
-                    if kv.key == "late_dropped"] or [0])
-        assert late >= after[0] - drive_resume, (late, after[0] - drive_resume)
+    late = max([int(kv.value) for st in statuses(diags, "/piezo/tube_sim") for kv in st.values
+                if kv.key == "late_dropped"] or [0])
+    assert late >= after[0] - drive_resume + holes * BLOCK, (late, after[0] - drive_resume, holes)
     mon = [kv.value for st in statuses(diags, "/piezo/tracking_monitor") for kv in st.values
            if kv.key == "last_measured_gap"]
     assert mon and f"samples {end_before}..{after[0] - 1} never arrived" in mon[0], mon
@@ -359,71 +360,6 @@ def test_wait_for_topics_entries_parse_and_refuse_with_a_reason():
         parse_topic_counts(["drive:two"])
     with pytest.raises(ValueError, match="N must be >= 1"):
         parse_topic_counts(["drive:0"])
-
-
-# --------------------------------------------------------------------------------------
-# The launcher CLI: a node dies -> non-zero exit, the rest stopped; Ctrl-C -> 0, nothing left.
-# --------------------------------------------------------------------------------------
-def _start_launcher(namespace, log):
-    exe = resolve_executable("piezo_bringup", "launcher")
-    params = default_params_file()
-    cmd = [str(exe), "--namespace", namespace, "--params-file", str(params),
-           "-p", "trajectory_generator.duration_s:=0.0", "-p", "tube_sim.hysteresis_enabled:=false"]
-    return subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                            start_new_session=True, env=dict(os.environ))
-
-
-def _launcher_nodes(launcher, measured, test_node, log_path):
-    """Wait until the launcher's graph streams; return {node name: pid} of its children."""
-    ok = test_node.spin_until(lambda: len(measured) >= 20 or launcher.poll() is not None, START_S)
-    assert ok and launcher.poll() is None, log_path.read_text(errors="replace")[-3000:]
-    nodes = {}
-    for pid in descendants(launcher.pid):
-        for name in ("tube_sim", "amplifier", "feedforward", "tracking_monitor", "trajectory_generator"):
-            if f"__node:={name} " in cmdline(pid) + " ":
-                nodes[name] = pid
-    assert len(nodes) == 5, {p: cmdline(p) for p in descendants(launcher.pid)}
-    return nodes
-
-
-@pytest.mark.parametrize("fault", ["node_killed", "sigint", "launcher_killed"])
-def test_launcher_cli_exit_status_and_cleanup(test_node, tmp_path, fault):
-    ns = "/piezo_launch"
-    measured = test_node.collect(Waveform, f"{ns}/measured_position")
-    log_path = tmp_path / "launcher.log"
-    with open(log_path, "wb") as log:
-        launcher = _start_launcher(ns, log)
-        try:
-            nodes = _launcher_nodes(launcher, measured, test_node, log_path)
-            everything = descendants(launcher.pid)
-            assert "[launcher] 5 nodes running in /piezo_launch" in log_path.read_text(errors="replace")
-            if fault == "node_killed":
-                os.kill(nodes["feedforward"], signal.SIGKILL)
-            elif fault == "launcher_killed":
-                # Killed outright, the launcher cannot stop its nodes: they must go by themselves
-                # (PR_SET_PDEATHSIG), not stream on as orphans.
-                os.kill(launcher.pid, signal.SIGKILL)
-            else:
-                os.killpg(launcher.pid, signal.SIGINT)
-            code = launcher.wait(timeout=30)
-        finally:
-            if launcher.poll() is None:
-                os.killpg(launcher.pid, signal.SIGKILL)
-                launcher.wait()
-    out = log_path.read_text(errors="replace")
-    if fault == "node_killed":
-        assert code == 1, out[-3000:]
-        assert "[launcher] node exited: {'feedforward': -9}; stopping the graph" in out, out[-3000:]
-    elif fault == "launcher_killed":
-        assert code == -signal.SIGKILL
-    else:
-        assert code == 0, out[-3000:]
-    _assert_all_gone(everything + [launcher.pid])
-    # The graph stopped: once what was in flight is drained, no block comes any more.
-    test_node.spin_for(1.0)
-    n = len(measured)
-    test_node.spin_for(1.5)
-    assert len(measured) == n >= 20
 
 
 # --------------------------------------------------------------------------------------

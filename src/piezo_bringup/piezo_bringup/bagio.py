@@ -7,7 +7,10 @@ a recorder node and reads them in offline analysis or CI.  CDR bytes produced by
 
 from __future__ import annotations
 
+import contextlib
 import os
+import shutil
+import warnings
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -16,10 +19,14 @@ from types import TracebackType
 import numpy as np
 from rosbags.interfaces import Connection, Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
 from rosbags.rosbag2 import Reader, StoragePlugin, Writer
+from rosbags.rosbag2.errors import ReaderError
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 from rosbags.typesys.store import Typestore
 
+from piezo_bringup.bagrepair import BagError, scan_bag
+
 __all__ = [
+    "BagError",
     "WAVEFORM_MSGTYPE",
     "TRACKING_REPORT_MSGTYPE",
     "WAVEFORM_MSG",
@@ -28,6 +35,7 @@ __all__ = [
     "bag_summary",
     "load_waveforms",
     "qos_from_spec",
+    "reindex",
     "waveform_typestore",
 ]
 
@@ -240,6 +248,37 @@ class BagWriter:
         self._writer.write(self._connections[topic], int(timestamp_ns), cdr_bytes)
         self.counts[topic] += 1
 
+    def flush(self) -> None:
+        """Put what was written so far on disk in a form a crash cannot take back.
+
+        MCAP: the pending chunk is closed (a complete chunk, readable without the summary that
+        only :meth:`close` writes) and the file flushed; sqlite3: the transaction is committed.
+        The recorder calls this at least every ``chunk_s``.
+        """
+        storage = getattr(self._writer, "storage", None)
+        if not self._open or storage is None:
+            return
+        if self.storage == "mcap":
+            if storage.chunk.bio.tell():
+                storage.close_chunk()
+            storage.bio.flush()
+        else:
+            storage.conn.commit()
+
+    def abort(self) -> None:
+        """Stop writing without finalising (after a storage error): what was flushed stays readable."""
+        if self._open:
+            self._open = False
+            storage = getattr(self._writer, "storage", None)
+            if storage is not None and self.storage == "mcap":
+                # rosbags' abort would delete nothing but also close quietly; the file keeps its
+                # complete chunks (bagio.load_waveforms and reindex read them).
+                with contextlib.suppress(OSError):
+                    storage.bio.close()
+            elif storage is not None:
+                with contextlib.suppress(Exception):
+                    storage.conn.close()
+
     def write_message(self, topic: str, msg: object, timestamp_ns: int) -> None:
         """Serialize a rosbags message object with the typestore and write it."""
         conn = self._connections[topic]
@@ -362,35 +401,91 @@ def load_waveforms(
     dict[str, WaveformSeries]
         Only topics that have at least one message.
 
+    A bag without metadata.yaml (its recorder was killed, or the disk was full) is read from its
+    storage file directly (complete MCAP chunks, committed sqlite3 rows), with a RuntimeWarning.
+
     Raises
     ------
     ValueError
         If sample_rate, quantity or unit change within a topic.
+    BagError
+        If the bag holds no message on the requested topics (empty, or nothing recoverable).
 
     """
     typestore = typestore if typestore is not None else waveform_typestore()
     blocks: dict[str, list[tuple[int, np.ndarray, int]]] = {}
     meta: dict[str, tuple[float, str, str]] = {}
-    with Reader(bag_path) as reader:
-        conns = [
-            c
-            for c in reader.connections
-            if (c.topic in topics if topics is not None else c.msgtype == WAVEFORM_MSGTYPE)
-        ]
-        for conn, _, raw in reader.messages(connections=conns):
-            msg = typestore.deserialize_cdr(raw, conn.msgtype)
-            this = (float(msg.sample_rate), str(msg.quantity), str(msg.unit))  # type: ignore[attr-defined]
-            if meta.setdefault(conn.topic, this) != this:
-                raise ValueError(f"{conn.topic}: stream metadata changed from {meta[conn.topic]} to {this}")
-            stamp = msg.header.stamp  # type: ignore[attr-defined]
-            blocks.setdefault(conn.topic, []).append(
-                (
-                    int(msg.first_sample),  # type: ignore[attr-defined]
-                    np.asarray(msg.samples, dtype=np.float64),  # type: ignore[attr-defined]
-                    int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec),
-                )
+
+    def wanted(topic: str, msgtype: str) -> bool:
+        return topic in topics if topics is not None else msgtype == WAVEFORM_MSGTYPE
+
+    def add(topic: str, msgtype: str, raw) -> None:
+        msg = typestore.deserialize_cdr(raw, msgtype)
+        this = (float(msg.sample_rate), str(msg.quantity), str(msg.unit))  # type: ignore[attr-defined]
+        if meta.setdefault(topic, this) != this:
+            raise ValueError(f"{topic}: stream metadata changed from {meta[topic]} to {this}")
+        stamp = msg.header.stamp  # type: ignore[attr-defined]
+        blocks.setdefault(topic, []).append(
+            (
+                int(msg.first_sample),  # type: ignore[attr-defined]
+                np.asarray(msg.samples, dtype=np.float64),  # type: ignore[attr-defined]
+                int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec),
             )
+        )
+
+    try:
+        with Reader(bag_path) as reader:
+            conns = [c for c in reader.connections if wanted(c.topic, c.msgtype)]
+            for conn, _, raw in reader.messages(connections=conns):
+                add(conn.topic, conn.msgtype, raw)
+    except (ReaderError, FileNotFoundError, KeyError, ValueError) as exc:
+        if isinstance(exc, ValueError) and "stream metadata changed" in str(exc):
+            raise
+        # A bag its recorder could not close (crash, full disk): read the storage file itself.
+        blocks.clear()
+        meta.clear()
+        scanned = scan_bag(bag_path)
+        warnings.warn(f"{bag_path}: {exc}; read {len(scanned.messages)} messages from the storage file "
+                      f"directly{'' if scanned.complete else ' (a cut-short tail was dropped)'}; "
+                      "`recorder --reindex` repairs the bag", RuntimeWarning, stacklevel=2)
+        for topic, _, raw in scanned.messages:
+            msgtype = scanned.topics[topic]
+            if wanted(topic, msgtype):
+                add(topic, msgtype, raw)
+    if not blocks:
+        what = f"topics {list(topics)}" if topics is not None else "Waveform topics"
+        raise BagError(f"{bag_path}: no message on its {what}: an empty or broken bag")
     return {topic: _assemble(b, meta[topic]) for topic, b in blocks.items()}
+
+
+def reindex(bag: str | Path, typestore: Typestore | None = None) -> dict:
+    """Rewrite a bag its recorder could not close into a complete one; return what was recovered.
+
+    What ``ros2 bag reindex`` does for a bag without ``metadata.yaml``, and more: an MCAP without
+    summary or with a cut-short last chunk, an sqlite3 database with a hot journal. The recovered
+    messages go into a new bag of the same storage; the original directory is kept beside it as
+    ``<bag>.unindexed`` until you delete it.
+    """
+    bag = Path(bag)
+    scanned = scan_bag(bag)
+    if not scanned.messages:
+        raise BagError(f"{bag}: no complete message to recover")
+    tmp = bag.with_name(bag.name + ".reindexing")
+    if tmp.exists():
+        shutil.rmtree(tmp)
+    with BagWriter(tmp, storage=scanned.storage, typestore=typestore) as writer:
+        for topic, msgtype in scanned.topics.items():
+            writer.add_topic(topic, msgtype)
+        for topic, t, data in scanned.messages:
+            writer.write_raw(topic, data, t)
+    kept = bag.with_name(bag.name + ".unindexed")
+    if kept.exists():
+        shutil.rmtree(kept)
+    bag.rename(kept)
+    tmp.rename(bag)
+    return {"bag": str(bag), "storage": scanned.storage, "counts": scanned.counts(),
+            "complete_input": scanned.complete, "dropped_tail_bytes": scanned.dropped_tail_bytes,
+            "original": str(kept)}
 
 
 def bag_summary(path: str | Path) -> dict[str, dict[str, object]]:

@@ -30,6 +30,7 @@ import signal
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
 
@@ -37,6 +38,7 @@ import rclpy
 import yaml
 from lifecycle_msgs.msg import Transition
 from lifecycle_msgs.srv import ChangeState, GetState
+from piezo_waveform.claim import held_claims
 from piezo_waveform.ros_glue import NAMESPACE_CHECKED_ENV, find_running
 
 from piezo_bringup.graph import (
@@ -241,6 +243,21 @@ class GraphProcesses:
 
     # ------------------------------------------------------------------ stop
     def stop(self) -> dict[str, int]:
+        """Stop safely (see :meth:`_stop`); Ctrl-C and SIGTERM meanwhile are held until it is done."""
+        held: list[int] = []
+        previous = {}
+        if threading.current_thread() is threading.main_thread():
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                previous[sig] = signal.signal(sig, lambda signum, _frame: held.append(signum))
+        try:
+            return self._stop()
+        finally:
+            for sig, handler in previous.items():
+                signal.signal(sig, handler)
+            if held and previous.get(held[0]) is signal.default_int_handler:
+                raise KeyboardInterrupt   # the stop is complete; now the interrupt may end the program
+
+    def _stop(self) -> dict[str, int]:
         """Stop safely: the generator first, then deactivate the managed nodes (ramp to zero), then SIGINT all.
 
         What outlives ``stop_timeout_s`` after SIGINT is killed. Idempotent.
@@ -402,8 +419,15 @@ class LifecycleClient:
 
 
 def check_not_running(context, namespace: str, names=GRAPH_NODE_NAMES, wait_s: float = 1.5) -> None:
-    """Raise :class:`GraphRunning` if a node of ``names`` already runs in ``namespace`` (this domain)."""
-    running = find_running(context, names, namespace, wait_s)
+    """Raise :class:`GraphRunning` if a node of ``names`` already runs in ``namespace`` (this domain).
+
+    The node claims of this machine answer at once (``piezo_waveform.claim``); DDS discovery, given
+    ``wait_s``, finds nodes on other hosts.
+    """
+    ns = "/" + namespace.strip("/") if namespace.strip("/") else ""
+    running = sorted(held_claims(context.get_domain_id(), [f"{ns}/{n}" for n in names]))
+    if not running:
+        running = find_running(context, names, namespace, wait_s)
     if running:
         raise GraphRunning(
             f"a positioning graph already runs in {namespace} (ROS_DOMAIN_ID={os.environ.get('ROS_DOMAIN_ID', '0')}): "
@@ -451,8 +475,8 @@ def run_graph(specs: list[NodeSpec], namespace: str, params_files, env: dict | N
             print(f"[launcher] stopped: {codes}", flush=True)
         node.destroy_node()
         rclpy.try_shutdown()
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
+        for sig in previous:   # exiting: a late Ctrl-C must not end in a traceback
+            signal.signal(sig, signal.SIG_IGN)
     return status
 
 

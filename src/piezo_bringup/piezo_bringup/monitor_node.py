@@ -19,7 +19,7 @@ from piezo_waveform.ros_glue import (
     latched_qos,
     run_node,
     samples_of,
-    waveform_qos,
+    subscribe_waveform,
 )
 from rclpy.node import Node
 
@@ -37,9 +37,8 @@ class TrackingMonitor(Node):
         self.diag = DiagnosticsReporter(self, "tracking_monitor")
         self.core = MonitorCore(self.params.values, self.diag.event)
         self.pub = self.create_publisher(TrackingReport, "tracking", 100)
-        self.create_subscription(Waveform, "desired_position", lambda m: self._on_block("desired", m), waveform_qos())
-        self.create_subscription(Waveform, "measured_position", lambda m: self._on_block("measured", m),
-                                 waveform_qos())
+        subscribe_waveform(self, "desired_position", lambda m: self._on_block("desired", m), self.diag)
+        subscribe_waveform(self, "measured_position", lambda m: self._on_block("measured", m), self.diag)
         self.create_subscription(TrajectoryInfo, "trajectory", self._on_trajectory, latched_qos())
 
     def _apply(self, changes: dict) -> None:

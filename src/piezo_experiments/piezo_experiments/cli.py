@@ -25,6 +25,8 @@ import argparse
 import signal
 import sys
 
+from piezo_bringup.analysis import AnalysisError
+from piezo_bringup.bagio import BagError
 from piezo_bringup.launcher import EXIT_ALREADY_RUNNING, GraphError, GraphRunning
 
 from piezo_experiments import calibration, characterise, identify_cmd, learning, run_demo
@@ -59,6 +61,9 @@ def main(argv=None) -> int:
         return EXIT_ALREADY_RUNNING
     except GraphError as exc:
         print(f"piezo-experiment: {exc}", file=sys.stderr)
+        return 1
+    except (AnalysisError, BagError) as exc:
+        print(f"piezo-experiment: the run measured nothing usable: {exc}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:
         print("interrupted; finished runs are kept in the output directory", file=sys.stderr)

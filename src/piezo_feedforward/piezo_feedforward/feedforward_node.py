@@ -38,6 +38,7 @@ from piezo_waveform.ros_glue import (
     latched_qos,
     run_node,
     samples_of,
+    subscribe_waveform,
     waveform_msg,
     waveform_qos,
 )
@@ -75,13 +76,13 @@ class Feedforward(Node):
         self.pub = MatchedPublisher(self.create_publisher(Waveform, "amplifier_input", waveform_qos()),
                                     self.params.values["wait_for_subscribers"])
         self.create_timer(0.05, self.pub.flush)
-        self.create_subscription(Waveform, "desired_position", self._on_desired, waveform_qos())
+        subscribe_waveform(self, "desired_position", self._on_desired, self.diag)
         self.create_subscription(DriveLimitsMsg, "drive_limits", self._on_limits, latched_qos())
         self.create_subscription(TrajectoryInfo, "trajectory", self._on_trajectory, latched_qos())
         self.learning_pub = None
         if self.core.iterative:
             self.learning_pub = self.create_publisher(LearningState, "learning_state", 10)
-            self.create_subscription(Waveform, "measured_position", self._on_measured, waveform_qos())
+            subscribe_waveform(self, "measured_position", self._on_measured, self.diag)
         self.blocks_out = 0
         self._first_out_at: float | None = None
         self._table_saved = False

@@ -25,6 +25,7 @@ from piezo_waveform.ros_glue import (
     ParameterHandler,
     latched_qos,
     run_node,
+    subscribe_waveform,
     waveform_msg,
     waveform_qos,
 )
@@ -61,7 +62,7 @@ class TrajectoryGenerator(Node):
         self._wait_since = time.monotonic()
         self._last_wait_report = 0.0
         if not v["realtime"] and v["max_blocks_ahead"] > 0:
-            self.create_subscription(Waveform, "measured_position", self._on_measured, waveform_qos())
+            subscribe_waveform(self, "measured_position", self._on_measured, self.diag)
         # Real time: two ticks per block period. Batch: the measured stream drives the pace
         # (_on_measured); the timer only starts the stream and tops it up.
         period = self.core.block / self.core.fs / 2 if v["realtime"] else 0.01

@@ -26,7 +26,8 @@ def test_gap_is_warned_with_its_range_and_data_is_used():
     intake.accept(0, np.ones(16), FS)
     got = intake.accept(48, np.ones(16), FS)
     assert got is not None and got.first_sample == 48
-    assert events == [("drive_gap", "samples 16..47 never arrived (32 samples)", WARN, 1)]
+    assert events == [("drive_missing_samples", "32 samples before block 48 never arrived (32 so far)", WARN, 32),
+                      ("drive_gap", "samples 16..47 never arrived (32 samples)", WARN, 1)]
 
 
 def test_refused_block_is_an_error_and_returns_none():

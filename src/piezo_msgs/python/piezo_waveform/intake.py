@@ -3,7 +3,8 @@
 Every consumer of a waveform stream passes each block through one :class:`BlockIntake`:
 
 1. :class:`~piezo_waveform.sequencer.BlockSequencer` classifies it (gap, restart, duplicate, ...);
-   anything but ``ok``/``first`` is reported (WARN if the block is used, ERROR if refused);
+   anything but ``ok``/``first`` is reported (WARN if the block is used, ERROR if refused), and
+   the samples a gap leaves out are counted (``missing_samples``);
 2. the head of an overlapping block is dropped;
 3. optionally, NaN/Inf samples are held at the last finite value (:func:`hold_last_finite`) and
    counted: a NaN never reaches a stateful model or an amplifier;
@@ -87,6 +88,11 @@ class BlockIntake:
         """Check one block; the usable samples, or None if the block is refused."""
         data = np.asarray(samples, dtype=float)
         verdict = self.sequencer.check(first_sample, len(data), sample_rate, quantity, unit)
+        if verdict.kind == "gap":
+            # Lost blocks, whatever lost them (a dead producer, a reader's overflowing history):
+            # their samples are counted, the gap itself is reported next.
+            self.report(self.prefix + "missing_samples", f"{verdict.missing} samples before block {first_sample} "
+                        f"never arrived ({self.sequencer.samples_missing} so far)", WARN, verdict.missing)
         if verdict.kind not in ("ok", "first"):
             self.report(self.prefix + verdict.kind, verdict.detail, WARN if verdict.accept else ERROR, 1)
         if not verdict.accept:

@@ -23,6 +23,7 @@ from lifecycle_msgs.msg import State, Transition
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
 from rcl_interfaces.srv import GetParameters
 from rclpy.duration import Duration
+from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
@@ -30,13 +31,14 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from rclpy.signals import SignalHandlerOptions
 
 from piezo_msgs.msg import Waveform
+from piezo_waveform.claim import NodeClaim
 from piezo_waveform.intake import ERROR, OK, WARN
 from piezo_waveform.matched import MatchedPublisher
 
 __all__ = [
     "WAVEFORM_QOS_DEPTH", "DiagnosticsReporter", "DuplicateNodeError", "ManagedWaveformNode", "MatchedPublisher",
-    "ParameterHandler", "declare_parameters", "latched_qos", "run_node", "samples_of", "waveform_msg",
-    "waveform_qos",
+    "ParameterHandler", "declare_parameters", "latched_qos", "run_node", "samples_of", "subscribe_waveform",
+    "waveform_msg", "waveform_qos",
 ]
 
 # Reliable, volatile, deep history: a subscriber that falls behind for a few seconds
@@ -52,6 +54,30 @@ def waveform_qos(depth: int = WAVEFORM_QOS_DEPTH) -> QoSProfile:
     """QoS of every waveform topic (desired_position, amplifier_input, drive, measured_position)."""
     return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=int(depth),
                       reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
+
+
+def subscribe_waveform(node, topic: str, callback, diag: DiagnosticsReporter | None = None, msg_type=Waveform,
+                       raw: bool = False):
+    """A waveform subscription (waveform QoS) whose lost messages are reported.
+
+    Blocks lost on the way are seen twice: the sequencer reports the index gap they leave (every
+    consumer's :class:`~piezo_waveform.intake.BlockIntake`), and the middleware's message-lost
+    status, where the RMW gives it (Fast DDS: samples it knows it lost), is counted here as
+    ``messages_lost`` (ERROR) on ``/diagnostics``.
+    """
+    events = None
+    if diag is not None:
+        seen = [0]
+
+        def on_lost(info) -> None:
+            new = int(info.total_count) - seen[0]
+            seen[0] = int(info.total_count)
+            if new > 0:
+                diag.event("messages_lost", f"{new} messages on {topic} lost before this node read them "
+                           f"({info.total_count} so far)", ERROR, new)
+
+        events = SubscriptionEventCallbacks(message_lost=on_lost)
+    return node.create_subscription(msg_type, topic, callback, waveform_qos(), event_callbacks=events, raw=raw)
 
 
 def latched_qos() -> QoSProfile:
@@ -322,7 +348,7 @@ class ManagedWaveformNode(LifecycleNode):
         self._flush_timer = self.create_timer(0.05, self.pub.flush)
 
     def subscribe_input(self, topic: str, callback) -> None:
-        self.sub = self.create_subscription(Waveform, topic, callback, waveform_qos())
+        self.sub = subscribe_waveform(self, topic, callback, self.diag)
 
     def unsubscribe_input(self) -> None:
         if self.sub is not None:
@@ -426,16 +452,24 @@ def run_node(make_node, name: str, args=None, duplicate_check_s: float = 1.0) ->
                 for sig in (signal.SIGINT, signal.SIGTERM)}
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     node = None
+    claim = None
     try:
         context = rclpy.get_default_context()
-        if duplicate_check_s > 0 and not os.environ.get(NAMESPACE_CHECKED_ENV):
-            probe_name, namespace = _planned_name(name, args)
-            running = find_running(context, [probe_name], namespace, duplicate_check_s)
-            if running:
-                print(f"{name}: refused to start: {running[0]} is already running in this ROS domain "
-                      f"(ROS_DOMAIN_ID={_domain()}). Change it with `ros2 param set {running[0]} ...`, or start "
-                      "this one in another namespace (--ros-args -r __ns:=/other).", file=sys.stderr, flush=True)
-                return EXIT_DUPLICATE
+        node_name, namespace = _planned_name(name, args)
+        fqn = "/".join(["", *namespace.strip("/").split("/"), node_name]).replace("//", "/")
+        # On this machine the claim answers at once (a lock the process holds while it lives);
+        # nodes of the same name on other hosts are found by DDS discovery, below.
+        claim = NodeClaim(context.get_domain_id(), fqn)
+        holder = claim.acquire()
+        running = [fqn] if holder is not None else []
+        if not running and duplicate_check_s > 0 and not os.environ.get(NAMESPACE_CHECKED_ENV):
+            running = find_running(context, [node_name], namespace, duplicate_check_s)
+        if running:
+            where = f" (process {holder} on this machine)" if holder else ""
+            print(f"{name}: refused to start: {running[0]} is already running in this ROS domain "
+                  f"(ROS_DOMAIN_ID={_domain()}){where}. Change it with `ros2 param set {running[0]} ...`, or start "
+                  "this one in another namespace (--ros-args -r __ns:=/other).", file=sys.stderr, flush=True)
+            return EXIT_DUPLICATE
         try:
             node = make_node()
         except (ValueError, OSError, ParameterException) as exc:
@@ -462,9 +496,13 @@ def run_node(make_node, name: str, args=None, duplicate_check_s: float = 1.0) ->
     finally:
         if node is not None:
             node.destroy_node()
+        if claim is not None:
+            claim.release()
         rclpy.try_shutdown()
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
+        # Not the previous handlers: a Ctrl-C now (a second one, or a launcher's late SIGINT) would
+        # raise KeyboardInterrupt in a process that is exiting anyway and print a traceback.
+        for sig in previous:
+            signal.signal(sig, signal.SIG_IGN)
     return 0
 
 

@@ -1,0 +1,392 @@
+"""Off the happy path (issue 12): lifecycle misuse, poisoned state, lost sync, unreported loss, a second graph.
+
+Each test starts the real executables and talks to them over topics and services only. The
+recorder's faults are in test_recorder_faults.py, the safe stop in test_safe_stop.py.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+from diagnostic_msgs.msg import DiagnosticArray
+from fault_helpers import statuses
+from graph_helpers import graph, start_executable, stop_process, waveform
+from lifecycle_msgs.msg import Transition
+from lifecycle_msgs.srv import ChangeState
+from piezo_waveform.ros_glue import latched_qos, samples_of, waveform_qos
+
+from piezo_msgs.msg import TrackingReport, TrajectoryInfo, Waveform
+
+FS = 63000.0
+BLOCK = 1024
+T = Transition
+
+
+def change(test_node, fqn: str, transition_id: int = 0, label: str = "") -> bool:
+    req = ChangeState.Request()
+    req.transition = Transition(id=transition_id, label=label)
+    return bool(test_node.lifecycle()._call(ChangeState, f"{fqn}/change_state", req, 30.0).success)
+
+
+def state(test_node, fqn: str) -> str:
+    return test_node.lifecycle().state(fqn, 30.0)
+
+
+def count(diags, node: str, key: str) -> int:
+    values = [int(kv.value) for st in statuses(diags, node) for kv in st.values if kv.key == key]
+    return max(values or [0])
+
+
+# ---------------------------------------------------------------------------------------------
+# 1. Invalid lifecycle requests over the raw change_state service: refused, the node stays.
+# ---------------------------------------------------------------------------------------------
+# (state, transitions that are not available there): configure twice, activate twice, deactivate
+# when inactive, cleanup while active, configure after shutdown, and ids/labels that do not exist.
+INVALID = {
+    "unconfigured": [T.TRANSITION_ACTIVATE, T.TRANSITION_DEACTIVATE, T.TRANSITION_CLEANUP,
+                     T.TRANSITION_ACTIVE_SHUTDOWN, 99],
+    "inactive": [T.TRANSITION_CONFIGURE, T.TRANSITION_DEACTIVATE, T.TRANSITION_UNCONFIGURED_SHUTDOWN],
+    "active": [T.TRANSITION_ACTIVATE, T.TRANSITION_CONFIGURE, T.TRANSITION_CLEANUP],
+    "finalized": [T.TRANSITION_CONFIGURE, T.TRANSITION_ACTIVATE, T.TRANSITION_CLEANUP],
+}
+
+
+@pytest.mark.parametrize(("package", "executable"), [("piezo_charge_amp", "amplifier"),
+                                                     ("piezo_plant_sim", "tube_sim")])
+def test_every_invalid_transition_is_refused_and_the_node_stays_where_it_is(test_node, tmp_path, package,
+                                                                           executable):
+    fqn = f"/piezo/{executable}"
+    diags = test_node.collect(DiagnosticArray, "/diagnostics", qos=100)
+    proc = start_executable(package, executable, "-p", "wait_for_subscribers:=0", log_path=tmp_path / "node.log")
+    refused = 0
+    try:
+        path = [("unconfigured", None), ("inactive", T.TRANSITION_CONFIGURE), ("active", T.TRANSITION_ACTIVATE)]
+        for where, step in path:
+            if step is not None:
+                assert change(test_node, fqn, step)
+            assert state(test_node, fqn) == where
+            for bad in INVALID[where]:
+                assert not change(test_node, fqn, bad), (where, bad)
+                refused += 1
+                assert proc.poll() is None, f"{executable} died on transition {bad} in {where}"
+                assert state(test_node, fqn) == where
+            assert not change(test_node, fqn, label="bogus")
+            refused += 1
+        # Back down, then shut down: a finalized node refuses everything and stays up until stopped.
+        assert change(test_node, fqn, T.TRANSITION_DEACTIVATE)
+        assert change(test_node, fqn, T.TRANSITION_CLEANUP)
+        assert change(test_node, fqn, T.TRANSITION_UNCONFIGURED_SHUTDOWN)
+        assert state(test_node, fqn) == "finalized"
+        for bad in INVALID["finalized"]:
+            assert not change(test_node, fqn, bad)
+            refused += 1
+            assert proc.poll() is None and state(test_node, fqn) == "finalized"
+        assert test_node.spin_until(lambda: count(diags, fqn, "lifecycle_refused") >= refused, 10)
+        assert count(diags, fqn, "lifecycle_refused") == refused
+        log = (tmp_path / "node.log").read_text(errors="replace")
+        assert "transition 'configure' is not available in state 'inactive'" in log, log[-2000:]
+        assert "Traceback" not in log, log[-3000:]
+    finally:
+        stop_process(proc)
+    assert proc.returncode == 0
+
+
+def test_amplifier_takes_parameter_changes_again_after_cleanup(test_node, tmp_path):
+    from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
+    from rcl_interfaces.srv import SetParameters
+
+    fqn = "/piezo/amplifier"
+    proc = start_executable("piezo_charge_amp", "amplifier", log_path=tmp_path / "amp.log")
+
+    def set_limit(v):
+        req = SetParameters.Request(parameters=[Parameter(name="output_voltage_limit_v", value=ParameterValue(
+            type=ParameterType.PARAMETER_DOUBLE, double_value=v))])
+        return test_node.lifecycle()._call(SetParameters, f"{fqn}/set_parameters", req, 30.0).results[0]
+
+    try:
+        assert change(test_node, fqn, T.TRANSITION_CONFIGURE)
+        res = set_limit(150.0)
+        assert not res.successful and "unconfigured" in res.reason
+        assert change(test_node, fqn, T.TRANSITION_CLEANUP)
+        assert set_limit(150.0).successful
+    finally:
+        stop_process(proc)
+
+
+# ---------------------------------------------------------------------------------------------
+# 2. One huge finite drive block does not poison tube_sim: clamped, reported, recovered.
+# ---------------------------------------------------------------------------------------------
+def test_huge_finite_drive_is_clamped_reported_and_the_simulator_recovers(test_node, tmp_path):
+    fqn = "/piezo/tube_sim"
+    diags = test_node.collect(DiagnosticArray, "/diagnostics", qos=100)
+    measured = test_node.collect(Waveform, "measured_position")
+    proc = start_executable("piezo_plant_sim", "tube_sim", "-p", "hysteresis_enabled:=false",
+                            "-p", "sensor_noise_rms:=0.0", "-p", "wait_for_subscribers:=1",
+                            log_path=tmp_path / "tube_sim.log")
+    pub = test_node.node.create_publisher(Waveform, "drive", waveform_qos())
+    try:
+        test_node.lifecycle().activate(fqn, 60.0)
+        assert test_node.spin_until(lambda: pub.get_subscription_count() >= 1, 30)
+        for k in range(60):
+            x = np.full(BLOCK, 1e300) if k == 10 else np.full(BLOCK, 100.0)
+            pub.publish(waveform(k * BLOCK, x, FS, "voltage", "V"))
+            test_node.spin_for(0.005)
+        assert test_node.spin_until(lambda: len(measured) >= 60, 30), len(measured)
+        assert test_node.spin_until(lambda: count(diags, fqn, "drive_clamped") >= BLOCK, 10)
+    finally:
+        stop_process(proc)
+    y = np.concatenate([samples_of(m) for m in measured])
+    settled = float(np.mean(y[9 * BLOCK:10 * BLOCK]))         # 100 V steady before the bad block
+    assert 1.0 < settled < 2.0, settled                           # 100 V x 0.015 um/V (Table 1 / 20 V/V)
+    assert np.max(np.abs(y[10 * BLOCK:12 * BLOCK] - settled)) > 1.0   # the clamped 1000 V really went in
+    # Back at the 100 V steady state 50 blocks (0.8 s) later, to the ADC's resolution (0.3 nm).
+    np.testing.assert_allclose(y[-BLOCK:], settled, atol=1e-3)
+    assert count(diags, fqn, "drive_clamped") == BLOCK
+
+
+# ---------------------------------------------------------------------------------------------
+# 3a. One far-ahead measured block: the monitor resynchronises (no "missing" for ever).
+# ---------------------------------------------------------------------------------------------
+def test_monitor_resynchronises_after_a_far_ahead_measured_block(test_node, tmp_path):
+    reports = test_node.collect(TrackingReport, "tracking")
+    diags = test_node.collect(DiagnosticArray, "/diagnostics", qos=100)
+    info_pub = test_node.node.create_publisher(TrajectoryInfo, "trajectory", latched_qos())
+    desired_pub = test_node.node.create_publisher(Waveform, "desired_position", waveform_qos())
+    measured_pub = test_node.node.create_publisher(Waveform, "measured_position", waveform_qos())
+    period = 2520  # 25 Hz
+    info_pub.publish(TrajectoryInfo(kind="sine", sample_rate=FS, frequency_hz=25.0, period_samples=period,
+                                    first_sample=0, transition_samples=0, amplitude_um=2.0, offset_um=0.0))
+    proc = start_executable("piezo_bringup", "tracking_monitor", "-p", "discard_periods:=0",
+                            log_path=tmp_path / "monitor.log")
+    try:
+        assert test_node.spin_until(lambda: desired_pub.get_subscription_count() >= 1
+                                    and measured_pub.get_subscription_count() >= 1, 30)
+        test_node.spin_for(0.5)
+        n_blocks = 160
+        for k in range(n_blocks):
+            y = 2.0 * np.sin(2 * np.pi * np.arange(k * BLOCK, (k + 1) * BLOCK) / period)
+            desired_pub.publish(waveform(k * BLOCK, y))
+            measured_pub.publish(waveform(10**12 if k == 40 else k * BLOCK, y))   # one bogus index
+            test_node.spin_for(0.003)
+        assert test_node.spin_until(lambda: reports and reports[-1].first_sample > 140 * BLOCK, 30), \
+            [r.first_sample for r in reports][-5:]
+    finally:
+        stop_process(proc)
+    late = [r for r in reports if r.first_sample > 60 * BLOCK]
+    assert len(late) >= 5
+    for r in late:   # tracking is perfect and nothing is missing once it has resynchronised
+        assert r.samples_missing == 0 and r.samples_compared > 0, (r.first_sample, r.samples_missing)
+        assert r.rms_error_percent < 1e-9
+    kinds = {kv.key for st in statuses(diags, "/piezo/tracking_monitor") for kv in st.values}
+    assert "measured_gap" in kinds and "measured_restart" in kinds, kinds
+
+
+# ---------------------------------------------------------------------------------------------
+# 3b. Batch flow control: one measured block with a bogus index does not start a runaway.
+# ---------------------------------------------------------------------------------------------
+def test_generator_flow_control_ignores_a_bogus_measured_block(test_node, tmp_path):
+    desired = test_node.collect(Waveform, "desired_position")
+    diags = test_node.collect(DiagnosticArray, "/diagnostics", qos=100)
+    measured_pub = test_node.node.create_publisher(Waveform, "measured_position", waveform_qos())
+    ahead = 8
+    proc = start_executable("piezo_feedforward", "trajectory_generator", "-p", f"max_blocks_ahead:={ahead}",
+                            "-p", "wait_for_subscribers:=1", "-p", "wait_for_topics:=['desired_position']",
+                            log_path=tmp_path / "generator.log")
+    try:
+        assert test_node.spin_until(lambda: len(desired) >= ahead, 60), len(desired)
+        test_node.spin_for(0.5)
+        assert len(desired) == ahead            # the window is full: it waits for measured blocks
+        for k in range(4):                      # credit four blocks, then a bogus one far ahead
+            measured_pub.publish(waveform(k * BLOCK, np.zeros(BLOCK)))
+        measured_pub.publish(waveform(10**15, np.zeros(BLOCK)))
+        test_node.spin_for(2.0)
+        assert len(desired) == ahead + 4, len(desired)   # exactly the credited ones, no runaway
+        assert test_node.spin_until(lambda: count(diags, "/piezo/trajectory_generator", "measured_ignored") >= 1, 5)
+        measured_pub.publish(waveform(4 * BLOCK, np.zeros(BLOCK)))   # the real stream goes on
+        assert test_node.spin_until(lambda: len(desired) >= ahead + 5, 10)
+        test_node.spin_for(0.5)
+        assert len(desired) == ahead + 5
+    finally:
+        stop_process(proc)
+    assert [m.first_sample for m in desired] == [k * BLOCK for k in range(ahead + 5)]
+
+
+# ---------------------------------------------------------------------------------------------
+# 3c. Real time means now: after a 3 s stall the graph is back at its lead within a second.
+# ---------------------------------------------------------------------------------------------
+def test_after_a_stall_the_real_time_graph_returns_to_its_lead(test_node, tmp_path):
+    # (publish time, first_sample) of each measured block: tube_sim stamps it when its DAQ clock puts
+    # the block out, so stamp - index / fs is the clock's offset, constant while nothing plays late.
+    arrivals: list[tuple[float, int]] = []
+    test_node.node.create_subscription(
+        Waveform, "measured_position",
+        lambda m: arrivals.append((m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec, m.first_sample)),
+        waveform_qos())
+    diags = test_node.collect(DiagnosticArray, "/diagnostics", qos=1000)
+    overrides = {"trajectory_generator": {"duration_s": 0.0}, "tube_sim": {"hysteresis_enabled": False}}
+    with graph(test_node, overrides=overrides, realtime=True, log_dir=tmp_path,
+               extra_subscribers={"measured_position": 1}) as procs:
+        assert test_node.spin_until(lambda: len(arrivals) >= 120, 60, procs), len(arrivals)
+
+        def offsets(since):   # sample-clock time minus wall time of each block since ``since`` [s]
+            return np.array([first / FS - t for t, first in arrivals if t >= since])
+
+        before = np.median(offsets(time.time() - 1.0))
+        t_stall = time.time()
+        ff = procs.procs["feedforward"]
+        os.killpg(ff.pid, signal.SIGSTOP)
+        test_node.spin_for(3.0)
+        os.killpg(ff.pid, signal.SIGCONT)
+        test_node.spin_for(4.0)
+        procs.check_alive()
+        t_end = time.time()
+    # Some seconds after the stall the DAQ clock is where it was (it never waited for the stream and
+    # never replays the past): the same offset to within a tick. How fast it got back is measured
+    # by `make bench` (stall trial), not asserted here.
+    after = np.array([first / FS - t for t, first in arrivals if t_end - 1.0 <= t <= t_end])
+    assert len(after) >= 30, len(after)
+    assert np.max(np.abs(after - before)) < 3 * BLOCK / FS, (before, after.min(), after.max())
+    tube = "/piezo/tube_sim"
+    assert count(diags, tube, "underrun") >= 1
+    assert count(diags, tube, "late_dropped") >= 1 or count(diags, "/piezo/trajectory_generator", "skipped_ahead")
+    def leads(t0, t1):   # tube_sim's measured lead of the queued stream over its clock [ms]
+        arrays = [a for a in diags if t0 <= a.header.stamp.sec + 1e-9 * a.header.stamp.nanosec <= t1]
+        return [float(kv.value) for st in statuses(arrays, tube) for kv in st.values if kv.key == "lead_ms"]
+
+    lead_before, lead_after = leads(t_stall - 1.0, t_stall), leads(t_end - 1.0, t_end)
+    assert lead_before and lead_after
+    # Back at the lead it had before the stall (at least the generator's lead_s of 250 ms).
+    assert lead_before[-1] > 200.0 and abs(lead_after[-1] - lead_before[-1]) < 3e3 * BLOCK / FS, \
+        (lead_before[-3:], lead_after[-3:])
+
+
+# ---------------------------------------------------------------------------------------------
+# 3d. A 2^20-sample drive block in real time: output goes on, the oddity is reported.
+# ---------------------------------------------------------------------------------------------
+def test_a_huge_real_time_block_does_not_silence_the_output(test_node, tmp_path):
+    fqn = "/piezo/tube_sim"
+    arrivals: list[float] = []
+    measured: list = []
+
+    def on_measured(m):
+        arrivals.append(time.monotonic())
+        measured.append(m)
+
+    test_node.node.create_subscription(Waveform, "measured_position", on_measured, waveform_qos())
+    diags = test_node.collect(DiagnosticArray, "/diagnostics", qos=100)
+    proc = start_executable("piezo_plant_sim", "tube_sim", "-p", "realtime:=true", "-p", "hysteresis_enabled:=false",
+                            "-p", "sensor_noise_rms:=0.0", "-p", "wait_for_subscribers:=1",
+                            log_path=tmp_path / "tube_sim.log")
+    pub = test_node.node.create_publisher(Waveform, "drive", waveform_qos())
+    try:
+        test_node.lifecycle().activate(fqn, 60.0)
+        assert test_node.spin_until(lambda: pub.get_subscription_count() >= 1, 30)
+        nxt = 0
+        t_next = time.monotonic()
+        end = time.monotonic() + 4.0
+        while time.monotonic() < end:       # a producer at real-time pace, 4 blocks ahead
+            while time.monotonic() >= t_next - 4 * BLOCK / FS:
+                n = (1 << 20) if nxt == 40 * BLOCK else BLOCK
+                pub.publish(waveform(nxt, np.full(n, 10.0), FS, "voltage", "V"))
+                nxt += BLOCK
+                t_next += BLOCK / FS
+            test_node.spin_for(0.005)
+    finally:
+        stop_process(proc)
+    gaps = np.diff(arrivals)
+    assert len(arrivals) > 150 and gaps.max() < 0.5, (len(arrivals), gaps.max())
+    kinds = {kv.key for st in statuses(diags, fqn) for kv in st.values}
+    assert kinds & {"duplicate", "overlap", "late_dropped", "large_block"}, kinds
+
+
+# ---------------------------------------------------------------------------------------------
+# 4. A flood of small blocks: every block is processed or its loss reported.
+# ---------------------------------------------------------------------------------------------
+def test_every_block_of_a_flood_is_processed_or_reported_lost(test_node, tmp_path):
+    fqn = "/piezo/amplifier"
+    drive = test_node.collect(Waveform, "drive")
+    diags = test_node.collect(DiagnosticArray, "/diagnostics", qos=100)
+    proc = start_executable("piezo_charge_amp", "amplifier", "-p", "wait_for_subscribers:=1",
+                            log_path=tmp_path / "amp.log")
+    pub = test_node.node.create_publisher(Waveform, "amplifier_input", waveform_qos())
+    n, size = 5000, 16
+    try:
+        test_node.lifecycle().activate(fqn, 60.0)
+        assert test_node.spin_until(lambda: pub.get_subscription_count() >= 1, 30)
+        t0 = time.monotonic()
+        for k in range(n):
+            pub.publish(waveform(k * size, np.full(size, 1.0), FS, "voltage", "V"))
+        flood_s = time.monotonic() - t0
+        pub.publish(waveform(n * size, np.full(size, 1.0), FS, "voltage", "V"))   # after the flood
+        assert test_node.spin_until(lambda: drive and drive[-1].first_sample == n * size, 60)
+        test_node.spin_for(1.5)
+    finally:
+        stop_process(proc)
+    out = {m.first_sample for m in drive if len(m.samples) == size}
+    missing = count(diags, fqn, "missing_samples")
+    lost_reported = count(diags, fqn, "messages_lost")
+    print(f"flood of {n} blocks in {flood_s:.2f} s: {len(out)} processed, {missing // size} reported missing "
+          f"(sequencer), {lost_reported} reported lost (DDS)")
+    assert len(out) + missing // size == n + 1
+    assert missing % size == 0
+
+
+# ---------------------------------------------------------------------------------------------
+# 5. A second graph in the same namespace is refused; the running one is untouched.
+# ---------------------------------------------------------------------------------------------
+def test_a_second_graph_is_refused_and_the_running_one_goes_on(test_node, tmp_path):
+    from piezo_bringup.launcher import resolve_executable
+
+    measured = test_node.collect(Waveform, "measured_position")
+    env = dict(os.environ)
+    overrides = {"trajectory_generator": {"duration_s": 0.0}, "tube_sim": {"hysteresis_enabled": False}}
+    with graph(test_node, overrides=overrides, realtime=True, log_dir=tmp_path,
+               extra_subscribers={"measured_position": 1}) as procs:
+        assert test_node.spin_until(lambda: len(measured) >= 30, 60, procs)
+        exp = subprocess.run([sys.executable, "-m", "piezo_experiments.cli", "run", "--freq", "25",
+                              "--out", str(tmp_path / "exp")], env=env, capture_output=True, text=True, timeout=120)
+        assert exp.returncode == 3, exp.stdout + exp.stderr
+        assert "refused: a positioning graph already runs in /piezo" in exp.stderr, exp.stderr
+        launcher = subprocess.run([str(resolve_executable("piezo_bringup", "launcher"))], env=env,
+                                  capture_output=True, text=True, timeout=120)
+        assert launcher.returncode == 3, launcher.stdout + launcher.stderr
+        assert "[launcher] refused: a positioning graph already runs in /piezo" in launcher.stderr
+        single = start_executable("piezo_feedforward", "trajectory_generator", log_path=tmp_path / "second.log")
+        assert single.wait(timeout=60) == 3
+        assert "refused to start: /piezo/trajectory_generator is already running" in \
+            (tmp_path / "second.log").read_text()
+        for node in ("amplifier", "tube_sim"):
+            assert state(test_node, f"/piezo/{node}") == "active"
+        n = len(measured)
+        assert test_node.spin_until(lambda: len(measured) >= n + 30, 30, procs)
+        procs.check_alive()
+    firsts = [m.first_sample for m in measured]
+    assert firsts == list(range(firsts[0], firsts[0] + BLOCK * len(firsts), BLOCK)), "the running graph broke"
+
+
+# ---------------------------------------------------------------------------------------------
+# 6. An experiment that measured nothing usable exits non-zero.
+# ---------------------------------------------------------------------------------------------
+def test_an_experiment_that_measures_only_nan_exits_non_zero(test_node, tmp_path):
+    # A broken DAQ stand-in: answers every amplifier_input block with a NaN measured block.
+    pub = test_node.node.create_publisher(Waveform, "measured_position", waveform_qos())
+    test_node.node.create_subscription(
+        Waveform, "amplifier_input",
+        lambda m: pub.publish(waveform(m.first_sample, np.full(len(m.samples), np.nan))), waveform_qos())
+    exp = subprocess.Popen([sys.executable, "-m", "piezo_experiments.cli", "run", "--hardware", "external",
+                            "--freq", "50", "--periods", "3", "--out", str(tmp_path / "exp")],
+                           env=dict(os.environ), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    deadline = time.monotonic() + 180
+    while exp.poll() is None and time.monotonic() < deadline:
+        test_node.spin_for(0.1)
+    if exp.poll() is None:
+        exp.kill()
+    out = exp.communicate()[0]
+    assert exp.returncode == 1, out[-3000:]
+    assert "measured nothing usable" in out or "no usable" in out, out[-3000:]
