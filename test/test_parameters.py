@@ -205,3 +205,20 @@ def test_amplifier_drive_mode_bogus_is_refused(test_node, tmp_path):
         assert get_param(test_node, fqn, "drive_mode") == "charge"
     finally:
         stop_process(proc)
+
+
+@pytest.mark.parametrize(("executable", "name", "value"), [("recorder", "storage", "sqlite3"),
+                                                           ("relay", "stamp_output", True)])
+def test_parameters_read_at_start_are_refused_at_run_time_not_ignored(test_node, tmp_path, executable, name, value):
+    fqn = f"/piezo/{executable}"
+    args = ("-p", f"output:={tmp_path / 'bag'}") if executable == "recorder" else ()
+    proc = start_executable("piezo_bringup", executable, *args, log_path=tmp_path / f"{executable}.log")
+    try:
+        pv = (ParameterValue(type=ParameterType.PARAMETER_BOOL, bool_value=value) if isinstance(value, bool)
+              else ParameterValue(type=ParameterType.PARAMETER_STRING, string_value=value))
+        req = SetParameters.Request(parameters=[Parameter(name=name, value=pv)])
+        res = call(test_node, SetParameters, f"{fqn}/set_parameters", req).results[0]
+        assert not res.successful and "read at start-up" in res.reason, res.reason
+        assert get_param(test_node, fqn, name) != value
+    finally:
+        stop_process(proc)

@@ -9,8 +9,8 @@ description ``piezo-launch`` uses where launch_ros is not available. It behaves 
 - if any node exits on its own, the whole launch shuts down (once; Ctrl-C exits 0);
 - a second launch in the same namespace refuses to start (each node checks for a live twin).
 
-Arguments: ``namespace`` (/piezo), ``params_file`` (the shipped config/params.yaml; node-specific
-sections of your own file win over it), ``drive_mode`` (voltage | charge | charge_dc_accurate),
+Arguments: ``namespace`` (/piezo), ``params_file`` (your parameters file, given after the shipped
+config/params.yaml: its node-specific sections win over it), ``drive_mode`` (voltage | charge | charge_dc_accurate),
 ``feedforward_mode`` (dc_gain | exact_inverse | optimal_inverse | iterative), ``hardware`` (sim:
 our amplifier and tube_sim; external: your DAQ driver, started separately; daq: piezo_daq's
 driver), ``realtime`` (true: every node paced by the wall clock; false: batch, as fast as the
@@ -25,13 +25,14 @@ Example::
 
 import asyncio
 import os
+import shutil
 import tempfile
 
 import launch
 from ament_index_python.packages import get_package_share_directory
 from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument, OpaqueFunction, RegisterEventHandler, Shutdown
-from launch.event_handlers import OnProcessExit
+from launch.event_handlers import OnProcessExit, OnShutdown
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import LifecycleNode, Node
 from launch_ros.ros_adapters import get_ros_node
@@ -137,7 +138,8 @@ def _shutdown_on_first_exit():
 
 def _setup(context):
     namespace = "/" + LaunchConfiguration("namespace").perform(context).strip("/")
-    params_file = LaunchConfiguration("params_file").perform(context)
+    user_file = LaunchConfiguration("params_file").perform(context)
+    shipped = os.path.join(get_package_share_directory("piezo_bringup"), "config", "params.yaml")
     drive_mode = LaunchConfiguration("drive_mode").perform(context)
     feedforward_mode = LaunchConfiguration("feedforward_mode").perform(context)
     hardware = LaunchConfiguration("hardware").perform(context)
@@ -148,7 +150,8 @@ def _setup(context):
     own = tempfile.mkdtemp(prefix="piezo_launch_")
     actions = []
     for spec in specs:
-        files = [params_file]
+        # The shipped defaults, then the user's file (its node-specific sections win over both).
+        files = [shipped] + ([user_file] if user_file and os.path.abspath(user_file) != shipped else [])
         if spec.parameters:
             # Node-qualified, after the user's file: the graph's own values (counts, modes) win over
             # wildcard and /**/name sections, as a launch argument should.
@@ -160,15 +163,17 @@ def _setup(context):
         else:
             actions.append(Node(**kwargs))
     actions.append(RegisterEventHandler(OnProcessExit(on_exit=_shutdown_on_first_exit())))
+    # The per-node files are read at start-up; they go with the launch.
+    actions.append(RegisterEventHandler(OnShutdown(on_shutdown=lambda *_: shutil.rmtree(own, ignore_errors=True))))
     return actions
 
 
 def generate_launch_description():
-    share = get_package_share_directory("piezo_bringup")
     return LaunchDescription([
         DeclareLaunchArgument("namespace", default_value=DEFAULT_NAMESPACE, description="Namespace of the axis"),
-        DeclareLaunchArgument("params_file", default_value=os.path.join(share, "config", "params.yaml"),
-                              description="ROS 2 parameters file for every node"),
+        DeclareLaunchArgument("params_file", default_value="",
+                              description="Your ROS 2 parameters file, applied after the shipped config/params.yaml "
+                                          "(e.g. the shipped config/paper.yaml)"),
         DeclareLaunchArgument("drive_mode", default_value="voltage", choices=list(DRIVE_MODES),
                               description="Amplifier drive mode"),
         DeclareLaunchArgument("feedforward_mode", default_value="dc_gain", choices=list(FEEDFORWARD_MODES),

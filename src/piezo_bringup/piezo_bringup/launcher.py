@@ -496,7 +496,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="piezo-launch", description=__doc__.split("\n\n")[0])
     parser.add_argument("--namespace", default=DEFAULT_NAMESPACE)
     parser.add_argument("--params-file", action="append", default=None,
-                        help="ROS 2 parameters file (repeatable; default the shipped config/params.yaml)")
+                        help="your ROS 2 parameters file, after the shipped config/params.yaml (repeatable)")
     parser.add_argument("--drive-mode", choices=DRIVE_MODES, default="voltage")
     parser.add_argument("--feedforward-mode", choices=FEEDFORWARD_MODES, default="dc_gain")
     parser.add_argument("--hardware", choices=HARDWARE, default="sim",
@@ -516,7 +516,8 @@ def main(argv=None) -> int:
     except ValueError as exc:
         print(f"[launcher] {exc}", file=sys.stderr, flush=True)
         return EXIT_BAD_ARGUMENTS
-    files = args.params_file or [str(default_params_file())]
+    # The shipped defaults, then the user's files (their node-specific sections win), as the launch file does.
+    files = [str(default_params_file())] + [f for f in (args.params_file or []) if Path(f) != default_params_file()]
     return run_graph(specs, args.namespace, files)
 
 

@@ -58,7 +58,7 @@ def _stub_modules(monkeypatch):
         "launch.actions": types.SimpleNamespace(DeclareLaunchArgument=_Recorder, EmitEvent=EmitEvent,
                                                 OpaqueFunction=OpaqueFunction, RegisterEventHandler=_Recorder,
                                                 Shutdown=_Recorder),
-        "launch.event_handlers": types.SimpleNamespace(OnProcessExit=_Recorder),
+        "launch.event_handlers": types.SimpleNamespace(OnProcessExit=_Recorder, OnShutdown=_Recorder),
         "launch.substitutions": types.SimpleNamespace(LaunchConfiguration=LaunchConfiguration),
         "launch_ros": types.SimpleNamespace(),
         "launch_ros.actions": types.SimpleNamespace(LifecycleNode=LifecycleNode, Node=Node),
@@ -89,8 +89,9 @@ def _run_setup(monkeypatch, **args):
 def _own(node) -> dict:
     """The parameters the launch file wrote for a node (its node-qualified file after the user's)."""
     files = node.kwargs["parameters"]
-    assert files[0] == "/tmp/p.yaml" and len(files) == 2
-    data = yaml.safe_load(Path(files[1]).read_text())
+    # The shipped defaults, the user's file, the graph's own node-qualified values: in that order.
+    assert files[:2] == ["/share/piezo_bringup/config/params.yaml", "/tmp/p.yaml"] and len(files) == 3
+    data = yaml.safe_load(Path(files[2]).read_text())
     return data[f"/piezo_y/{node.kwargs['name']}"]["ros__parameters"]
 
 
@@ -112,7 +113,10 @@ def test_launch_file_starts_the_graph(monkeypatch, drive_mode, ff_mode):
     assert sorted(f.kwargs["args"][0].kwargs["executable"] for f in bring_ups) == ["amplifier", "tube_sim"]
     assert created["events"] == []
     # The first process exit shuts the launch down; later ones (and any during a shutdown) do not.
-    on_exit = created["actions"][-1].args[0].kwargs["on_exit"]
+    handlers = [a.args[0].kwargs for a in created["actions"] if a.args and hasattr(a.args[0], "kwargs")]
+    on_exit = next(h["on_exit"] for h in handlers if "on_exit" in h)
+    # The launch's own temporary files go with it.
+    assert any("on_shutdown" in h for h in handlers)
     event = types.SimpleNamespace(process_name="tube_sim-1", returncode=-9)
     running, stopping = types.SimpleNamespace(is_shutdown=False), types.SimpleNamespace(is_shutdown=True)
     assert on_exit(event, stopping) is None

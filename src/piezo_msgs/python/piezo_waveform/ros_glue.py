@@ -124,14 +124,27 @@ def parameter_descriptor(spec) -> ParameterDescriptor:
     return descriptor
 
 
-def declare_parameters(node, table) -> dict:
+def declare_parameters(node, table, read_at_start_only: bool = True) -> dict:
     """Declare a node's parameters up front from its table; return their values.
 
     Ranges go into the descriptors, so rclpy itself refuses out-of-range values at start-up (from a
-    params file or ``-p``) and at run time (``ros2 param set``), with the range as the reason.
+    params file or ``-p``). These parameters are read once: a change at run time (``ros2 param set``)
+    is refused with that reason rather than stored and ignored. Nodes whose parameters may change
+    while they run use :class:`ParameterHandler` instead.
     """
-    return {spec.name: node.declare_parameter(spec.name, spec.default, parameter_descriptor(spec)).value
-            for spec in table}
+    values = {spec.name: node.declare_parameter(spec.name, spec.default, parameter_descriptor(spec)).value
+              for spec in table}
+    if not read_at_start_only:
+        return values
+    names = sorted(values)
+
+    def refuse(params):
+        return SetParametersResult(successful=False, reason=f"{[p.name for p in params]} cannot change while "
+                                   f"{node.get_name()} runs (its parameters {names} are read at start-up): "
+                                   "restart it with the new value")
+
+    node.add_on_set_parameters_callback(refuse)
+    return values
 
 
 class ParameterHandler:
@@ -155,7 +168,7 @@ class ParameterHandler:
     def __init__(self, node, table, validate, apply=None):
         self.node = node
         self.table = tuple(table)
-        self.values = declare_parameters(node, self.table)
+        self.values = declare_parameters(node, self.table, read_at_start_only=False)
         self._validate = validate
         self._apply = apply
         node.add_on_set_parameters_callback(self._on_set)
