@@ -18,6 +18,7 @@ import numpy as np
 import rclpy
 from piezo_bringup.graph import default_params_file, positioning_graph
 from piezo_bringup.launcher import GraphProcesses, LifecycleClient, resolve_executable
+from piezo_waveform.ros_glue import waveform_msg, waveform_qos
 from rclpy.executors import SingleThreadedExecutor
 
 __all__ = ["TestNode", "graph", "run_executable", "start_executable", "stop_process", "waveform"]
@@ -36,7 +37,6 @@ class TestNode:
 
     def collect(self, msg_type, topic: str, qos=None) -> list:
         """Subscribe and return the list the messages are appended to."""
-        from piezo_waveform.ros_glue import waveform_qos
 
         box: list = []
         self.node.create_subscription(msg_type, topic, box.append, qos if qos is not None else waveform_qos())
@@ -115,6 +115,5 @@ def run_executable(package: str, executable: str, *ros_args: str, timeout_s: flo
 
 
 def waveform(first_sample: int, samples, sample_rate=63000.0, quantity="position", unit="um"):
-    from piezo_waveform.ros_glue import waveform_msg
 
     return waveform_msg(first_sample, np.asarray(samples, float), sample_rate, quantity, unit)

@@ -9,6 +9,7 @@
 
 from __future__ import annotations
 
+import importlib.util
 import os
 import re
 import shutil
@@ -65,7 +66,6 @@ def imported() -> dict[str, set[str]]:
 
 
 def _importable(name: str) -> bool:
-    import importlib.util
 
     return importlib.util.find_spec(name) is not None
 

@@ -14,7 +14,11 @@ input n) is off by far more: the pitfall the README warns about, and proof the c
 
 from __future__ import annotations
 
+import json
 import os
+import subprocess
+import sys
+import threading
 import time
 from importlib import resources
 
@@ -114,9 +118,6 @@ EXPERIMENTS = {
 @pytest.mark.parametrize("name", sorted(EXPERIMENTS))
 def test_experiments_run_with_external_hardware(test_node, tmp_path, name):
     """Every experiment takes --hardware external: the bag has no drive topic, the analysis does not need it."""
-    import json
-    import subprocess
-    import sys
 
     args, key = EXPERIMENTS[name]
     DaqStandIn(test_node)
@@ -125,7 +126,6 @@ def test_experiments_run_with_external_hardware(test_node, tmp_path, name):
            "--out", str(tmp_path / ("model.yaml" if name == "identify" else "out"))]
     proc = subprocess.Popen(cmd, env=dict(os.environ), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     lines = []
-    import threading
 
     reader = threading.Thread(target=lambda: lines.extend(proc.stdout), daemon=True)
     reader.start()

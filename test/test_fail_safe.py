@@ -19,7 +19,10 @@ from fault_helpers import statuses
 from graph_helpers import graph, start_executable, stop_process, waveform
 from lifecycle_msgs.msg import Transition
 from lifecycle_msgs.srv import ChangeState
+from piezo_bringup.launcher import resolve_executable
 from piezo_waveform.ros_glue import latched_qos, samples_of, waveform_qos
+from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
+from rcl_interfaces.srv import SetParameters
 
 from piezo_msgs.msg import TrackingReport, TrajectoryInfo, Waveform
 
@@ -98,8 +101,6 @@ def test_every_invalid_transition_is_refused_and_the_node_stays_where_it_is(test
 
 
 def test_amplifier_takes_parameter_changes_again_after_cleanup(test_node, tmp_path):
-    from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
-    from rcl_interfaces.srv import SetParameters
 
     fqn = "/piezo/amplifier"
     proc = start_executable("piezo_charge_amp", "amplifier", log_path=tmp_path / "amp.log")
@@ -341,7 +342,6 @@ def test_every_block_of_a_flood_is_processed_or_reported_lost(test_node, tmp_pat
 # 5. A second graph in the same namespace is refused; the running one is untouched.
 # ---------------------------------------------------------------------------------------------
 def test_a_second_graph_is_refused_and_the_running_one_goes_on(test_node, tmp_path):
-    from piezo_bringup.launcher import resolve_executable
 
     measured = test_node.collect(Waveform, "measured_position")
     env = dict(os.environ)

@@ -24,9 +24,12 @@ from fault_helpers import (
     statuses,
 )
 from graph_helpers import graph, start_executable, stop_process
-from piezo_bringup.graph import default_params_file, positioning_graph
+from piezo_bringup.bagio import load_waveforms, waveform_typestore
+from piezo_bringup.graph import NodeSpec, default_params_file, positioning_graph
 from piezo_bringup.launcher import GraphError, GraphProcesses
+from piezo_feedforward.generator import parse_topic_counts
 from piezo_waveform.ros_glue import samples_of
+from rosbags.rosbag2 import Reader
 
 from piezo_msgs.msg import Waveform
 
@@ -279,8 +282,6 @@ def _record_and_interrupt(test_node, tmp_path, stall_s=0.0):
 
 
 def test_recorder_interrupted_mid_run_leaves_a_readable_contiguous_bag(test_node, tmp_path):
-    from piezo_bringup.bagio import load_waveforms, waveform_typestore
-    from rosbags.rosbag2 import Reader
 
     seen_before_stop, measured, bag = _record_and_interrupt(test_node, tmp_path)
     topic = "/piezo/measured_position"
@@ -314,7 +315,6 @@ def test_recorder_interrupted_mid_run_leaves_a_readable_contiguous_bag(test_node
 
 
 def test_recorder_interrupted_while_behind_keeps_every_block_published_before_the_stop(test_node, tmp_path):
-    from piezo_bringup.bagio import load_waveforms
 
     # The recorder is made busy (SIGSTOP) for 30 blocks, then Ctrl-C: those 30 blocks were
     # published (this node has them) before the stop, and must be in the bag.
@@ -352,7 +352,6 @@ def test_generator_waits_for_the_chains_own_readers_not_for_a_probe_or_recorder(
 
 
 def test_wait_for_topics_entries_parse_and_refuse_with_a_reason():
-    from piezo_feedforward.generator import parse_topic_counts
 
     assert parse_topic_counts(["amplifier_input", "drive:3", "", " /ns/x:2 "]) == [
         ("amplifier_input", 1), ("drive", 3), ("/ns/x", 2)]
@@ -366,7 +365,6 @@ def test_wait_for_topics_entries_parse_and_refuse_with_a_reason():
 # An axis named "y": the launcher's per-node params file must keep it a string.
 # --------------------------------------------------------------------------------------
 def test_string_parameter_y_survives_the_launchers_params_file(test_node, tmp_path):
-    from piezo_bringup.graph import NodeSpec
 
     desired = test_node.collect(Waveform, "desired_position")
     spec = NodeSpec("piezo_feedforward", "trajectory_generator", "trajectory_generator",

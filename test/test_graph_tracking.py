@@ -2,9 +2,11 @@
 
 import numpy as np
 from graph_helpers import graph
-from piezo_waveform.ros_glue import samples_of
+from piezo_waveform.ros_glue import latched_qos, samples_of
+from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
+from rcl_interfaces.srv import SetParameters
 
-from piezo_msgs.msg import Waveform
+from piezo_msgs.msg import TrackingReport, TrajectoryInfo, Waveform
 
 
 def test_slow_triangle_tracks_within_half_a_percent(test_node, tmp_path):
@@ -35,12 +37,8 @@ def test_slow_triangle_tracks_within_half_a_percent(test_node, tmp_path):
 
 def test_a_run_time_trajectory_change_is_followed_by_the_monitor(test_node, tmp_path):
     """`ros2 param set /piezo/trajectory_generator frequency_hz 25.0`: the monitor's windows follow by themselves."""
-    from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
-    from rcl_interfaces.srv import SetParameters
 
-    from piezo_waveform.ros_glue import latched_qos
 
-    from piezo_msgs.msg import TrackingReport, TrajectoryInfo
 
     reports = test_node.collect(TrackingReport, "tracking")
     infos = test_node.collect(TrajectoryInfo, "trajectory", qos=latched_qos())

@@ -9,6 +9,8 @@ from graph_helpers import start_executable, stop_process, waveform
 from lifecycle_msgs.msg import Transition
 from lifecycle_msgs.srv import ChangeState
 from piezo_waveform.ros_glue import samples_of, waveform_qos
+from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
+from rcl_interfaces.srv import SetParameters
 
 from piezo_msgs.msg import Waveform
 
@@ -89,8 +91,6 @@ def test_amplifier_walks_every_transition_and_ramps_to_zero_on_deactivate(test_n
 
 
 def test_tube_sim_refuses_a_bad_truth_model_then_configures(test_node, tmp_path):
-    from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
-    from rcl_interfaces.srv import SetParameters
 
     fqn = "/piezo/tube_sim"
     proc = start_executable("piezo_plant_sim", "tube_sim", "-p", "truth_model:=/nonexistent.yaml",

@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from fault_helpers import SLEW_V_PER_SAMPLE, alive, cmdline, descendants, drive_of
-from graph_helpers import start_executable, stop_process, waveform
+from graph_helpers import graph, start_executable, stop_process, waveform
 from piezo_bringup.launcher import TMP_PREFIX, remove_stale_temp_dirs, resolve_executable
 from piezo_waveform.ros_glue import waveform_qos
 
@@ -118,7 +118,6 @@ def test_every_stop_ramps_the_drive_to_zero(test_node, tmp_path, how):
 
 def test_a_graph_processes_stop_ramps_and_removes_its_directory(test_node, tmp_path):
     """The path experiments and tests take (GraphProcesses.stop): generator, deactivate, SIGINT."""
-    from graph_helpers import graph
 
     drive = test_node.collect(Waveform, "drive")
     overrides = {"trajectory_generator": {"duration_s": 0.0}, "tube_sim": {"hysteresis_enabled": False}}

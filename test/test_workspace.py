@@ -9,6 +9,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 from graph_helpers import start_executable, stop_process, waveform
+from piezo_waveform.ros_glue import samples_of, waveform_qos
+
+from piezo_msgs.msg import DriveLimits, LearningState, TrackingReport, TrajectoryInfo, Waveform
 
 ROOT = Path(__file__).resolve().parent.parent
 INSTALL = ROOT / "install"
@@ -66,7 +69,6 @@ def test_ament_index_marker_exists(package):
 
 
 def test_messages_import_and_have_their_fields():
-    from piezo_msgs.msg import DriveLimits, LearningState, TrackingReport, TrajectoryInfo, Waveform
 
     assert TrajectoryInfo().period_samples == 0 and "first_sample" in TrajectoryInfo.get_fields_and_field_types()
     assert DriveLimits.get_fields_and_field_types()["output_voltage_limit_v"] == "double"
@@ -80,9 +82,7 @@ def test_messages_import_and_have_their_fields():
 
 
 def test_waveform_crosses_two_processes_unchanged(test_node):
-    from piezo_waveform.ros_glue import samples_of, waveform_qos
 
-    from piezo_msgs.msg import Waveform
 
     received = test_node.collect(Waveform, "b")
     pub = test_node.node.create_publisher(Waveform, "a", waveform_qos())

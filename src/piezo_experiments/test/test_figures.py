@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 from piezo_bringup.bagio import WAVEFORM_MSGTYPE, BagWriter, waveform_typestore
+from piezo_model.lti import load_model
 from rosbags.typesys.stores.ros2_jazzy import builtin_interfaces__msg__Time as Time
 from rosbags.typesys.stores.ros2_jazzy import std_msgs__msg__Header as Header
 
@@ -77,7 +78,6 @@ def test_report_figures_and_table_from_bags(runs, tmp_path):
     frf_dir = tmp_path / "frf"
     frf_dir.mkdir()
     f = np.logspace(1, 3, 30)
-    from piezo_model.lti import load_model
 
     g = load_model("table1_voltage").frequency_response(f)
     lines = ["f_hz,mag_db,phase_deg,model_mag_db,model_phase_deg"]
