@@ -7,7 +7,8 @@ description ``piezo-launch`` uses where launch_ros is not available. It behaves 
   activated once, after that first configure: a later ``ros2 lifecycle set ... deactivate`` stays;
   a refused configure is logged and the node is left unconfigured;
 - if any node exits on its own, the whole launch shuts down (once; Ctrl-C exits 0);
-- a second launch in the same namespace refuses to start (each node checks for a live twin).
+- a second launch in the same namespace refuses to start: it checks the namespace first (this
+  machine's node claims, then DDS discovery) and ends with one error line and a non-zero status.
 
 Arguments: ``namespace`` (/piezo), ``params_file`` (your parameters file, given after the shipped
 config/params.yaml: its node-specific sections win over it), ``drive_mode`` (voltage | charge | charge_dc_accurate),
@@ -24,6 +25,7 @@ Example::
 """
 
 import asyncio
+import atexit
 import os
 import shutil
 import tempfile
@@ -32,7 +34,7 @@ import launch
 from ament_index_python.packages import get_package_share_directory
 from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument, OpaqueFunction, RegisterEventHandler, Shutdown
-from launch.event_handlers import OnProcessExit, OnShutdown
+from launch.event_handlers import OnProcessExit
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import LifecycleNode, Node
 from launch_ros.ros_adapters import get_ros_node
@@ -46,8 +48,12 @@ from piezo_bringup.graph import (
     positioning_graph,
     write_params_file,
 )
+from piezo_bringup.launcher import remove_stale_temp_dirs
+from piezo_waveform.claim import held_claims
+from piezo_waveform.ros_glue import NAMESPACE_CHECKED_ENV, find_running
 
 TRUE = ("1", "true", "yes", "on")
+LAUNCH_TMP_PREFIX = "piezo_launch_"
 _SHUTDOWN = object()
 
 
@@ -93,10 +99,19 @@ def _start_bring_up(context, node):
             await asyncio.sleep(0.05)
         return future.result()
 
+    def own_process_gone() -> bool:
+        # Only ever talk to the node this launch started: if its process is gone (it refused to
+        # start, or died), a node of the same name elsewhere must not be configured in its place.
+        details = getattr(node, "process_details", None)
+        pid = details.get("pid") if details else None
+        return pid is not None and not _alive(pid)
+
     async def bring_up():
         # get_state is safe to repeat: retry until the live node answers (the endpoint of a node that
         # died within the DDS lease time looks ready but never replies).
         while True:
+            if own_process_gone():
+                return
             state = await call(get_state, GetState.Request(), timeout=1.0)
             if state is _SHUTDOWN:
                 return
@@ -107,6 +122,8 @@ def _start_bring_up(context, node):
             return
         for transition_id, label in ((Transition.TRANSITION_CONFIGURE, "configure"),
                                      (Transition.TRANSITION_ACTIVATE, "activate")):
+            if own_process_gone():
+                return
             result = await call(change_state, ChangeState.Request(transition=Transition(id=transition_id)))
             if result is _SHUTDOWN:
                 return
@@ -136,6 +153,29 @@ def _shutdown_on_first_exit():
     return on_exit
 
 
+def _alive(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()[0] not in ("Z", "X")
+    except OSError:
+        return False
+
+
+def _refuse_if_running(context, namespace: str, names) -> None:
+    """Refuse to start over a graph that runs in the namespace (this machine's claims, then DDS)."""
+    ns = namespace.rstrip("/")
+    ros_context = get_ros_node(context).context
+    domain = ros_context.get_domain_id()
+    running = sorted(held_claims(domain, [f"{ns}/{n}" for n in names]))
+    if not running:
+        running = find_running(ros_context, names, namespace, wait_s=1.5)
+    if running:
+        # An exception is how a launch file ends ros2 launch with a non-zero status and one line.
+        raise RuntimeError(f"a positioning graph already runs in {namespace} (ROS_DOMAIN_ID={domain}): "
+                           f"{', '.join(running)}. Stop it first, change it with `ros2 param set "
+                           f"{running[0]} ...`, or use namespace:=/other")
+
+
 def _setup(context):
     namespace = "/" + LaunchConfiguration("namespace").perform(context).strip("/")
     user_file = LaunchConfiguration("params_file").perform(context)
@@ -147,7 +187,12 @@ def _setup(context):
     record = LaunchConfiguration("record").perform(context).lower() in TRUE
     specs = positioning_graph(drive_mode, feedforward_mode, with_recorder=record, hardware=hardware,
                               realtime=realtime)
-    own = tempfile.mkdtemp(prefix="piezo_launch_")
+    _refuse_if_running(context, namespace, [s.name for s in specs])
+    # The per-node files go when this launch process exits (after its nodes: a node still starting
+    # during a Ctrl-C must find its file); those of a launch that was killed go at the next start.
+    remove_stale_temp_dirs(prefix=LAUNCH_TMP_PREFIX)
+    own = tempfile.mkdtemp(prefix=f"{LAUNCH_TMP_PREFIX}{os.getpid()}_")
+    atexit.register(shutil.rmtree, own, True)
     actions = []
     for spec in specs:
         # The shipped defaults, then the user's file (its node-specific sections win over both).
@@ -157,14 +202,15 @@ def _setup(context):
             # wildcard and /**/name sections, as a launch argument should.
             files.append(str(write_params_file(os.path.join(own, f"{spec.name}.yaml"), namespace, [spec])))
         kwargs = dict(package=spec.package, executable=spec.executable, name=spec.name, namespace=namespace,
-                      parameters=files, output="screen")
+                      parameters=files, output="screen",
+                      # Checked just now: the nodes skip their own second of DDS discovery (each still
+                      # claims its name on this machine).
+                      additional_env={NAMESPACE_CHECKED_ENV: "1"})
         if spec.lifecycle:
             actions += _lifecycle_actions(LifecycleNode(**kwargs))
         else:
             actions.append(Node(**kwargs))
     actions.append(RegisterEventHandler(OnProcessExit(on_exit=_shutdown_on_first_exit())))
-    # The per-node files are read at start-up; they go with the launch.
-    actions.append(RegisterEventHandler(OnShutdown(on_shutdown=lambda *_: shutil.rmtree(own, ignore_errors=True))))
     return actions
 
 

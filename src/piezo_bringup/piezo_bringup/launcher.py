@@ -118,11 +118,11 @@ def _pid_alive(pid: int) -> bool:
     return True
 
 
-def remove_stale_temp_dirs(root: str | None = None) -> list[Path]:
-    """Remove ``piezo_graph_<pid>_*`` directories whose launcher is gone (it was SIGKILLed)."""
+def remove_stale_temp_dirs(root: str | None = None, prefix: str = TMP_PREFIX) -> list[Path]:
+    """Remove ``<prefix><pid>_*`` directories whose launcher is gone (it was SIGKILLed)."""
     removed = []
-    for d in Path(root or tempfile.gettempdir()).glob(TMP_PREFIX + "*"):
-        parts = d.name[len(TMP_PREFIX):].split("_", 1)
+    for d in Path(root or tempfile.gettempdir()).glob(prefix + "*"):
+        parts = d.name[len(prefix):].split("_", 1)
         if d.is_dir() and parts[0].isdigit() and not _pid_alive(int(parts[0])):
             shutil.rmtree(d, ignore_errors=True)
             removed.append(d)

@@ -8,10 +8,12 @@ official tools (README, "Running on a real ROS 2 install").
 """
 
 import importlib.util
+import os
 import sys
 import types
 from pathlib import Path
 
+import ament_index_python.packages as ament_packages
 import pytest
 import yaml
 
@@ -63,18 +65,26 @@ def _stub_modules(monkeypatch):
         "launch_ros": types.SimpleNamespace(),
         "launch_ros.actions": types.SimpleNamespace(LifecycleNode=LifecycleNode, Node=Node),
         "launch_ros.ros_adapters": types.SimpleNamespace(get_ros_node=lambda context: None),
-        "ament_index_python.packages": types.SimpleNamespace(get_package_share_directory=lambda p: f"/share/{p}"),
     }
+    # The real ament index, with the share directory a real install would have.
+    monkeypatch.setattr(ament_packages, "get_package_share_directory", lambda p: f"/share/{p}")
     for name, mod in mods.items():
         monkeypatch.setitem(sys.modules, name, mod)
     return created, LifecycleNode
 
 
-def _run_setup(monkeypatch, **args):
+def _load(monkeypatch):
     created, lifecycle_cls = _stub_modules(monkeypatch)
     spec = importlib.util.spec_from_file_location("positioning_launch", LAUNCH_FILE)
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
+    return module, created, lifecycle_cls
+
+
+def _run_setup(monkeypatch, **args):
+    module, created, lifecycle_cls = _load(monkeypatch)
+    checked = []
+    monkeypatch.setattr(module, "_refuse_if_running", lambda context, ns, names: checked.append((ns, names)))
     description = module.generate_launch_description()
     declared = {a.args[0] for a in description.args[0] if a.args}
     assert {"namespace", "params_file", "drive_mode", "feedforward_mode", "hardware", "realtime", "record"} <= declared
@@ -83,6 +93,8 @@ def _run_setup(monkeypatch, **args):
     context = {"namespace": "/piezo_y", "params_file": "/tmp/p.yaml", "drive_mode": "voltage",
                "feedforward_mode": "dc_gain", "hardware": "sim", "realtime": "true", "record": "false", **args}
     created["actions"] = setup(context)
+    # The namespace is checked for a running graph before anything starts, for every node of it.
+    assert checked == [("/piezo_y", [n.kwargs["name"] for n in created["nodes"]])]
     return created, lifecycle_cls
 
 
@@ -115,8 +127,9 @@ def test_launch_file_starts_the_graph(monkeypatch, drive_mode, ff_mode):
     # The first process exit shuts the launch down; later ones (and any during a shutdown) do not.
     handlers = [a.args[0].kwargs for a in created["actions"] if a.args and hasattr(a.args[0], "kwargs")]
     on_exit = next(h["on_exit"] for h in handlers if "on_exit" in h)
-    # The launch's own temporary files go with it.
-    assert any("on_shutdown" in h for h in handlers)
+    # The per-node files live in a directory named after this launch process (removed at its exit).
+    files = created["nodes"][0].kwargs["parameters"]
+    assert Path(files[-1]).parent.name.startswith(f"piezo_launch_{os.getpid()}_")
     event = types.SimpleNamespace(process_name="tube_sim-1", returncode=-9)
     running, stopping = types.SimpleNamespace(is_shutdown=False), types.SimpleNamespace(is_shutdown=True)
     assert on_exit(event, stopping) is None
@@ -132,3 +145,21 @@ def test_launch_file_external_hardware_leaves_the_emulators_out(monkeypatch):
     gen = _own(nodes["trajectory_generator"])
     assert gen["wait_for_topics"] == ["amplifier_input:1"] and gen["realtime"] is False
     assert [f for f in created["functions"] if f.kwargs["function"].__name__ == "_start_bring_up"] == []
+
+
+def test_launch_refuses_over_a_graph_this_machine_runs(monkeypatch):
+    from piezo_waveform.claim import NodeClaim
+
+    module, _, _ = _load(monkeypatch)
+    ros_node = types.SimpleNamespace(context=types.SimpleNamespace(get_domain_id=lambda: 97))
+    monkeypatch.setattr(module, "get_ros_node", lambda context: ros_node)
+    monkeypatch.setattr(module, "find_running", lambda *a, **k: pytest.fail("the claim must answer first"))
+    claim = NodeClaim(97, "/piezo_launch_test/amplifier")
+    assert claim.acquire() is None
+    try:
+        with pytest.raises(RuntimeError, match=r"already runs in /piezo_launch_test .*: /piezo_launch_test/amplifier"):
+            module._refuse_if_running({}, "/piezo_launch_test", ["tube_sim", "amplifier"])
+    finally:
+        claim.release()
+    monkeypatch.setattr(module, "find_running", lambda *a, **k: [])
+    module._refuse_if_running({}, "/piezo_launch_test", ["tube_sim", "amplifier"])   # free now: no error

@@ -76,7 +76,7 @@ class Amplifier(ManagedWaveformNode):
         for first, ramp in self.core.ramp_to_zero():
             self.pub.publish(self._msg(first, ramp))
         self.unsubscribe_input()
-        self.get_logger().info(f"deactivated: output at {self.core.last_output:g} {self.core.output_unit}")
+        self.get_logger().info(f"deactivated: output at {self.core.last_output + 0.0:g} {self.core.output_unit}")
         return super().on_deactivate(state)
 
     def release(self) -> None:

@@ -203,6 +203,25 @@ class FeedforwardCore:
             self._check_limits(block)
         return outs, []
 
+    def release_held(self) -> tuple[list[tuple[int, np.ndarray]], list[dict]]:
+        """The blocks held while the iterative mode waited, once it can start (else nothing).
+
+        Call after :meth:`set_drive_limits` / :meth:`set_trajectory`: a batch generator may have sent
+        its whole window before the limits arrived and waits for measured blocks, so the held blocks
+        must go out now, not with the next desired block.
+        """
+        if not self.iterative or self.learning is None or not self._held:
+            return [], []
+        outs, events = [], []
+        while self._held:
+            f0, y0 = self._held.popleft()
+            o, e = self.learning.push_desired(f0, y0)
+            outs += o
+            events += e
+        for _, block in outs:
+            self._check_limits(block)
+        return outs, events
+
     def _push_iterative(self, first: int, y_d: np.ndarray):
         if self.learning is None:
             self._held.append((first, y_d))

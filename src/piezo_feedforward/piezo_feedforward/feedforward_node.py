@@ -84,6 +84,7 @@ class Feedforward(Node):
             self.learning_pub = self.create_publisher(LearningState, "learning_state", 10)
             subscribe_waveform(self, "measured_position", self._on_measured, self.diag)
         self.blocks_out = 0
+        self._frame_id = ""
         self._first_out_at: float | None = None
         self._table_saved = False
         self._last_state = ""
@@ -116,11 +117,13 @@ class Feedforward(Node):
                                f"{limits.amplifier.output_current_limit_a:g} A into "
                                f"{limits.amplifier.load_capacitance_f:.3g} F")
         self._handle_events(self.core.set_drive_limits(limits))
+        self._send(*self.core.release_held())
 
     def _on_trajectory(self, msg: TrajectoryInfo) -> None:
         self._handle_events(self.core.set_trajectory(msg.period_samples, msg.first_sample))
         if self.core.iterative:
             self.get_logger().info(f"trajectory: {msg.kind}, period {msg.period_samples} samples")
+        self._send(*self.core.release_held())
 
     def _report_waiting(self) -> None:
         missing = self.core.waiting_for
@@ -138,12 +141,15 @@ class Feedforward(Node):
 
     # ---------------------------------------------------------------- streams
     def _on_desired(self, msg: Waveform) -> None:
-        outs, events = self.core.push_desired(msg.first_sample, samples_of(msg), msg.sample_rate, msg.quantity,
-                                              msg.unit)
+        self._frame_id = msg.header.frame_id
+        self._send(*self.core.push_desired(msg.first_sample, samples_of(msg), msg.sample_rate, msg.quantity,
+                                           msg.unit))
+
+    def _send(self, outs, events) -> None:
         self._handle_events(events)
         for first, u in outs:
             self.pub.publish(waveform_msg(first, u, self.core.fs, "voltage", "V",
-                                          stamp=self.get_clock().now().to_msg(), frame_id=msg.header.frame_id))
+                                          stamp=self.get_clock().now().to_msg(), frame_id=self._frame_id))
             self.blocks_out += 1
             if self._first_out_at is None:
                 self._first_out_at = time.monotonic()

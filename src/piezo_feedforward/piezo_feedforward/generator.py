@@ -147,6 +147,20 @@ class GeneratorCore:
     def describe(self) -> TrajectoryDescription:
         return self.description
 
+    def rebase(self, start_sample: int) -> None:
+        """Move the first block to ``start_sample``; only before any block was sent.
+
+        The real-time generator takes its first index from the wall clock when it starts streaming,
+        not when it was built, so that the stream's index is the clock's however long it waited for
+        its readers.
+        """
+        if self.blocks_sent:
+            raise RuntimeError("rebase after the stream started")
+        shift = int(start_sample) - self.first_sample
+        self.first_sample = self.next_sample = self.s0 = int(start_sample)
+        self._fade_start += shift
+        self.description = dataclasses.replace(self.description, first_sample=self.first_sample)
+
     def change(self, changes: dict) -> TrajectoryDescription:
         """A new trajectory from the next block on, cross-faded; raises ValueError (nothing changes) if invalid."""
         trial = dict(self.params)

@@ -50,7 +50,7 @@ class TrajectoryGenerator(Node):
             raise ValueError("; ".join(reasons))
         start = v["start_sample"]
         if start < 0:  # a restart resumes on the clock: downstream sees a gap rather than a rewind
-            start = int(time.time() * v["sample_rate_hz"]) // v["block_size"] * v["block_size"]
+            start = self._clock_index()
         self.core = GeneratorCore(v, start)  # refuses bad trajectory parameters before anything runs
         self.wait_topics = parse_topic_counts(v["wait_for_topics"])
         self.pub = self.create_publisher(Waveform, "desired_position", waveform_qos())
@@ -73,6 +73,11 @@ class TrajectoryGenerator(Node):
         self.get_logger().info(
             f"{v['trajectory']} at {v['frequency_hz']} Hz, +-{v['amplitude_um']} um, {self.core.fs:.0f} S/s in "
             f"blocks of {self.core.block}, {'real time' if v['realtime'] else 'batch'}, from sample {start}")
+
+    def _clock_index(self) -> int:
+        """The wall clock as a sample index, on the block grid."""
+        v = self.params.values
+        return int(time.time() * v["sample_rate_hz"]) // v["block_size"] * v["block_size"]
 
     # ---------------------------------------------------------------- parameters
     def _validate(self, changes: dict) -> str | None:
@@ -159,6 +164,10 @@ class TrajectoryGenerator(Node):
         if now < self._matched_at:
             return False
         self.started = True
+        if self.params.values["start_sample"] < 0:
+            # On the wall clock from the moment it streams (a restart continues ahead of where it stopped).
+            self.core.rebase(self._clock_index())
+            self._publish_info()
         self.core.start(now)
         self.diag.condition(message="")
         self.get_logger().info(f"streaming from sample {self.core.next_sample}")

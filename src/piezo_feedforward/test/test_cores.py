@@ -127,7 +127,8 @@ def test_gap_starts_a_new_segment_at_its_index():
     blocks = _triangle(6)
     out = _run(core, blocks[:3] + blocks[4:])
     assert [f for f, _ in out] == [0, B, 2 * B, 4 * B, 5 * B]
-    assert events[0][0] == "gap" and "samples 3072..4095 never arrived" in events[0][1]
+    assert [e[0] for e in events] == ["missing_samples", "gap"] and events[0][3] == 1024
+    assert "samples 3072..4095 never arrived" in events[1][1]
 
 
 def test_saturation_is_predicted_from_the_amplifiers_limits():
@@ -148,8 +149,12 @@ def test_iterative_mode_waits_for_trajectory_and_limits_and_holds_blocks():
     core.set_trajectory(840, 0)
     core.set_drive_limits(drive_limits_from_params(defaults("amplifier")))
     assert core.waiting_for == []
+    # The held blocks come out as soon as learning can start (a batch generator may be waiting for
+    # measured blocks and send nothing more), in order.
+    held, _ = core.release_held()
+    assert [f for f, _ in held] == [0, 1024]
     out = _run(core, blocks[2:])
-    assert out and out[0][0] == 0          # the held blocks come out first, in order
+    assert [f for f, _ in out] == [2048, 3072]
 
 
 def test_refused_retune_changes_nothing():
