@@ -31,7 +31,7 @@ def params_path(name: str | None) -> list[Path]:
         return []
     path = Path(name)
     if path.exists():
-        return [path]
+        return [path.resolve()]   # absolute: bag metadata and --resume compare paths
     shipped = default_params_file().parent / name
     if shipped.exists():
         return [shipped]
