@@ -24,6 +24,7 @@ PACKAGES = {
     "piezo_plant_sim": "ros.ament_python",
     "piezo_bringup": "ros.ament_python",
     "piezo_experiments": "ros.ament_python",
+    "piezo_daq": "ros.ament_python",
 }
 
 EXECUTABLES = [
@@ -35,6 +36,8 @@ EXECUTABLES = [
     ("piezo_bringup", "recorder"),
     ("piezo_bringup", "launcher"),
     ("piezo_bringup", "relay"),
+    ("piezo_daq", "daq_driver"),
+    ("piezo_daq", "daq_emulator"),
     ("piezo_experiments", "experiment"),
     ("piezo_experiments", "bench"),
 ]

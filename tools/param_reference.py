@@ -8,6 +8,7 @@ import argparse
 import sys
 from pathlib import Path
 
+import piezo_daq.parameters  # noqa: F401 - registers the daq_driver table (it lives with the driver)
 from piezo_model.parameters import NODE_PARAMETERS
 
 # (package, executable, node name): the node's table lives in piezo_model.parameters.
@@ -19,6 +20,7 @@ NODES = [
     ("piezo_bringup", "tracking_monitor", "tracking_monitor"),
     ("piezo_bringup", "recorder", "recorder"),
     ("piezo_bringup", "relay", "relay"),
+    ("piezo_daq", "daq_driver", "daq_driver"),
 ]
 BEGIN, END = "<!-- BEGIN PARAMETER REFERENCE -->", "<!-- END PARAMETER REFERENCE -->"
 

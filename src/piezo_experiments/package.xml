@@ -13,6 +13,7 @@
   <exec_depend>piezo_model</exec_depend>
   <exec_depend>piezo_feedforward</exec_depend>
   <exec_depend>piezo_bringup</exec_depend>
+  <exec_depend>piezo_daq</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>

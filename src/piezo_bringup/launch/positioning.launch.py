@@ -15,7 +15,9 @@ config/params.yaml: its node-specific sections win over it), ``drive_mode`` (vol
 ``feedforward_mode`` (dc_gain | exact_inverse | optimal_inverse | iterative), ``hardware`` (sim:
 our amplifier and tube_sim; external: your DAQ driver, started separately; daq: piezo_daq's
 driver), ``realtime`` (true: every node paced by the wall clock; false: batch, as fast as the
-graph goes), ``record`` (true adds the rosbag2 recorder).
+graph goes), ``record`` (true adds the rosbag2 recorder), ``nodes`` (only these nodes of the graph,
+comma separated: the others run on another host, launched there with the same arguments; README
+"Two machines").
 
 Example::
 
@@ -48,6 +50,7 @@ from piezo_bringup.graph import (
     positioning_graph,
     write_params_file,
 )
+from piezo_bringup.hosts import PROFILE_ENVS, with_profile
 from piezo_bringup.launcher import remove_stale_temp_dirs
 from piezo_waveform.claim import held_claims
 from piezo_waveform.ros_glue import NAMESPACE_CHECKED_ENV, find_running
@@ -187,12 +190,21 @@ def _setup(context):
     record = LaunchConfiguration("record").perform(context).lower() in TRUE
     specs = positioning_graph(drive_mode, feedforward_mode, with_recorder=record, hardware=hardware,
                               realtime=realtime)
+    only = [n.strip() for n in LaunchConfiguration("nodes").perform(context).split(",") if n.strip()]
+    if only:
+        # The waits (readers per topic) stay those of the whole graph: the other host's nodes count.
+        unknown = sorted(set(only) - {s.name for s in specs})
+        if unknown:
+            raise RuntimeError(f"nodes: {unknown} not in this graph (its nodes: {[s.name for s in specs]})")
+        specs = [s for s in specs if s.name in only]
     _refuse_if_running(context, namespace, [s.name for s in specs])
     # The per-node files go when this launch process exits (after its nodes: a node still starting
     # during a Ctrl-C must find its file); those of a launch that was killed go at the next start.
     remove_stale_temp_dirs(prefix=LAUNCH_TMP_PREFIX)
     own = tempfile.mkdtemp(prefix=f"{LAUNCH_TMP_PREFIX}{os.getpid()}_")
     atexit.register(shutil.rmtree, own, True)
+    # The shipped Fast DDS profile (README "Two machines"), unless the environment names one.
+    profile = {k: v for k, v in with_profile(dict(os.environ)).items() if k in PROFILE_ENVS}
     actions = []
     for spec in specs:
         # The shipped defaults, then the user's file (its node-specific sections win over both).
@@ -205,7 +217,7 @@ def _setup(context):
                       parameters=files, output="screen",
                       # Checked just now: the nodes skip their own second of DDS discovery (each still
                       # claims its name on this machine).
-                      additional_env={NAMESPACE_CHECKED_ENV: "1"})
+                      additional_env={NAMESPACE_CHECKED_ENV: "1", **profile})
         if spec.lifecycle:
             actions += _lifecycle_actions(LifecycleNode(**kwargs))
         else:
@@ -228,5 +240,7 @@ def generate_launch_description():
                               description="sim: our amplifier and tube_sim; external: your DAQ driver; daq: piezo_daq"),
         DeclareLaunchArgument("realtime", default_value="true", description="Pace every node by the wall clock"),
         DeclareLaunchArgument("record", default_value="false", description="Also start the rosbag2 recorder"),
+        DeclareLaunchArgument("nodes", default_value="",
+                              description="Only these nodes, comma separated (the others run on another host)"),
         OpaqueFunction(function=_setup),
     ])

@@ -18,6 +18,7 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.signals import SignalHandlerOptions
 
 from piezo_bringup.graph import NodeSpec
+from piezo_bringup.hosts import PROFILE_ENVS
 from piezo_bringup.launcher import GraphError, GraphProcesses, LifecycleClient, check_not_running, localhost_environment
 
 __all__ = ["GraphSession", "experiment_domain_id", "run_until"]
@@ -34,7 +35,9 @@ class GraphSession:
     """An rclpy context and a probe node, for starting graphs and watching them.
 
     DDS stays on loopback (``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``) unless
-    ``PIEZO_KEEP_DISCOVERY`` is set, in which case the caller's range is kept (a multi-host rig).
+    ``PIEZO_KEEP_DISCOVERY`` is set, in which case the caller's range is kept (a multi-host rig), or
+    the session runs on a two-host rig (:mod:`piezo_bringup.hosts`: discovery on its link). The
+    probe's own participant gets the same settings as the nodes (range, peers, Fast DDS profile).
     """
 
     def __init__(self, domain_id: int | None = None, namespace: str = "/piezo"):
@@ -44,7 +47,11 @@ class GraphSession:
             self.env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"]
             if os.environ.get("ROS_STATIC_PEERS"):
                 self.env["ROS_STATIC_PEERS"] = os.environ["ROS_STATIC_PEERS"]
-        os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = self.env["ROS_AUTOMATIC_DISCOVERY_RANGE"]
+        for key in ("ROS_AUTOMATIC_DISCOVERY_RANGE", "ROS_STATIC_PEERS", *PROFILE_ENVS):
+            if key in self.env:
+                os.environ[key] = self.env[key]
+            else:
+                os.environ.pop(key, None)
         os.environ["ROS_DOMAIN_ID"] = str(self.domain_id)
         self.namespace = namespace
         self.context = rclpy.context.Context()

@@ -16,6 +16,7 @@ Usage::
 
     piezo-launch [--namespace /piezo] [--params-file FILE ...] [--drive-mode voltage]
                  [--feedforward-mode dc_gain] [--hardware sim|external|daq] [--batch] [--record]
+                 [--nodes NAME,...]
                  [-p node.param:=value ...]
 """
 
@@ -23,7 +24,6 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import ctypes
 import os
 import shutil
 import signal
@@ -52,6 +52,7 @@ from piezo_bringup.graph import (
     positioning_graph,
     write_params_file,
 )
+from piezo_bringup.hosts import command_prefix, graph_environment, interrupt_when_parent_dies, pid_alive, with_profile
 
 __all__ = ["EXIT_ALREADY_RUNNING", "GraphError", "GraphProcesses", "GraphRunning", "LifecycleClient",
            "localhost_environment", "main", "resolve_executable"]
@@ -86,36 +87,14 @@ def resolve_executable(package: str, executable: str, environ: dict | None = Non
 
 
 def localhost_environment(domain_id: int | None = None, base: dict | None = None) -> dict:
-    """Environment for graphs started by tests, benchmarks and demos: DDS stays on loopback."""
-    env = dict(os.environ if base is None else base)
-    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-    env.pop("ROS_STATIC_PEERS", None)
-    if domain_id is not None:
-        env["ROS_DOMAIN_ID"] = str(int(domain_id))
+    """Environment for graphs started by tests, benchmarks and experiments: DDS stays on loopback.
+
+    On a two-host rig (:mod:`piezo_bringup.hosts`, ``--hosts split``) it is the rig's settings instead:
+    discovery on the link between the two network namespaces, and the shipped Fast DDS profile.
+    """
+    env = graph_environment(dict(os.environ if base is None else base), domain_id)
     env.setdefault("PYTHONUNBUFFERED", "1")
     return env
-
-
-def _interrupt_when_parent_dies() -> None:
-    """In the child before exec: SIGINT it when the starting thread dies (Linux PR_SET_PDEATHSIG).
-
-    The nodes run in sessions of their own (a Ctrl-C in the terminal reaches the launcher, which
-    stops them in order); this keeps a launcher, benchmark or test that is itself killed (SIGKILL,
-    a CI timeout) from leaving a graph running on the machine. SIGINT, not SIGKILL: a managed node
-    then still ramps its output to zero before it exits.
-    """
-    with contextlib.suppress(OSError, AttributeError):   # not Linux: no such guard
-        ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGINT)   # 1 = PR_SET_PDEATHSIG
-
-
-def _pid_alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
 
 
 def remove_stale_temp_dirs(root: str | None = None, prefix: str = TMP_PREFIX) -> list[Path]:
@@ -123,7 +102,7 @@ def remove_stale_temp_dirs(root: str | None = None, prefix: str = TMP_PREFIX) ->
     removed = []
     for d in Path(root or tempfile.gettempdir()).glob(prefix + "*"):
         parts = d.name[len(prefix):].split("_", 1)
-        if d.is_dir() and parts[0].isdigit() and not _pid_alive(int(parts[0])):
+        if d.is_dir() and parts[0].isdigit() and not pid_alive(int(parts[0])):
             shutil.rmtree(d, ignore_errors=True)
             removed.append(d)
     return removed
@@ -170,7 +149,9 @@ class GraphProcesses:
     # ------------------------------------------------------------------ start
     def command(self, spec: NodeSpec) -> list[str]:
         exe = resolve_executable(spec.package, spec.executable, self.env)
-        cmd = [str(exe), "--ros-args", "-r", f"__ns:={self.namespace}", "-r", f"__node:={spec.name}"]
+        # On a two-host rig the hardware side runs on host B (`ip netns exec`, which execs: same process).
+        cmd = command_prefix(spec.name, self.env) + [str(exe), "--ros-args", "-r", f"__ns:={self.namespace}",
+                                                     "-r", f"__node:={spec.name}"]
         for f in self.params_files:
             cmd += ["--params-file", str(f)]
         if spec.parameters:
@@ -188,7 +169,7 @@ class GraphProcesses:
         else:
             stdout = stderr = None
         proc = subprocess.Popen(cmd, env=self.env, stdout=stdout, stderr=stderr, stdin=subprocess.DEVNULL,
-                                start_new_session=True, preexec_fn=_interrupt_when_parent_dies)
+                                start_new_session=True, preexec_fn=interrupt_when_parent_dies)
         self.procs[spec.name] = proc
         return proc
 
@@ -452,7 +433,9 @@ def run_graph(specs: list[NodeSpec], namespace: str, params_files, env: dict | N
     procs = None
     try:
         check_not_running(node.context, namespace, [s.name for s in specs])
-        env = dict(os.environ if env is None else env, **{NAMESPACE_CHECKED_ENV: "1"})
+        # Your environment as it is (discovery range, peers, domain), plus the shipped Fast DDS profile
+        # unless you name one.
+        env = with_profile(dict(os.environ if env is None else env, **{NAMESPACE_CHECKED_ENV: "1"}))
         procs = GraphProcesses(specs, namespace, params_files, env=env)
         procs.start(LifecycleClient(node))
         print(f"[launcher] {len(procs.procs)} nodes running in {namespace}; Ctrl-C stops them", flush=True)
@@ -505,6 +488,9 @@ def build_parser() -> argparse.ArgumentParser:
                         help="run as fast as the graph goes, with flow control (default: real time)")
     parser.add_argument("--record", action="store_true", help="also start the rosbag2 recorder")
     parser.add_argument("-p", "--param", action="append", metavar="NODE.PARAM:=VALUE", help="override a parameter")
+    parser.add_argument("--nodes", default="",
+                        help="start only these nodes of the graph, comma separated (the others run on another host, "
+                             "started there with the same options: README 'Two machines')")
     return parser
 
 
@@ -516,6 +502,16 @@ def main(argv=None) -> int:
     except ValueError as exc:
         print(f"[launcher] {exc}", file=sys.stderr, flush=True)
         return EXIT_BAD_ARGUMENTS
+    if args.nodes:
+        # The counts (who waits for how many readers) stay those of the whole graph: the other
+        # host's nodes are readers too.
+        wanted = [n.strip() for n in args.nodes.split(",") if n.strip()]
+        unknown = sorted(set(wanted) - {s.name for s in specs})
+        if unknown:
+            print(f"[launcher] --nodes: {unknown} not in this graph (its nodes: {[s.name for s in specs]})",
+                  file=sys.stderr, flush=True)
+            return EXIT_BAD_ARGUMENTS
+        specs = [s for s in specs if s.name in wanted]
     # The shipped defaults, then the user's files (their node-specific sections win), as the launch file does.
     files = [str(default_params_file())] + [f for f in (args.params_file or []) if Path(f) != default_params_file()]
     return run_graph(specs, args.namespace, files)

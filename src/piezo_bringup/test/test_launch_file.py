@@ -87,11 +87,13 @@ def _run_setup(monkeypatch, **args):
     monkeypatch.setattr(module, "_refuse_if_running", lambda context, ns, names: checked.append((ns, names)))
     description = module.generate_launch_description()
     declared = {a.args[0] for a in description.args[0] if a.args}
-    assert {"namespace", "params_file", "drive_mode", "feedforward_mode", "hardware", "realtime", "record"} <= declared
+    assert {"namespace", "params_file", "drive_mode", "feedforward_mode", "hardware", "realtime", "record",
+            "nodes"} <= declared
     setup = description.args[0][-1].kwargs["function"]
     created["functions"].clear()
     context = {"namespace": "/piezo_y", "params_file": "/tmp/p.yaml", "drive_mode": "voltage",
-               "feedforward_mode": "dc_gain", "hardware": "sim", "realtime": "true", "record": "false", **args}
+               "feedforward_mode": "dc_gain", "hardware": "sim", "realtime": "true", "record": "false", "nodes": "",
+               **args}
     created["actions"] = setup(context)
     # The namespace is checked for a running graph before anything starts, for every node of it.
     assert checked == [("/piezo_y", [n.kwargs["name"] for n in created["nodes"]])]
@@ -145,6 +147,19 @@ def test_launch_file_external_hardware_leaves_the_emulators_out(monkeypatch):
     gen = _own(nodes["trajectory_generator"])
     assert gen["wait_for_topics"] == ["amplifier_input:1"] and gen["realtime"] is False
     assert [f for f in created["functions"] if f.kwargs["function"].__name__ == "_start_bring_up"] == []
+
+
+def test_launch_file_starts_only_the_nodes_asked_for_with_the_whole_graphs_counts(monkeypatch):
+    # Host B of two: the hardware side only; its waits count the readers on the other host too.
+    created, _ = _run_setup(monkeypatch, nodes="amplifier,tube_sim", record="true")
+    nodes = {n.kwargs["executable"]: n for n in created["nodes"]}
+    assert set(nodes) == {"amplifier", "tube_sim"}
+    assert _own(nodes["amplifier"])["wait_for_subscribers"] == 2   # tube_sim here, the recorder on host A
+    with pytest.raises(RuntimeError, match="'tube_simm'"):
+        _run_setup(monkeypatch, nodes="tube_simm")
+    # Every node still gets the shipped Fast DDS profile (unless the environment names one).
+    env = nodes["tube_sim"].kwargs["additional_env"]
+    assert env["FASTRTPS_DEFAULT_PROFILES_FILE"].endswith("fastdds_hosts.xml")
 
 
 def test_launch_refuses_over_a_graph_this_machine_runs(monkeypatch):

@@ -14,7 +14,9 @@ and computes its numbers from the bag. The last line printed is one JSON object.
   scenario were calibrated (offline, the same cores).
 
 ``--drive charge`` means the DC-accurate grounded-load charge amplifier (Fig. 1(b)), as in the
-paper's experiments; ``--drive charge_classic`` selects the Fig. 1(a) amplifier. Exit status: 0,
+paper's experiments; ``--drive charge_classic`` selects the Fig. 1(a) amplifier. ``--hosts split``
+runs any of them across two hosts made on this machine (:mod:`piezo_bringup.hosts`: the hardware
+side on host B, the rest and the experiment itself on host A; needs root). Exit status: 0,
 1 if a run failed or measured nothing usable, 3 if a graph already runs in the namespace, 130 on
 Ctrl-C (the runs finished so far are kept).
 """
@@ -22,11 +24,13 @@ Ctrl-C (the runs finished so far are kept).
 from __future__ import annotations
 
 import argparse
+import os
 import signal
 import sys
 
 from piezo_bringup.analysis import AnalysisError
 from piezo_bringup.bagio import BagError
+from piezo_bringup.hosts import RIG_ENV, run_split
 from piezo_bringup.launcher import EXIT_ALREADY_RUNNING, GraphError, GraphRunning
 
 from piezo_experiments import calibration, characterise, identify_cmd, learning, run_demo
@@ -52,7 +56,11 @@ def _terminate(*_):
 
 
 def main(argv=None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
     args = build_parser().parse_args(argv)
+    if getattr(args, "hosts", "one") == "split" and not os.environ.get(RIG_ENV):
+        # The experiment itself runs on host A (its probe and recorder are workstation nodes).
+        return run_split([sys.executable, "-m", "piezo_experiments.cli", *argv])
     signal.signal(signal.SIGTERM, _terminate)
     try:
         return args.func(args)

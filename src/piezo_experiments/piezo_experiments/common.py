@@ -51,6 +51,9 @@ def add_common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--hardware", choices=HARDWARE, default="sim",
                    help="sim: our amplifier and tube_sim; external: a DAQ driver already running in the namespace "
                         "(its bags have no drive topic); daq: piezo_daq's driver against its emulator")
+    p.add_argument("--hosts", choices=("one", "split"), default="one",
+                   help="one: every node on this host; split: two hosts made here (network namespaces and a "
+                        "veth link, needs root), the hardware side on host B, the rest on host A")
 
 
 def print_json(obj: dict) -> None:

@@ -42,7 +42,9 @@ from piezo_experiments.common import (
     params_path,
     print_json,
 )
+from piezo_experiments.hardware import hardware_side
 from piezo_experiments.records import config_fingerprint
+from piezo_experiments.runner import merge
 from piezo_msgs.msg import LearningState, Waveform
 
 matplotlib.use("Agg")
@@ -166,9 +168,6 @@ def run_ilc(drive: str, frequency_hz: float, iterations: int = 15, params_files=
         "feedforward": ff,
     }
     topics = [t for t in RECORDED if t != "drive" or hardware == "sim"] + ["learning_state"]
-    specs = positioning_graph(DRIVE[drive], "iterative", overrides, with_recorder=True, hardware=hardware,
-                              recorder_parameters={"output": str(bag_dir), "topics": topics},
-                              extra_subscribers={"measured_position": 1})
     state = {"stopped": False, "table_start": 0, "measured_end": 0, "iteration": -1}
 
     def on_learning(msg: LearningState):
@@ -192,9 +191,14 @@ def run_ilc(drive: str, frequency_hz: float, iterations: int = 15, params_files=
         timeout_s = timeout_s or 120.0 + 40.0 * (iterations + 2) * per_iter_s + 20.0 * final_periods * p / fs
         subs = [(Waveform, f"{namespace}/measured_position", on_measured, waveform_qos()),
                 (LearningState, f"{namespace}/learning_state", on_learning, 10)]
-        wall = run_until(session, specs, [default_params_file(), *params_files], done, timeout_s,
-                         namespace=namespace, log_dir=out / "logs" / label, subscriptions=subs,
-                         progress=lambda: f"iteration {state['iteration']}, measured up to {state['measured_end']}")
+        with hardware_side(hardware, DRIVE[drive], params_files, overrides, namespace, out / "logs" / label) as hw:
+            specs = positioning_graph(DRIVE[drive], "iterative", merge(overrides, hw), with_recorder=True,
+                                      hardware=hardware, recorder_parameters={"output": str(bag_dir), "topics": topics},
+                                      extra_subscribers={"measured_position": 1})
+            wall = run_until(session, specs, [default_params_file(), *params_files], done, timeout_s,
+                             namespace=namespace, log_dir=out / "logs" / label, subscriptions=subs,
+                             progress=lambda: f"iteration {state['iteration']}, measured up to "
+                                              f"{state['measured_end']}")
     finally:
         if own:
             session.close()

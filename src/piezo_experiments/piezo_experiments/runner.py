@@ -27,6 +27,7 @@ from piezo_bringup.graph_run import GraphSession, run_until
 from piezo_waveform.ros_glue import waveform_qos
 
 from piezo_experiments.common import DRIVE, FEEDFORWARD, RECORDED, node_params
+from piezo_experiments.hardware import hardware_side
 from piezo_msgs.msg import Waveform
 
 __all__ = ["RunConfig", "graph_overrides", "run_experiment"]
@@ -102,9 +103,6 @@ def run_experiment(cfg: RunConfig, session: GraphSession, namespace: str = "/pie
     overrides = graph_overrides(cfg, fs, block)
     duration_s = overrides["trajectory_generator"]["duration_s"]
     topics = [t for t in RECORDED if t != "drive" or cfg.hardware == "sim"]
-    specs = positioning_graph(drive, ff, overrides, with_recorder=True, hardware=cfg.hardware,
-                              recorder_parameters={"output": str(bag_dir), "topics": topics},
-                              extra_subscribers={"measured_position": 1})
     params_files = [default_params_file()] + [Path(p) for p in cfg.params_files]
     expected_blocks = math.ceil(round(duration_s * fs) / block)
     # The analysis needs measured_position up to this sample; the feedforward's preview keeps the
@@ -118,11 +116,15 @@ def run_experiment(cfg: RunConfig, session: GraphSession, namespace: str = "/pie
         if progress:
             progress(state["measured"], expected_blocks)
 
-    wall_s = run_until(session, specs, params_files, lambda: state["end"] >= needed_end, cfg.timeout_s,
-                       namespace=namespace, log_dir=log_dir,
-                       subscriptions=[(Waveform, f"{namespace}/measured_position", on_measured, waveform_qos())],
-                       progress=lambda: f"{state['measured']} of {expected_blocks} blocks measured, up to sample "
-                                        f"{state['end']}")
+    with hardware_side(cfg.hardware, drive, cfg.params_files, overrides, namespace, log_dir) as hw:
+        specs = positioning_graph(drive, ff, merge(overrides, hw), with_recorder=True, hardware=cfg.hardware,
+                                  recorder_parameters={"output": str(bag_dir), "topics": topics},
+                                  extra_subscribers={"measured_position": 1})
+        wall_s = run_until(session, specs, params_files, lambda: state["end"] >= needed_end, cfg.timeout_s,
+                           namespace=namespace, log_dir=log_dir,
+                           subscriptions=[(Waveform, f"{namespace}/measured_position", on_measured, waveform_qos())],
+                           progress=lambda: f"{state['measured']} of {expected_blocks} blocks measured, up to "
+                                            f"sample {state['end']}")
     result = analyse_bag(bag_dir, cfg.frequency_hz, cfg.discard_periods, cfg.measured_periods, cfg.range_um)
     result.update({"drive": cfg.drive, "drive_mode": drive, "feedforward": cfg.feedforward, "feedforward_mode": ff,
                    "frequency_hz": cfg.frequency_hz, "hardware": cfg.hardware, "wall_time_s": round(wall_s, 3),

@@ -1,8 +1,9 @@
-"""The pure parts of ``piezo_bringup.bench``: statistics, rate search, loss counting, latency pairing."""
+"""The pure parts of ``piezo_experiments.bench``: statistics, rate search, loss counting, latencies, report."""
 
 import math
 
 import pytest
+from piezo_experiments.bench.report import headline, render
 from piezo_experiments.bench.stats import (
     RateSearch,
     count_lost,
@@ -137,3 +138,17 @@ def test_relay_latencies_pair_each_block_with_itself_hop_by_hop():
     assert lat["transport_measured"] == pytest.approx([0.0005, 0.0005])
     assert lat["e2e"] == pytest.approx([0.006, 0.0045])
     assert relay_latencies(st, window={1024})["feedforward"] == pytest.approx([0.003])
+
+
+def test_daq_driver_row_counts_underflows_and_shows_in_the_summary():
+    at63 = {"duration_s": 60.0, "faults": ["ao_underflow"], "ok": False}
+    results = {"daq_driver": {"highest_sustained_hz": 252_000.0, "highest_in_short_trials_hz": 276_000.0,
+                              "at_confirm_hz": at63, "prefill_blocks": 4}}
+    h = headline(results)
+    assert h["daq_driver_max_rate_sps"] == 252_000.0
+    assert h["daq_driver_63ksps_underflows"] == 1 and h["daq_driver_63ksps_ok"] is False
+    text = render(results)
+    assert "highest rate with 0 underflows" in text and "| missed" in text
+    at63.update(faults=[], ok=True)
+    assert headline(results)["daq_driver_63ksps_underflows"] == 0
+    assert "daq_driver_max_rate_sps" not in headline({})

@@ -20,6 +20,14 @@ Measurements
 - Batch speed: real-time factor of the full graph with ``realtime: false`` at 50 kS/s.
 - Core costs (in process): the feedforward for 1 s at 100 kS/s, and the simulator per sample.
 - ``--soak``: a 10-minute trial of the full graph at the target rate.
+- Two hosts (``piezo_bringup.hosts``; the whole benchmark then runs on host A of a rig it makes, and
+  the loopback trials above run there with every node on host A): the same streaming search with the
+  hardware side (amplifier, tube_sim) on host B across the link, per ``--split-blocks``; per-hop
+  latency across the link; and the best split rate again with Fast DDS's defaults instead of the
+  shipped profile. The split rate is reported as a ratio to the loopback graph rate of the same run.
+- DAQ driver (``piezo_daq.bench``): the highest rate ``daq_driver``'s I/O path (the real ``nidaqmx``
+  client over gRPC) and ``daq_emulator`` (wall-clock card, amplifier and tube behind it) sustain with
+  zero underflows, confirmed for ``--confirm-s``, and a ``--confirm-s`` run at 63 kS/s.
 
 Output: a Markdown table on stdout and in ``<out>/bench.md``, everything in ``<out>/bench.json``, and,
 as the last line on stdout, one JSON object with the headline numbers. Every ROS process runs with
@@ -34,6 +42,9 @@ import json
 import os
 import sys
 from pathlib import Path
+
+from piezo_bringup.hosts import RIG_ENV, run_split
+from piezo_daq.bench import sustained_rate
 
 from piezo_experiments.bench.costs import core_costs
 from piezo_experiments.bench.report import TARGETS, headline, render
@@ -80,6 +91,10 @@ def parse_args(argv=None):
     ap.add_argument("--stall-rate", type=float, default=TARGETS["max_rate_sps"], help="stall trial rate [S/s]")
     ap.add_argument("--stall-nodes", default="feedforward,amplifier,tube_sim",
                     help="nodes stalled, one trial each, comma separated")
+    ap.add_argument("--skip-daq", action="store_true", help="skip the DAQ driver + emulator trials")
+    ap.add_argument("--skip-split", action="store_true", help="skip the two-host trials (they need root)")
+    ap.add_argument("--split-blocks", default="1024,4096", help="block sizes of the two-host search")
+    ap.add_argument("--daq-prefill-blocks", type=int, default=4, help="the DAQ driver's FIFO depth in blocks")
     ap.add_argument("--domain-id", type=int,
                     default=int(os.environ.get("PIEZO_BENCH_DOMAIN_ID", 101 + os.getpid() % 100)),
                     help="ROS_DOMAIN_ID of every process (default: 101 + pid %% 100)")
@@ -151,6 +166,9 @@ def run(args) -> dict:
                 entry["ratio"] = (g / rl) if g and rl else None
                 results["streaming"][str(block)] = entry
                 _write(out, results)
+        if not args.skip_split:
+            _split_trials(bench, args, results)
+            _write(out, results)
         if args.latency_rate > 0:
             # Latency at a fixed rate (the target), not at the edge of saturation where queues are deep.
             bench.log(f"latency: graph and relay chain at {args.latency_rate:,.0f} S/s, 1024 blocks, "
@@ -175,6 +193,14 @@ def run(args) -> dict:
                 results["stall_trials"].append(_trial_dict(r))
                 bench.log(f"stall {node}: {r.stall}")
                 _write(out, results)
+        if not args.skip_daq:
+            bench.log("daq driver: highest rate with 0 underflows (driver I/O path + daq_emulator over gRPC)")
+            results["daq_driver"] = sustained_rate(block_size=1024, trial_s=args.trial_s, confirm_s=args.confirm_s,
+                                                   quick=args.quick, prefill_blocks=args.daq_prefill_blocks)
+            d = results["daq_driver"]
+            bench.log(f"daq driver: {d['highest_sustained_hz']} S/s sustained; at 63 kS/s: "
+                      f"{(d.get('at_confirm_hz') or {}).get('ok')}")
+            _write(out, results)
         if not args.skip_batch:
             # Batch has no latency budget, so its block size is free: per-message rclpy overhead
             # (~0.4 ms per node and block) dominates at 1024 samples, a quarter of it at 4096.
@@ -194,12 +220,76 @@ def run(args) -> dict:
     return results
 
 
+def _split_trials(bench: Bench, args, results: dict) -> None:
+    """The graph with the hardware side across the rig's link: rate per block size, latency, defaults."""
+    if not bench.on_rig:
+        results["split"] = {"skipped": "not on a two-host rig (needs root)"}
+        return
+    split: dict = {}
+    for block in [int(b) for b in args.split_blocks.split(",") if b.strip()]:
+        search = RateSearch(args.graph_start, args.factor, args.tolerance, args.max_trials)
+        best = None
+        while not search.done:
+            rate = search.next_rate()
+            if rate is None:
+                break
+            r = bench.streaming_trial("split", rate, block, args.trial_s, hosts="split")
+            search.report(rate, r.ok)
+            results["trials"].append(_trial_dict(r))
+            bench.log(f"split block {block} at {rate:,.0f} S/s: {'PASS' if r.ok else 'FAIL'} ({r.reason})")
+            if r.ok and (best is None or rate >= best.rate):
+                best = r
+        entry = {"search_rate_sps": search.best, "confirmed": None, "trials": search.trials}
+        rate = search.best
+        if not args.quick:
+            for _attempt in range(3):
+                if rate is None:
+                    break
+                r = bench.streaming_trial("split", rate, block, args.confirm_s, hosts="split")
+                results["trials"].append(_trial_dict(r))
+                bench.log(f"confirm split block {block} at {rate:,.0f} S/s: {'PASS' if r.ok else 'FAIL'} ({r.reason})")
+                entry["confirmed"] = r.ok
+                if r.ok:
+                    best = r
+                    break
+                rate = nice_rate(rate / (1 + args.tolerance))
+        entry["rate_sps"] = rate if (args.quick or entry["confirmed"]) else None
+        loop = results.get("streaming", {}).get(str(block), {}).get("graph", {}).get("rate_sps")
+        entry["loopback_rate_sps"] = loop
+        entry["ratio_to_loopback"] = entry["rate_sps"] / loop if entry["rate_sps"] and loop else None
+        entry["cpu_percent"] = best.cpu_percent if best else {}
+        if entry["rate_sps"]:
+            # The same rate with Fast DDS's defaults: what the profile buys at the edge.
+            d = bench.streaming_trial("split", entry["rate_sps"], block, args.trial_s, hosts="split", profile=False)
+            results["trials"].append(_trial_dict(d))
+            entry["defaults_at_rate"] = {"ok": d.ok, "reason": d.reason, "lost_blocks": d.lost_blocks,
+                                         "underruns": d.underruns}
+            bench.log(f"split block {block} at {entry['rate_sps']:,.0f} S/s with Fast DDS defaults: "
+                      f"{'PASS' if d.ok else 'FAIL'} ({d.reason})")
+        split[str(block)] = entry
+    if args.latency_rate > 0:
+        for key, profile in (("latency_trial", True), ("latency_trial_defaults", False)):
+            r = bench.streaming_trial("split", args.latency_rate, 1024, args.latency_s, args.latency_warmup_s,
+                                      hosts="split", profile=profile)
+            split[key] = _trial_dict(r)
+            bench.log(f"split latency ({'profile' if profile else 'defaults'}): {'PASS' if r.ok else 'FAIL'} "
+                      f"({r.reason})")
+    results["split"] = split
+
+
 def _write(out: Path, results: dict) -> None:
     (out / "bench.json").write_text(json.dumps(results, indent=1, default=str))
 
 
 def main(argv=None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
     args = parse_args(argv)
+    if not args.skip_split and not os.environ.get(RIG_ENV):
+        if os.geteuid() == 0:
+            # The whole benchmark on host A of a rig: loopback trials there, split ones across its link.
+            return run_split([sys.executable, "-m", "piezo_experiments.bench", *argv])
+        print("[bench] not root: no two-host rig, the split rows are skipped", file=sys.stderr, flush=True)
+        args.skip_split = True
     results = run(args)
     text = render(results)
     Path(args.out, "bench.md").write_text(text + "\n")

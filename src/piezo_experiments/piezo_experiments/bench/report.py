@@ -44,7 +44,56 @@ def headline(results: dict) -> dict:
         "simulator_ns_per_sample": core.get("simulator_ns_per_sample"),
         "confirmed": bool(g.get("confirmed")),
         "soak_ok": (results.get("soak") or {}).get("ok"),
+        **_daq_headline(results.get("daq_driver")),
+        **_split_headline(results.get("split")),
     }
+
+
+def _split_headline(split: dict | None) -> dict:
+    """The two-host rows: rate at 1024 and 4096 across the link, its ratio to loopback, p99 per hop."""
+    if not split or "skipped" in split:
+        return {}
+    e1, e4 = split.get("1024", {}), split.get("4096", {})
+    lat = (split.get("latency_trial") or {}).get("latency", {})
+    lat_d = (split.get("latency_trial_defaults") or {}).get("latency", {})
+    return {"split_max_rate_sps": e1.get("rate_sps"), "split_ratio_to_loopback": e1.get("ratio_to_loopback"),
+            "split_max_rate_sps_4096": e4.get("rate_sps"), "split_ratio_to_loopback_4096": e4.get("ratio_to_loopback"),
+            "split_p99_hop_latency_ms": _worst_hop_p99(lat),
+            "split_p50_hop_latency_ms": _worst_hop(lat, "p50_ms"),
+            "split_defaults_p99_hop_latency_ms": _worst_hop_p99(lat_d),
+            "split_defaults_ok_at_rate_1024": (e1.get("defaults_at_rate") or {}).get("ok"),
+            "split_defaults_ok_at_rate_4096": (e4.get("defaults_at_rate") or {}).get("ok")}
+
+
+def _worst_hop(latency: dict, key: str) -> float | None:
+    hops = [latency.get(k, {}).get(key) for k in ("feedforward", "amplifier", "tube_sim", "transport_measured")]
+    hops = [h for h in hops if h is not None and math.isfinite(h)]
+    return max(hops) if hops else None
+
+
+def _daq_headline(d: dict | None) -> dict:
+    """The DAQ driver's row: its highest sustained rate and the run at 63 kS/s (underflows = fault trials)."""
+    if not d:
+        return {}
+    at63 = d.get("at_confirm_hz") or {}
+    return {"daq_driver_max_rate_sps": d.get("highest_sustained_hz"),
+            "daq_driver_short_trials_max_rate_sps": d.get("highest_in_short_trials_hz"),
+            "daq_driver_63ksps_s": at63.get("duration_s"),
+            "daq_driver_63ksps_underflows": (at63.get("faults") or []).count("ao_underflow") if at63 else None,
+            "daq_driver_63ksps_ok": at63.get("ok"),
+            "daq_driver_prefill_blocks": d.get("prefill_blocks")}
+
+
+def _ratio(v) -> str:
+    return f"x {v:.2f}" if v else ""
+
+
+def _fmt(v) -> str:
+    return f"{v:.2f}" if isinstance(v, float) else str(v)
+
+
+def _okay(v) -> str:
+    return {True: "ok", False: "failed", None: "not measured"}[v]
 
 
 def render(results: dict) -> str:
@@ -111,6 +160,27 @@ def render(results: dict) -> str:
         ["simulator with hysteresis [ns/sample]", h["simulator_ns_per_sample"], "", ""],
         ["batch lost blocks", b.get("lost_blocks"), "0", ""],
     ]
+    if h.get("daq_driver_short_trials_max_rate_sps") is not None or h.get("daq_driver_max_rate_sps") is not None:
+        summary += [
+            ["DAQ driver + emulator, highest rate with 0 underflows [S/s]", h.get("daq_driver_max_rate_sps"),
+             "", "confirmed" if h.get("daq_driver_max_rate_sps") else
+             f"short trials only: {h.get('daq_driver_short_trials_max_rate_sps')}"],
+            [f"DAQ driver + emulator, {h.get('daq_driver_63ksps_s')} s at 63 kS/s: underflows",
+             h.get("daq_driver_63ksps_underflows"), "0",
+             {True: "met", False: "missed", None: "not measured"}[h.get("daq_driver_63ksps_ok")]],
+        ]
+    if h.get("split_max_rate_sps") is not None or h.get("split_p99_hop_latency_ms") is not None:
+        summary += [
+            ["two hosts, 1024 blocks [S/s] (ratio to loopback, same run)", h.get("split_max_rate_sps"),
+             "", _ratio(h.get("split_ratio_to_loopback"))],
+            ["two hosts, 4096 blocks [S/s] (ratio to loopback, same run)", h.get("split_max_rate_sps_4096"),
+             "", _ratio(h.get("split_ratio_to_loopback_4096"))],
+            ["two hosts, p50 / p99 per-hop latency [ms]",
+             f"{_fmt(h.get('split_p50_hop_latency_ms'))} / {_fmt(h.get('split_p99_hop_latency_ms'))}", "", ""],
+            ["two hosts, Fast DDS defaults at the same rates (1024 / 4096)",
+             f"{_okay(h.get('split_defaults_ok_at_rate_1024'))} / {_okay(h.get('split_defaults_ok_at_rate_4096'))}",
+             "", f"p99 {_fmt(h.get('split_defaults_p99_hop_latency_ms'))} ms"],
+        ]
     if results.get("soak"):
         s = results["soak"]
         summary.append([f"soak {s['duration_s']:.0f} s at {s['rate']:,.0f} S/s", s["reason"], "0 loss",

@@ -18,6 +18,7 @@ from pathlib import Path
 from diagnostic_msgs.msg import DiagnosticArray
 from piezo_bringup.graph import NodeSpec, default_params_file, positioning_graph
 from piezo_bringup.graph_run import GraphSession, run_until
+from piezo_bringup.hosts import PROFILE_ENVS, RIG_ENV, graph_environment
 from piezo_bringup.launcher import GraphError, GraphProcesses
 from piezo_model.builders.feedforward import feedforward_design_from_params
 from piezo_model.parameters import resolve
@@ -60,6 +61,8 @@ class TrialResult:
     lead_s: float = 0.0
     preview_samples: int = 0
     stall: dict = dataclasses.field(default_factory=dict)
+    hosts: str = "one"      # one: every node on one host; split: the hardware side across the rig's link
+    profile: bool = True    # the shipped Fast DDS profile (False: Fast DDS's defaults)
 
 
 def remapped(remaps: dict):
@@ -110,6 +113,27 @@ class Bench:
         self.log_root = Path(args.out) / "logs"
         self._previews: dict = {}
         self.n_trial = 0
+        # Every trial runs on this host unless it asks for the split (the probe itself sees both).
+        self.session.env = self.trial_environment("one")
+
+    @property
+    def on_rig(self) -> bool:
+        """Whether the benchmark runs on host A of a two-host rig (split trials possible)."""
+        return bool(os.environ.get(RIG_ENV))
+
+    def trial_environment(self, hosts: str = "one", profile: bool = True) -> dict:
+        """The node processes' environment: all on this host (loopback), or split across the rig's link."""
+        base = dict(os.environ)
+        if hosts == "one":
+            base.pop(RIG_ENV, None)
+        elif not self.on_rig:
+            raise GraphError("split trials need the benchmark to run on a two-host rig")
+        if not profile:
+            for key in PROFILE_ENVS:
+                base[key] = ""   # graph_environment then leaves Fast DDS at its defaults
+        env = graph_environment(base, self.session.domain_id)
+        env.setdefault("PYTHONUNBUFFERED", "1")
+        return env
 
     def log(self, text: str) -> None:
         print(f"[bench] {text}", flush=True, file=sys.stderr)
@@ -187,8 +211,23 @@ class Bench:
 
     # ------------------------------------------------------------------ trials
     def streaming_trial(self, kind: str, fs: float, block: int, window_s: float,
-                        warmup_s: float | None = None, stall: tuple[str, float] | None = None) -> TrialResult:
-        """Real-time trial; ``stall=(node, seconds)`` SIGSTOPs that node for that long in the middle of the window."""
+                        warmup_s: float | None = None, stall: tuple[str, float] | None = None,
+                        hosts: str = "one", profile: bool = True) -> TrialResult:
+        """Real-time trial; ``stall=(node, seconds)`` SIGSTOPs that node for that long in the middle of the window.
+
+        ``hosts="split"`` runs the hardware side (amplifier, tube_sim) on host B of the rig, the rest
+        on host A with the benchmark; ``profile=False`` leaves Fast DDS at its defaults.
+        """
+        saved = self.session.env
+        self.session.env = self.trial_environment(hosts, profile)
+        try:
+            res = self._streaming_trial(kind, fs, block, window_s, warmup_s, stall)
+        finally:
+            self.session.env = saved
+        res.hosts, res.profile = hosts, profile
+        return res
+
+    def _streaming_trial(self, kind, fs, block, window_s, warmup_s, stall) -> TrialResult:
         self.n_trial += 1
         log_dir = self.log_root / f"{self.n_trial:03d}_{kind}_{block}_{int(fs)}"
         factory = GraphProcesses

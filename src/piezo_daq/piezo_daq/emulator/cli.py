@@ -1,0 +1,134 @@
+"""``daq_emulator``: an NI-DAQmx device emulator serving NI's gRPC Device Server protocol, on loopback.
+
+Usage::
+
+    daq_emulator --port 0 [--params-file F ...] [--namespace /piezo | --axes /piezo_x,/piezo_y]
+                 [--drive-mode voltage] [-p tube_sim.seed:=3 ...] [--clock wall|paced] [--time-scale X]
+                 [--device Dev1] [--sensor-gain-um-per-v 1.0] [--sensor-offset-um 0.0] [--backend plant|loopback]
+
+Prints ``PORT <n>`` on stdout once it listens (``--port 0`` picks a free port), then serves until
+SIGINT or SIGTERM. Point the driver at it with ``grpc_address: 127.0.0.1:<n>``.
+
+The card (``--device``, a PCIe-6361: 2 AO at +-10 V, 16 AI, 16 bit) has our amplifier, tube and sensor
+behind each AO channel (``--backend plant``), parameterised by the ``amplifier`` and ``tube_sim``
+sections of the parameter files, resolved for ``--namespace`` as those nodes would resolve them (``-p``
+values last); with ``--axes`` each AO channel k takes the sections of the k-th namespace. Without
+``--axes``, channel k's sensor seed is the resolved seed + k.
+
+``--clock wall`` (default): the sample clock runs on wall time, ``--time-scale`` times faster;
+writes that come late underflow as on a card. ``--clock paced``: the clock runs on the data (every
+written sample is generated at once, never an underflow), for deterministic batch runs whatever the
+host's speed; pair it with the driver's ``realtime: false``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import gc
+import logging
+import signal
+import sys
+import threading
+from collections.abc import Sequence
+
+import yaml
+
+from piezo_daq.emulator.device import CLOCKS, LoopbackBackend, pcie_6361
+from piezo_daq.emulator.plant import PlantBackend, channel_parameters
+from piezo_daq.emulator.server import DaqmxEmulator
+
+__all__ = ["build_emulator", "main", "parse_overrides"]
+
+
+def parse_overrides(items: Sequence[str]) -> dict:
+    """``node.param:=value`` strings to ``{node: {param: value}}`` (values parsed as YAML, as ros2 param does)."""
+    out: dict = {}
+    for item in items or ():
+        key, sep, value = item.partition(":=")
+        node, dot, name = key.partition(".")
+        if not sep or not dot or node not in ("amplifier", "tube_sim") or not name:
+            raise ValueError(f"bad override {item!r}: expected amplifier.PARAM:=VALUE or tube_sim.PARAM:=VALUE")
+        out.setdefault(node, {})[name] = yaml.safe_load(value)
+    return out
+
+
+def build_emulator(params_files: Sequence[str] = (), namespace: str = "/piezo", axes: Sequence[str] = (),
+                   drive_mode: str | None = None, overrides: dict | None = None, device: str = "Dev1",
+                   backend: str = "plant", sensor_gain_um_per_v: float = 1.0, sensor_offset_um: float = 0.0,
+                   clock: str = "wall", time_scale: float = 1.0, port: int = 0, unlimited_rates: bool = False,
+                   log_rpcs: bool = False, n_ao: int = 2, n_ai: int = 16, exact_rates: bool = False) -> DaqmxEmulator:
+    """The emulator the CLI serves (not started): one card with its backend, from parameter files.
+
+    Raises ValueError (bad parameters) like the CLI, which exits with status 2 on it.
+    """
+    extra = dict(ao_max_rate=1e9, ai_max_single_chan_rate=1e9, ai_max_multi_chan_rate=1e9) if unlimited_rates else {}
+    if exact_rates:
+        extra["timebase_hz"] = 0.0
+    spec = pcie_6361(device, n_ao=n_ao, n_ai=n_ai, **extra)
+    overrides = {k: dict(v) for k, v in (overrides or {}).items()}
+    if drive_mode:
+        overrides.setdefault("amplifier", {})["drive_mode"] = drive_mode
+    if backend == "loopback":
+        be = LoopbackBackend(spec.n_ao, spec.n_ai)
+    elif backend == "plant":
+        spaces = list(axes) or [namespace] * spec.n_ao
+        if len(spaces) > spec.n_ao:
+            raise ValueError(f"{len(spaces)} axes but {spec.name} has {spec.n_ao} AO channels")
+        channels = [channel_parameters(params_files, ns, overrides, seed_offset=0 if axes else k)
+                    for k, ns in enumerate(spaces)]
+        be = PlantBackend(spec.n_ao, spec.n_ai, channels, sensor_gain_um_per_v, sensor_offset_um)
+    else:
+        raise ValueError(f"backend must be 'plant' or 'loopback', got {backend!r}")
+    return DaqmxEmulator([spec], backends={spec.name: be}, clock=clock, time_scale=time_scale, port=port,
+                         log_rpcs=log_rpcs)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="daq_emulator", description=__doc__.split("\n\n")[0],
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--port", type=int, default=0, help="TCP port on 127.0.0.1 (0: a free one)")
+    parser.add_argument("--params-file", action="append", default=[], metavar="FILE",
+                        help="ROS 2 parameters file with amplifier / tube_sim sections (repeatable, in order)")
+    parser.add_argument("--namespace", default="/piezo", help="namespace whose sections apply (default /piezo)")
+    parser.add_argument("--axes", default="", help="comma-separated namespaces, one per AO channel")
+    parser.add_argument("--drive-mode", default=None, help="the amplifier's drive_mode (voltage, charge, ...)")
+    parser.add_argument("-p", "--param", action="append", default=[], metavar="NODE.PARAM:=VALUE",
+                        help="override an amplifier or tube_sim parameter")
+    parser.add_argument("--device", default="Dev1", help="device name (default Dev1)")
+    parser.add_argument("--backend", choices=("plant", "loopback"), default="plant",
+                        help="behind the AO channels: amplifier + tube + sensor (plant) or a wire to AI (loopback)")
+    parser.add_argument("--sensor-gain-um-per-v", type=float, default=1.0)
+    parser.add_argument("--sensor-offset-um", type=float, default=0.0)
+    parser.add_argument("--clock", choices=CLOCKS, default="wall", help="wall-time sample clock or data-paced")
+    parser.add_argument("--time-scale", type=float, default=1.0, help="device seconds per wall second (wall clock)")
+    parser.add_argument("--unlimited-rates", action="store_true", help="lift the card's rate limits")
+    parser.add_argument("--exact-rates", action="store_true",
+                        help="run any requested rate exactly (a real card coerces it to its 100 MHz timebase)")
+    parser.add_argument("--log-rpcs", action="store_true", help="log every call at DEBUG level on stderr")
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.DEBUG if args.log_rpcs else logging.WARNING, stream=sys.stderr,
+                        format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    try:
+        emu = build_emulator(args.params_file, args.namespace, [a for a in args.axes.split(",") if a],
+                             args.drive_mode, parse_overrides(args.param), args.device, args.backend,
+                             args.sensor_gain_um_per_v, args.sensor_offset_um, args.clock, args.time_scale, args.port,
+                             args.unlimited_rates, args.log_rpcs, exact_rates=args.exact_rates)
+        port = emu.start()
+    except (ValueError, OSError, KeyError, RuntimeError) as exc:
+        print(f"daq_emulator: {exc}", file=sys.stderr, flush=True)
+        return 2
+    # What is built now lives until exit: frozen, the collector's full passes no longer walk it (tens of
+    # milliseconds each with numpy/scipy loaded, enough to underflow a FIFO of a few blocks).
+    gc.freeze()
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    print(f"PORT {port}", flush=True)
+    while not stop.wait(0.5):
+        pass
+    emu.stop(grace=0.5)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,75 @@
+"""The hardware side of an experiment's graph: nothing to start (sim, external), or the DAQ emulator (daq).
+
+With ``--hardware daq`` the graph runs ``piezo_daq``'s ``daq_driver`` in place of ``amplifier`` +
+``tube_sim``. Its card is, unless the parameter files give the driver a ``grpc_address`` (a running
+``daq_emulator`` or an NI gRPC Device Server), a ``daq_emulator`` that this module starts for the run
+and stops after it: the same ``amplifier`` and ``tube_sim`` sections of the parameter files (and the
+run's overrides of them) configure the emulated amplifier and tube, so the numbers match ``--hardware
+sim`` with the same seeds. Experiments are batch runs: the emulator's clock is paced by the data
+(``--clock paced``, never an underflow whatever the host's load) and the driver waits for every block
+(``realtime: false``). A card given by address runs on its own clock: the driver stays real time.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+from collections.abc import Iterator
+from pathlib import Path
+
+from piezo_bringup.hosts import command_prefix
+from piezo_daq.emulator.process import EmulatorProcess
+from piezo_daq.parameters import DAQ_DRIVER  # noqa: F401 - registers the driver's table for resolve()
+
+from piezo_experiments.common import node_params
+
+__all__ = ["hardware_side"]
+
+
+@contextlib.contextmanager
+def hardware_side(hardware: str, drive_mode: str, params_files, overrides: dict, namespace: str = "/piezo",
+                  log_dir=None) -> Iterator[dict]:
+    """Start what the graph's hardware side needs for one run; yield the overrides it adds.
+
+    Parameters
+    ----------
+    hardware : {'sim', 'external', 'daq'}
+        Who stands where the hardware is (:data:`piezo_bringup.graph.HARDWARE`).
+    drive_mode : str
+        The amplifier's mode (node parameter value).
+    params_files : list of path
+        The run's parameter files after the shipped ``params.yaml``, in order.
+    overrides : dict
+        The run's ``{node: {param: value}}``; its ``amplifier`` and ``tube_sim`` entries go to the emulator.
+    namespace : str
+        The graph's namespace (its sections of the files apply).
+    log_dir : path, optional
+        Where ``daq_emulator.log`` goes.
+
+    Yields
+    ------
+    dict
+        ``{node: {param: value}}`` to merge into the graph's overrides (empty unless ``daq``).
+
+    """
+    if hardware != "daq":
+        yield {}
+        return
+    files = [Path(p) for p in params_files]
+    address = node_params("daq_driver", files, overrides.get("daq_driver"), namespace)["grpc_address"].strip()
+    if address:
+        yield {}
+        return
+    args = ["--namespace", namespace, "--drive-mode", drive_mode, "--clock", "paced"]
+    for f in files:
+        args += ["--params-file", str(f)]
+    for node in ("amplifier", "tube_sim"):
+        for name, value in (overrides.get(node) or {}).items():
+            args += ["-p", f"{node}.{name}:={json.dumps(value)}"]  # JSON is YAML
+    log_path = None
+    if log_dir is not None:
+        Path(log_dir).mkdir(parents=True, exist_ok=True)
+        log_path = Path(log_dir) / "daq_emulator.log"
+    # On a two-host rig it runs on host B, beside the driver (it listens on loopback there).
+    with EmulatorProcess(*args, log_path=log_path, command_prefix=command_prefix("daq_emulator")) as emu:
+        yield {"daq_driver": {"grpc_address": emu.address, "realtime": False}}

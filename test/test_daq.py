@@ -1,0 +1,292 @@
+"""daq_driver end to end: the real nidaqmx client inside the driver process, our emulator in another process.
+
+The driver is started as ``ros2 run piezo_daq daq_driver`` would start it and is talked to only over its
+topics and services; the emulator (``daq_emulator --port 0``) only over NI's gRPC protocol (the driver)
+and its control service (fault injection). In every test: the driver survives, no measured block is
+lost (every input block written before the end has its measured block, once), and the diagnostics
+name what happened.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+from daq_helpers import (
+    ACTIVATE,
+    BLOCK,
+    CONFIGURE,
+    DEACTIVATE,
+    FS,
+    Feeder,
+    collect,
+    counter,
+    driver,
+    emulator,
+    held_total,
+    measured_samples,
+    set_parameters,
+    state,
+    value,
+    wait_state,
+)
+from diagnostic_msgs.msg import DiagnosticStatus
+from graph_helpers import stop_process
+
+from piezo_msgs.msg import Waveform
+
+FQN = "/piezo/daq_driver"
+LSB = 20.0 / 65536  # AO and AI: 16 bits over +-10 V
+
+
+def sine(amplitude_v=2.0, f_hz=50.0):
+    return lambda n: amplitude_v * np.sin(2 * np.pi * f_hz * n / FS)
+
+
+def contiguous(blocks, diags=None) -> list[int]:
+    """First samples of the measured blocks, checked: none twice, and no hole but where the driver held.
+
+    On this shared machine the test's own feeder can be late; the driver then holds the output (it never
+    writes in the past) and measures nothing for those samples, and says so (``held_samples``). Without
+    ``diags`` no hole is allowed.
+    """
+    firsts = sorted(int(b.first_sample) for b in blocks)
+    assert len(set(firsts)) == len(firsts), "a measured block came twice"
+    holes = sum(b - a - BLOCK for a, b in zip(firsts, firsts[1:]))
+    allowed = held_total(diags) if diags is not None else 0
+    assert holes <= allowed, f"{holes} samples without a measured block, {allowed} held: measured blocks were lost"
+    return firsts
+
+
+def loopback_error(blocks, sent: np.ndarray) -> float:
+    """Largest |measured[n] - DAC(sent[n - 1])| where sample n - 1 was written from the input (not held)."""
+    idx, pos = measured_samples(blocks)
+    have = set(idx.tolist())
+    ok = np.array([i >= 1 and (i - 1) in have for i in idx])
+    dac = np.clip(np.round(sent / LSB), -32768, 32767) * LSB  # the 16-bit DAC: full scale is 10 V - 1 LSB
+    return float(np.max(np.abs(pos[ok] - dac[idx[ok] - 1])))
+
+
+def errors(diags) -> list[str]:
+    return [s.message for arr in diags for s in arr.status
+            if "daq_driver" in s.name and s.level >= DiagnosticStatus.ERROR]
+
+
+def test_configure_activate_stream_deactivate_ramps_to_zero(test_node, tmp_path):
+    diags, measured, limits = collect(test_node)
+    with emulator(log_path=tmp_path / "emu.log") as emu, driver(emu.address, log_path=tmp_path / "drv.log") as proc:
+        lc = test_node.lifecycle()
+        assert lc.transition(FQN, CONFIGURE, 20.0)
+        assert test_node.spin_until(lambda: limits, 5.0)
+        feeder = Feeder(test_node, "amplifier_input", sine(), n_blocks=400)
+        assert lc.transition(FQN, ACTIVATE, 10.0)
+        assert test_node.spin_until(lambda: len(measured) >= 40, 20.0)
+        assert lc.transition(FQN, DEACTIVATE, 10.0)   # while the input still comes: the output is not at 0
+        n_at_stop = feeder.sent
+        test_node.spin_for(0.5)
+        held = emu.state()["held_output_v"]
+        assert proc.poll() is None
+    assert proc.returncode == 0
+    lim = limits[-1]
+    assert (lim.input_range_v, lim.gain, lim.drive_quantity, lim.output_voltage_limit_v) == (10.0, 20.0, "voltage",
+                                                                                            300.0)
+    firsts = contiguous(measured, diags)
+    assert firsts[0] == 0 and len(firsts) >= 40
+    assert all(b.sample_rate == FS and b.quantity == "position" and b.unit == "um" for b in measured)
+    # The ramp was measured and published after the last input block written, and the output is at 0.
+    assert firsts[-1] < n_at_stop * BLOCK + 16 * BLOCK
+    assert held == [0.0, 0.0]
+    assert float(value(diags, "last_written_v")) == 0.0
+    # The plant answers the input: measured[n] follows input[n - 1] through the amplifier and tube.
+    idx, pos = measured_samples(measured)
+    u = sine()(idx - 1)
+    keep = idx > 2 * BLOCK
+    assert np.corrcoef(u[keep], pos[keep])[0, 1] > 0.9
+    assert not errors(diags)
+
+
+def test_clipping_and_nonfinite_are_never_written(test_node, tmp_path):
+    """Loopback wiring (AI k = AO k one tick later): measured[n + 1] is exactly what was written at n."""
+    diags, measured, _ = collect(test_node)
+    with emulator("--backend", "loopback", log_path=tmp_path / "emu.log") as emu, \
+            driver(emu.address, log_path=tmp_path / "drv.log") as proc:
+        feeder = Feeder(test_node, "amplifier_input", sine(3.0, 40.0), n_blocks=30)
+        wild = sine(3.0, 40.0)(10 * BLOCK + np.arange(BLOCK))
+        wild[100:110] = 15.0
+        wild[500:503] = -12.5
+        feeder.overrides[10] = wild
+        bad = sine(3.0, 40.0)(12 * BLOCK + np.arange(BLOCK))
+        bad[7], bad[300:302], bad[900] = np.nan, np.inf, -np.inf
+        feeder.overrides[12] = bad
+        assert test_node.lifecycle().transition(FQN, CONFIGURE, 20.0)
+        assert test_node.lifecycle().transition(FQN, ACTIVATE, 10.0)
+        assert test_node.spin_until(lambda: len(measured) >= 26, 20.0)
+        assert proc.poll() is None
+        assert stop_process(proc) == 0  # SIGINT while active: the node deactivates first, ramping to 0 V
+        held = emu.state()["held_output_v"]
+    assert held == [0.0, 0.0]
+    blocks = [b for b in measured if b.first_sample < 26 * BLOCK]
+    idx, got = measured_samples(blocks)
+    written = feeder.expected(26)
+    for i in np.nonzero(~np.isfinite(written))[0]:  # held at the last finite value, then clipped
+        written[i] = written[i - 1]
+    written = np.clip(written, -10.0, 10.0)
+    assert np.all(np.isfinite(got)) and np.max(np.abs(got)) <= 10.0
+    assert idx[0] != 0 or got[0] == 0.0  # before the first tick the output was at rest
+    assert loopback_error(blocks, written) <= 1e-12
+    contiguous(measured, diags)
+    assert counter(diags, "ao_clipped") == 13
+    assert counter(diags, "nonfinite") == 4
+
+
+def test_injected_underflow_ramps_to_zero_goes_inactive_and_restarts(test_node, tmp_path):
+    diags, measured, _ = collect(test_node)
+    with emulator(log_path=tmp_path / "emu.log") as emu, driver(emu.address, log_path=tmp_path / "drv.log") as proc:
+        Feeder(test_node, "amplifier_input", sine(4.0, 30.0), n_blocks=2000)
+        lc = test_node.lifecycle()
+        assert lc.transition(FQN, CONFIGURE, 20.0) and lc.transition(FQN, ACTIVATE, 10.0)
+        assert test_node.spin_until(lambda: len(measured) >= 30, 20.0)
+        emu.control("force_underflow")
+        assert wait_state(test_node, FQN, "inactive", 10.0)
+        test_node.spin_for(0.3)
+        held = emu.state()["held_output_v"]
+        before = list(measured)
+        assert lc.transition(FQN, ACTIVATE, 10.0)  # a fault is not the end: activate starts again
+        assert test_node.spin_until(lambda: len(measured) >= len(before) + 3, 20.0)
+        lc.deactivate(FQN, 10.0)
+        assert proc.poll() is None
+    assert held == [0.0, 0.0]
+    contiguous(before, diags)  # up to the fault: no hole (the partial last block, if any, is in)
+    assert counter(diags, "ao_underflow") >= 1
+    assert any("ao_underflow" in m and "ramped" in m for m in errors(diags))
+    assert value(diags, "fault") is not None
+
+
+def test_input_overflow_ramps_to_zero_and_goes_inactive(test_node, tmp_path):
+    diags, measured, _ = collect(test_node)
+    with emulator(log_path=tmp_path / "emu.log") as emu, driver(emu.address, log_path=tmp_path / "drv.log") as proc:
+        Feeder(test_node, "amplifier_input", sine(4.0, 30.0), n_blocks=2000)
+        lc = test_node.lifecycle()
+        assert lc.transition(FQN, CONFIGURE, 20.0) and lc.transition(FQN, ACTIVATE, 10.0)
+        assert test_node.spin_until(lambda: len(measured) >= 20, 20.0)
+        emu.control("force_overflow")
+        assert wait_state(test_node, FQN, "inactive", 10.0)
+        test_node.spin_for(0.3)
+        held = emu.state()["held_output_v"]
+        assert proc.poll() is None
+    assert held == [0.0, 0.0]
+    contiguous(measured, diags)
+    assert any("ai_overflow" in m and "-200279" in m for m in errors(diags))
+
+
+def test_unknown_device_channel_or_server_refuses_configure_with_the_reason(test_node, tmp_path):
+    diags, _, _ = collect(test_node)
+    with emulator(log_path=tmp_path / "emu.log") as emu, \
+            driver(emu.address, "device:=Dev9", log_path=tmp_path / "drv.log") as proc:
+        lc = test_node.lifecycle()
+        assert not lc.transition(FQN, CONFIGURE, 20.0)
+        assert state(test_node, FQN) == "unconfigured"
+        test_node.spin_for(0.3)
+        assert any("'Dev9' not found" in m and "Dev1 (PCIe-6361)" in m for m in errors(diags))
+
+        assert all(r.successful for r in set_parameters(test_node, FQN, device="Dev1", ao_channel="ao7"))
+        assert not lc.transition(FQN, CONFIGURE, 20.0)
+        test_node.spin_for(0.3)
+        assert any("'Dev1/ao7' does not exist" in m and "Dev1/ao0, Dev1/ao1" in m for m in errors(diags))
+
+        dead = emu.port + 1 if emu.port < 65535 else emu.port - 1
+        assert all(r.successful for r in set_parameters(test_node, FQN, ao_channel="ao0",
+                                                        grpc_address=f"127.0.0.1:{dead}"))
+        t0 = time.monotonic()
+        assert not lc.transition(FQN, CONFIGURE, 20.0)
+        assert time.monotonic() - t0 < 10.0
+        test_node.spin_for(0.3)
+        assert any(f"cannot reach an NI gRPC Device Server at 127.0.0.1:{dead}" in m for m in errors(diags))
+
+        assert all(r.successful for r in set_parameters(test_node, FQN, grpc_address=""))
+        assert not lc.transition(FQN, CONFIGURE, 20.0)
+        test_node.spin_for(0.3)
+        assert any("NI-DAQmx is not installed" in m and "grpc_address" in m for m in errors(diags))
+
+        assert all(r.successful for r in set_parameters(test_node, FQN, grpc_address=emu.address))
+        assert lc.transition(FQN, CONFIGURE, 20.0)
+        assert state(test_node, FQN) == "inactive"
+        assert proc.poll() is None
+    assert proc.returncode == 0
+
+
+def test_lost_server_mid_run_goes_inactive_and_reconnects(test_node, tmp_path):
+    diags, measured, _ = collect(test_node)
+    with emulator(log_path=tmp_path / "emu1.log") as first, \
+            driver(first.address, log_path=tmp_path / "drv.log") as proc:
+        Feeder(test_node, "amplifier_input", sine(), n_blocks=3000)
+        lc = test_node.lifecycle()
+        assert lc.transition(FQN, CONFIGURE, 20.0) and lc.transition(FQN, ACTIVATE, 10.0)
+        assert test_node.spin_until(lambda: len(measured) >= 20, 20.0)
+        first.kill()  # SIGKILL: no goodbye
+        assert wait_state(test_node, FQN, "inactive", 20.0)
+        before = list(measured)
+        with emulator("--port", str(first.port), log_path=tmp_path / "emu2.log"):  # the server comes back
+            assert lc.transition(FQN, ACTIVATE, 20.0)  # reconnects, clears its stale tasks, streams again
+            assert test_node.spin_until(lambda: len(measured) >= len(before) + 3, 20.0)
+            lc.deactivate(FQN, 10.0)
+        assert proc.poll() is None
+    contiguous(before, diags)
+    assert any("connection_lost" in m and "UNAVAILABLE" in m for m in errors(diags))
+
+
+def test_a_frozen_server_is_noticed_within_the_deadlines_and_its_stale_tasks_are_cleared(test_node, tmp_path):
+    """SIGSTOP: the connection stays up and nothing answers. nidaqmx would wait for ever; the driver's deadlines
+    end the call, the node goes inactive, and after SIGCONT activate reconnects and clears the old tasks."""
+    diags, measured, _ = collect(test_node)
+    with emulator(log_path=tmp_path / "emu.log") as emu, \
+            driver(emu.address, "rpc_timeout_s:=1.0", log_path=tmp_path / "drv.log") as proc:
+        Feeder(test_node, "amplifier_input", sine(), n_blocks=3000)
+        lc = test_node.lifecycle()
+        assert lc.transition(FQN, CONFIGURE, 20.0) and lc.transition(FQN, ACTIVATE, 10.0)
+        assert test_node.spin_until(lambda: len(measured) >= 20, 20.0)
+        emu.freeze()
+        try:
+            assert wait_state(test_node, FQN, "inactive", 20.0)
+        finally:
+            emu.thaw()
+        before = list(measured)
+        assert lc.transition(FQN, ACTIVATE, 20.0)
+        assert test_node.spin_until(lambda: len(measured) >= len(before) + 3, 20.0)  # streaming again
+        lc.deactivate(FQN, 10.0)
+        sessions = emu.state()["sessions"]
+        assert proc.poll() is None
+    contiguous(before, diags)
+    assert any("connection_lost" in m and "DEADLINE_EXCEEDED" in m for m in errors(diags))
+    assert sessions == ["piezo_daq_piezo_daq_driver_ai", "piezo_daq_piezo_daq_driver_ao"]
+
+
+def test_two_axes_share_the_clock_with_aligned_indices_and_no_cross_talk(test_node, tmp_path):
+    diags = collect(test_node)[0]
+    got = {ax: test_node.collect(Waveform, f"/{ax}/measured_position") for ax in ("piezo_x", "piezo_y")}
+    with emulator("--backend", "loopback", log_path=tmp_path / "emu.log") as emu, \
+            driver(emu.address, "axes:=[/piezo_x, /piezo_y]", "ao_channel:=ao0:1", "ai_channel:=ai0, ai1",
+                   log_path=tmp_path / "drv.log") as proc:
+        fx = Feeder(test_node, "/piezo_x/amplifier_input", sine(3.0, 50.0), n_blocks=90)
+        fy = Feeder(test_node, "/piezo_y/amplifier_input", lambda n: -1.0 + 2e-5 * n, n_blocks=90)
+        fy.skip = {30, 31, 32}  # axis y misses three blocks: it holds, x goes on
+        lc = test_node.lifecycle()
+        assert lc.transition(FQN, CONFIGURE, 20.0) and lc.transition(FQN, ACTIVATE, 10.0)
+        assert test_node.spin_until(lambda: len(got["piezo_x"]) >= 56 and len(got["piezo_y"]) >= 53, 20.0)
+        assert lc.transition(FQN, DEACTIVATE, 10.0)
+        assert proc.poll() is None
+    fx_firsts = {int(b.first_sample) for b in got["piezo_x"] if b.first_sample < 56 * BLOCK}
+    fy_firsts = {int(b.first_sample) for b in got["piezo_y"] if b.first_sample < 56 * BLOCK}
+    skipped = {30 * BLOCK, 31 * BLOCK, 32 * BLOCK}
+    # The same indices on both axes (one clock); a block the feeder sent late here is held (and reported).
+    assert fy_firsts <= fx_firsts - skipped and len(fy_firsts) >= 50
+    held_x, held_y = (int(x) for x in value(diags, "held_samples").split())
+    assert held_y >= 3 * BLOCK
+    assert held_x >= BLOCK * (56 - len(fx_firsts))
+    for ax, feeder in (("piezo_x", fx), ("piezo_y", fy)):
+        sent = feeder.expected(56)
+        if ax == "piezo_y":  # what was written: the last value held through the missing blocks
+            sent[30 * BLOCK:33 * BLOCK] = sent[30 * BLOCK - 1]
+        # Each axis reads exactly its own output one tick later: aligned, and nothing of the other axis.
+        assert loopback_error([b for b in got[ax] if b.first_sample < 56 * BLOCK], sent) <= 1e-12, ax
+    assert counter(diags, "piezo_y_input_late") > 0 and counter(diags, "piezo_y_gap") == 1
