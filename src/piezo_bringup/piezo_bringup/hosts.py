@@ -273,12 +273,7 @@ def run_split(argv: list[str], env: dict | None = None) -> int:
         # Its own session: a Ctrl-C reaches it once, forwarded, as the terminal would send it.
         proc = subprocess.Popen(rig.exec_prefix("A") + argv, env=rig.environment(env), start_new_session=True,
                                 preexec_fn=interrupt_when_parent_dies)
-        while True:
-            try:
-                code = proc.wait()
-                break
-            except KeyboardInterrupt:  # pragma: no cover - the handler above takes SIGINT
-                continue
+        code = proc.wait()   # SIGINT/SIGTERM meanwhile go to `forward`, not to this wait
         if interrupted and code < 0:
             code = 130
         return code
