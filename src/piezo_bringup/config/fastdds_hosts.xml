@@ -9,9 +9,10 @@
   <profiles>
     <transport_descriptors>
       <!-- A 1024-sample block is an 8 kB datagram (6 IP fragments at MTU 1500), a 4096-sample
-           block 32 kB (23 fragments). The kernel's default socket buffers (208 kB) hold about
-           6 such blocks: a burst after a stall overflows them and the lost datagrams wait for
-           a resend. 4 MiB (net.core.rmem_max / wmem_max must allow it) holds 128 of them. -->
+           block 32 kB (23 fragments). The kernel's default socket buffers (208 kB) hold 26 or 6
+           of them; after a stall or an outage 60 or more blocks arrive at once, and what a NIC
+           drops then waits for a resend. 4 MiB (net.core.rmem_max / wmem_max must allow it).
+           Not measurable on the test rig's veth, which drops nothing (README). -->
       <transport_descriptor>
         <transport_id>piezo_udpv4</transport_id>
         <type>UDPv4</type>
@@ -33,9 +34,10 @@
         <useBuiltinTransports>false</useBuiltinTransports>
       </rtps>
     </participant>
-    <!-- A reliable writer announces what it has (and so learns what a reader lost) on its heartbeat,
-         every 3 s by default: a lost fragment then stalls the stream up to 3 s. 100 ms keeps a
-         resend within the DAQ FIFO's lead. -->
+    <!-- A reliable writer tells its readers what they missed on its heartbeat, every 3 s by
+         default. On a running stream the next sample makes a reader ask at once; the last blocks
+         of a stream wait for the heartbeat: measured on the rig, the tail of a stream cut by an
+         outage arrived 0.09-0.12 s after the link returned with 100 ms, 0.45-2.5 s without. -->
     <data_writer profile_name="piezo_data_writer" is_default_profile="true">
       <times>
         <heartbeatPeriod>
