@@ -92,6 +92,8 @@ def test_feedforward_killed_and_restarted_gap_is_reported_and_drive_stays_within
             if p is not None:
                 stop_process(p)
         procs.stop()
+    # The ramp reached this node's reader during the stop, maybe after the deactivate's answer: take it.
+    test_node.spin_for(1.0)
 
     firsts = firsts_of(measured)
     assert all(b == a + BLOCK for a, b in zip(firsts[:n_before - 1], firsts[1:n_before])), "gap before the kill"
