@@ -76,7 +76,12 @@ def test_feedforward_killed_and_restarted_gap_is_reported_and_drive_stays_within
         # SIGKILL: no clean shutdown, no last block.
         os.killpg(ff.pid, signal.SIGKILL)
         assert ff.wait(timeout=10) == -signal.SIGKILL
-        test_node.spin_for(1.0)  # drain what was in flight before the kill
+        # Drain what was in flight before the kill (the DAQ FIFO still plays its lead): until nothing
+        # new came for 0.5 s, at most 5 s (a loaded machine drains slower).
+        deadline, seen = time.monotonic() + 5.0, -1
+        while len(measured) != seen and time.monotonic() < deadline:
+            seen = len(measured)
+            test_node.spin_for(0.5)
         n_before = len(measured)
         end_before = measured[-1].first_sample + len(measured[-1].samples)
         test_node.spin_for(0.5)
