@@ -12,9 +12,9 @@ TARGETS = {"max_rate_sps": 200_000.0, "ratio": 0.5, "batch_realtime_factor": 20.
            "stall_return_s": 1.0}
 
 
-def _worst_hop_p99(latency: dict) -> float | None:
-    """The largest p99 [ms] over the hops (feedforward, amplifier, tube_sim, -> reader) of a summary."""
-    hops = [latency.get(k, {}).get("p99_ms") for k in ("feedforward", "amplifier", "tube_sim", "transport_measured")]
+def _worst_hop(latency: dict, key: str = "p99_ms") -> float | None:
+    """The largest ``key`` (p50_ms, p99_ms) over the hops (feedforward, amplifier, tube_sim, -> reader) of a summary."""
+    hops = [latency.get(k, {}).get(key) for k in ("feedforward", "amplifier", "tube_sim", "transport_measured")]
     hops = [h for h in hops if h is not None and math.isfinite(h)]
     return max(hops) if hops else None
 
@@ -35,8 +35,8 @@ def headline(results: dict) -> dict:
         "batch_realtime_factor": batch.get("realtime_factor"),
         "batch_block": batch.get("block"),
         "batch_realtime_factor_1024": by_block.get(1024),
-        "p99_hop_latency_ms": _worst_hop_p99(lat),
-        "relay_p99_hop_latency_ms": _worst_hop_p99(relay_lat),
+        "p99_hop_latency_ms": _worst_hop(lat),
+        "relay_p99_hop_latency_ms": _worst_hop(relay_lat),
         "latency_measured_at_sps": lat_trial["rate"] if lat_trial else g.get("latency_at_sps"),
         "e2e_p99_ms_excl_preview": lat.get("e2e", {}).get("p99_ms"),
         "e2e_processing_p99_ms": lat.get("e2e_processing", {}).get("p99_ms"),
@@ -58,17 +58,11 @@ def _split_headline(split: dict | None) -> dict:
     lat_d = (split.get("latency_trial_defaults") or {}).get("latency", {})
     return {"split_max_rate_sps": e1.get("rate_sps"), "split_ratio_to_loopback": e1.get("ratio_to_loopback"),
             "split_max_rate_sps_4096": e4.get("rate_sps"), "split_ratio_to_loopback_4096": e4.get("ratio_to_loopback"),
-            "split_p99_hop_latency_ms": _worst_hop_p99(lat),
+            "split_p99_hop_latency_ms": _worst_hop(lat),
             "split_p50_hop_latency_ms": _worst_hop(lat, "p50_ms"),
-            "split_defaults_p99_hop_latency_ms": _worst_hop_p99(lat_d),
+            "split_defaults_p99_hop_latency_ms": _worst_hop(lat_d),
             "split_defaults_ok_at_rate_1024": (e1.get("defaults_at_rate") or {}).get("ok"),
             "split_defaults_ok_at_rate_4096": (e4.get("defaults_at_rate") or {}).get("ok")}
-
-
-def _worst_hop(latency: dict, key: str) -> float | None:
-    hops = [latency.get(k, {}).get(key) for k in ("feedforward", "amplifier", "tube_sim", "transport_measured")]
-    hops = [h for h in hops if h is not None and math.isfinite(h)]
-    return max(hops) if hops else None
 
 
 def _daq_headline(d: dict | None) -> dict:
