@@ -14,7 +14,15 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 # concurrent test sessions must not hear each other.
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
 os.environ.pop("ROS_STATIC_PEERS", None)
-os.environ["ROS_DOMAIN_ID"] = os.environ.get("PIEZO_TEST_DOMAIN_ID", str(1 + os.getpid() % 100))
+# A leased id (a flock held for this process's life): two suites on one machine, or two xdist
+# workers, never share a domain and so never refuse each other as "a second graph".
+if os.environ.get("PIEZO_TEST_DOMAIN_ID"):
+    os.environ["ROS_DOMAIN_ID"] = os.environ["PIEZO_TEST_DOMAIN_ID"]
+else:
+    from piezo_waveform.claim import lease_domain_id
+
+    _DOMAIN_LEASE = lease_domain_id(1, 100)
+    os.environ["ROS_DOMAIN_ID"] = str(_DOMAIN_LEASE.domain_id)
 os.environ.setdefault("PYTHONUNBUFFERED", "1")
 
 

@@ -13,6 +13,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 import rclpy
+from piezo_waveform.claim import lease_domain_id
 from piezo_waveform.ros_glue import NAMESPACE_CHECKED_ENV
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.signals import SignalHandlerOptions
@@ -24,11 +25,16 @@ from piezo_bringup.launcher import GraphError, GraphProcesses, LifecycleClient, 
 __all__ = ["GraphSession", "experiment_domain_id", "run_until"]
 
 
+_LEASES: list = []
+
+
 def experiment_domain_id() -> int:
-    """The user's ROS_DOMAIN_ID if set, else one derived from the process id (1..100)."""
+    """The user's ROS_DOMAIN_ID if set, else a free one (1..100) leased for this process's life."""
     if os.environ.get("ROS_DOMAIN_ID"):
         return int(os.environ["ROS_DOMAIN_ID"])
-    return 1 + os.getpid() % 100
+    if not _LEASES:
+        _LEASES.append(lease_domain_id(1, 100))
+    return _LEASES[0].domain_id
 
 
 class GraphSession:

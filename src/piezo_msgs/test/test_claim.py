@@ -4,6 +4,7 @@ import subprocess
 import sys
 import uuid
 
+import pytest
 from piezo_waveform.claim import NodeClaim, held_claims
 
 
@@ -41,3 +42,31 @@ def test_a_killed_holder_releases_its_claim():
     claim = NodeClaim(3, name)
     assert claim.acquire() is None
     claim.release()
+
+
+def test_domain_leases_are_unique_across_processes_and_freed_when_the_holder_dies(tmp_path, monkeypatch):
+    from piezo_waveform import claim
+
+    monkeypatch.setattr(claim, "claim_dir", lambda: tmp_path)
+    first = claim.lease_domain_id(10, 12, start=0)
+    second = claim.lease_domain_id(10, 12, start=0)
+    assert (first.domain_id, second.domain_id) == (10, 11)
+    # Another process holding 12 leaves the range full ...
+    holder = subprocess.Popen([sys.executable, "-c", (
+        "import fcntl, os, sys, time\n"
+        f"fd = os.open({str(tmp_path / 'domain_lease12.lock')!r}, os.O_RDWR | os.O_CREAT)\n"
+        "fcntl.flock(fd, fcntl.LOCK_EX); print('held', flush=True); time.sleep(60)\n")],
+        stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout.readline().strip() == "held"
+        with pytest.raises(RuntimeError, match=r"every ROS domain id in \[10, 12\]"):
+            claim.lease_domain_id(10, 12, start=0)
+    finally:
+        holder.kill()
+        holder.wait()
+    # ... and its death frees 12 at once; a released lease is free again too.
+    assert claim.lease_domain_id(10, 12, start=2).domain_id == 12
+    first.release()
+    assert claim.lease_domain_id(10, 12, start=0).domain_id == 10
+    with pytest.raises(ValueError):
+        claim.lease_domain_id(5, 300)

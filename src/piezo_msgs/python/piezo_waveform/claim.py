@@ -17,7 +17,7 @@ import tempfile
 import time
 from pathlib import Path
 
-__all__ = ["NodeClaim", "claim_dir", "held_claims"]
+__all__ = ["DomainLease", "NodeClaim", "claim_dir", "held_claims", "lease_domain_id"]
 
 
 def claim_dir() -> Path:
@@ -106,3 +106,49 @@ def held_claims(domain_id: int, fqns) -> dict[str, int]:
         finally:
             os.close(fd)
     return out
+
+
+class DomainLease:
+    """A ROS domain id held for this process's lifetime, so concurrent sessions never share one.
+
+    Two test sessions (or experiments) on one machine that picked the same domain id would see each
+    other's graphs and refuse each other as a second graph. A lease is an exclusive ``flock`` on
+    ``domain_lease<N>.lock`` next to the node claims; the kernel drops it when the process dies.
+    """
+
+    def __init__(self, domain_id: int, fd: int):
+        self.domain_id = int(domain_id)
+        self._fd: int | None = fd
+
+    def release(self) -> None:
+        if self._fd is not None:
+            os.close(self._fd)
+            self._fd = None
+
+
+def lease_domain_id(low: int = 1, high: int = 100, start: int | None = None) -> DomainLease:
+    """Lease the first free domain id in ``[low, high]``, searching from ``start`` (default: by pid).
+
+    Raises
+    ------
+    RuntimeError
+        Every id of the range is leased by a live process.
+
+    """
+    if not 0 <= low <= high <= 232:
+        raise ValueError(f"domain id range [{low}, {high}] is not within ROS 2's 0..232")
+    span = high - low + 1
+    first = (os.getpid() if start is None else int(start)) % span
+    claim_dir().mkdir(parents=True, exist_ok=True)
+    for k in range(span):
+        domain_id = low + (first + k) % span
+        fd = os.open(claim_dir() / f"domain_lease{domain_id}.lock", os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            os.close(fd)
+            continue
+        os.ftruncate(fd, 0)
+        os.write(fd, str(os.getpid()).encode())
+        return DomainLease(domain_id, fd)
+    raise RuntimeError(f"every ROS domain id in [{low}, {high}] is leased by a running process")
