@@ -36,6 +36,7 @@ demo: build
 lint: build
 	./env.sh ruff check src test tools
 	./env.sh lint-imports
+	./env.sh python tools/param_reference.py --check   # docs/parameters.md is what the tables generate
 
 unit: build
 	./env.sh python -m pytest -q src
@@ -46,6 +47,7 @@ graph: build
 test: build
 	./env.sh ruff check src test tools
 	./env.sh lint-imports
+	./env.sh python tools/param_reference.py --check   # docs/parameters.md is what the tables generate
 	./env.sh python -m pytest -q src test
 
 bench: build
