@@ -1,6 +1,6 @@
-"""The house as drawn in the README is the house in the code.
+"""The house as drawn in docs/architecture.md is the house in the code.
 
-- The README's dependency list (between the DEPENDENCIES markers) equals the packages'
+- The dependency list of docs/architecture.md (between the DEPENDENCIES markers) equals the packages'
   ``package.xml`` dependencies, and every import between packages is declared there.
 - The simulated hardware needs no controller: colcon builds ``piezo_charge_amp`` and
   ``piezo_plant_sim`` without ``piezo_feedforward``, and they import with it hidden.
@@ -38,7 +38,7 @@ def declared(package: str) -> set[str]:
 
 
 def readme_dependencies() -> dict[str, set[str]]:
-    text = (ROOT / "README.md").read_text()
+    text = (ROOT / "docs" / "architecture.md").read_text()
     block = text.split(BEGIN, 1)[1].split(END, 1)[0]
     out = {}
     for line in block.splitlines():
