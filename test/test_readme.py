@@ -150,14 +150,31 @@ def _interrupt_when_printed(block, script: str) -> tuple[int, str]:
     return proc.returncode, output.text(10)
 
 
+def _run(block, script: str) -> tuple[int, str]:
+    """Run the block to its end; a hang is stopped, with every process it started, after RUN_TIMEOUT_S."""
+    proc = subprocess.Popen(["bash", "-c", script], cwd=ROOT, env=dict(os.environ), stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True, start_new_session=True)
+    try:
+        out, _ = proc.communicate(timeout=RUN_TIMEOUT_S)
+    except subprocess.TimeoutExpired:
+        os.killpg(proc.pid, signal.SIGKILL)
+        out, _ = proc.communicate()
+        pytest.fail(f"{_where(block)}: still running after {RUN_TIMEOUT_S:.0f} s\n{out[-4000:]}")
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+    return proc.returncode, out
+
+
+# The blocks' own deadlines (above) report first, naming the block, whatever limit the suite sets.
+@pytest.mark.timeout(RUN_TIMEOUT_S + 120)
 @pytest.mark.parametrize("block", RUNNABLE, ids=[b["where"] for b in RUNNABLE])
 def test_command_block_runs(block):
     m, where = block["marker"], _where(block)
     script = "set -euo pipefail\n" + block["code"] + "\n"
     if _kind(block) == "run":
-        proc = subprocess.run(["bash", "-c", script], cwd=ROOT, env=dict(os.environ), capture_output=True, text=True,
-                              timeout=RUN_TIMEOUT_S)
-        returncode, out = proc.returncode, proc.stdout + proc.stderr
+        returncode, out = _run(block, script)
         assert returncode == 0, f"{where}:\n{block['code']}\n---\n{out[-4000:]}"
     else:
         returncode, out = _interrupt_when_printed(block, script)
