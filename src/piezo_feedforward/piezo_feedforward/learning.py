@@ -262,10 +262,6 @@ class IterativeLearner:
             self.stopped, self.stop_reason, self.stall = False, "", 0
 
     # ----------------------------------------------------------------- info
-    @property
-    def learned_frequencies_hz(self) -> np.ndarray:
-        return self.f_hz[self.learned]
-
     def summary(self) -> dict:
         excluded = self.f_hz[(~self.learned) & (self.f_hz <= self.config.max_frequency_hz)]
         return {"period_samples": self.period_samples, "learned_harmonics": int(self.learned.sum()),

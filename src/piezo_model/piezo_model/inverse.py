@@ -280,11 +280,3 @@ class InverseFIR:
         """Response of the truncated FIR, sum_n h[n] e^{-j w n T}."""
         w = 2 * np.pi * np.atleast_1d(np.asarray(f_hz, dtype=float)) / self.sample_rate_hz
         return np.exp(-1j * np.outer(w, self.tap_indices)) @ self.taps
-
-    def apply_periodic(self, y_d_one_period) -> np.ndarray:
-        """Steady-state FIR output for a periodic input (circular convolution), for checks."""
-        y = np.asarray(y_d_one_period, dtype=float)
-        n = len(y)
-        folded = np.zeros(n)
-        np.add.at(folded, np.mod(self.tap_indices, n), self.taps)
-        return np.fft.irfft(np.fft.rfft(folded) * np.fft.rfft(y), n)

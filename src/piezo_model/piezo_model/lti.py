@@ -170,13 +170,6 @@ class PlantModel:
         """
         return zoh_sos(self.zeros, self.poles, self.gain, sample_rate, hold)
 
-    def discrete_frequency_response(self, f_hz, sample_rate: float, hold: str = "zoh") -> np.ndarray:
-        """Response of the discretised model at e^{j 2 pi f / fs}."""
-        z, p, k = discretize_zpk(self.zeros, self.poles, self.gain, sample_rate, hold)
-        w = 2 * np.pi * np.atleast_1d(np.asarray(f_hz, dtype=float)) / sample_rate
-        zw = np.exp(1j * w)
-        return k * np.prod(zw[:, None] - z[None, :], axis=1) / np.prod(zw[:, None] - p[None, :], axis=1)
-
     # --------------------------------------------------------------- partition
     def split(self) -> tuple[PlantModel, PlantModel]:
         """Separate the amplifier's part from the tube's.

@@ -281,9 +281,3 @@ class DaqFifo:
             self.out_pos = b
             out.append(tr)
         return out
-
-    def seconds_until_next(self, now: float) -> float:
-        """Time until the next transfer is due [s] (a period if the clock is not running)."""
-        if not self.running:
-            return self.transfer / self.fs
-        return max(0.0, (self.out_pos + self.transfer - self.early - self.clock(now)) / self.fs)
