@@ -200,7 +200,8 @@ class Feedforward(Node):
         if learner is not None:
             msg.iteration = int(learner.iteration)
             msg.learned_harmonics = int(learner.learned.sum())
-            msg.best_iteration = int(learner.best[1]) if learner.best is not None else -1
+            best = learner.best_iteration
+            msg.best_iteration = -1 if best is None else best
             msg.stop_reason = learner.stop_reason
             msg.period_samples = int(ls.period_samples)
             if ls.version is not None and ls.version.start >= 0:
@@ -212,7 +213,7 @@ class Feedforward(Node):
             msg.periods = int(ev["periods"])
             msg.action = str(ev["action"])
         else:
-            msg.best_iteration = -1 if learner is None or learner.best is None else msg.best_iteration
+            msg.best_iteration = -1 if learner is None else msg.best_iteration
         self.learning_pub.publish(msg)
         self.diag.set_value("ilc_state", msg.state)
         self.diag.set_value("ilc_iteration", msg.iteration)

@@ -262,6 +262,11 @@ class IterativeLearner:
             self.stopped, self.stop_reason, self.stall = False, "", 0
 
     # ----------------------------------------------------------------- info
+    @property
+    def best_iteration(self) -> int | None:
+        """The iteration whose table measured the lowest learned-band error so far (None before any)."""
+        return None if self.best is None else int(self.best[1])
+
     def summary(self) -> dict:
         excluded = self.f_hz[(~self.learned) & (self.f_hz <= self.config.max_frequency_hz)]
         return {"period_samples": self.period_samples, "learned_harmonics": int(self.learned.sum()),

@@ -149,8 +149,13 @@ def test_noise_is_averaged_and_learning_stops_keeping_the_best_table():
     model = load_model("table2_charge")
     truth = model.perturbed(resonance_shift=-0.01, damping_scale=1.3)
     lr = IterativeLearner(model, FS, triangle(100.0), LearningConfig(learning_gain=0.5, max_iterations=60))
+    assert lr.best_iteration is None                          # nothing measured yet
     recs = run(lr, periodic_plant(truth), 60, noise=0.03, periods=3)
     assert lr.stopped and lr.stop_reason == "no_improvement"
+    # The table kept is the one that measured lowest (the first of equals), and it is not the last one tried.
+    lowest = min(recs, key=lambda r: r["band_rms_percent"])["iteration"]
+    assert lr.best_iteration == lowest == recs[-1]["best_iteration"]
+    assert 0 < lr.best_iteration < recs[-1]["iteration"]
     err = periodic_plant(truth)(lr.u) - lr.y_d
     assert 100 * np.sqrt(np.mean(err**2)) / 4.0 < 0.2      # repeatable error far below the 0.75 % noise
     assert recs[-1]["raw_rms_percent"] > 0.7                  # the raw error cannot beat the noise
