@@ -212,14 +212,18 @@ class FeedforwardCore:
         """
         if not self.iterative or self.learning is None or not self._held:
             return [], []
-        outs, events = [], []
-        while self._held:
-            f0, y0 = self._held.popleft()
-            o, e = self.learning.push_desired(f0, y0)
-            outs += o
-            events += e
+        outs, events = self._drain_held()
         for _, block in outs:
             self._check_limits(block)
+        return outs, events
+
+    def _drain_held(self) -> tuple[list[tuple[int, np.ndarray]], list[dict]]:
+        """Answer the held desired blocks, oldest first, now that the learning stream exists."""
+        outs, events = [], []
+        while self._held:
+            o, e = self.learning.push_desired(*self._held.popleft())
+            outs += o
+            events += e
         return outs, events
 
     def _push_iterative(self, first: int, y_d: np.ndarray):
@@ -230,12 +234,7 @@ class FeedforwardCore:
                 self.report("held_dropped", f"block {old} dropped: waiting too long for " + ", ".join(self.waiting_for),
                             WARN, 1)
             return [], []
-        outs, events = [], []
-        while self._held:
-            f0, y0 = self._held.popleft()
-            o, e = self.learning.push_desired(f0, y0)
-            outs += o
-            events += e
+        outs, events = self._drain_held()
         o, e = self.learning.push_desired(first, y_d)
         outs += o
         events += e

@@ -157,6 +157,22 @@ def test_iterative_mode_waits_for_trajectory_and_limits_and_holds_blocks():
     assert [f for f, _ in out] == [2048, 3072]
 
 
+def test_held_blocks_go_out_in_order_with_the_next_desired_block_when_not_released():
+    released, _ = feedforward(mode="iterative")
+    pushed, _ = feedforward(mode="iterative")
+    blocks = _triangle(3)
+    for core in (released, pushed):
+        assert _run(core, blocks[:2]) == []
+        core.set_trajectory(840, 0)
+        core.set_drive_limits(drive_limits_from_params(defaults("amplifier")))
+    via_release = released.release_held()[0] + _run(released, blocks[2:])
+    via_push = _run(pushed, blocks[2:])     # no release_held: the next block drains the held ones first
+    assert [f for f, _ in via_push] == [f for f, _ in via_release] == [0, 1024, 2048]
+    assert all(np.array_equal(a, b) for (_, a), (_, b) in zip(via_push, via_release))
+    assert np.ptp(np.concatenate([u for _, u in via_push])) > 1.0     # a real input, not zeros [V]
+    assert pushed.release_held() == ([], [])                        # nothing left held
+
+
 def test_refused_retune_changes_nothing():
     core, _ = feedforward(mode="optimal_inverse")
     before = core.fir
