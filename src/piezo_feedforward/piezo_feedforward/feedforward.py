@@ -9,7 +9,7 @@
   :class:`~piezo_feedforward.stream.FeedforwardStream`, restarted at a gap or a restart of the
   input; re-tuning (mode, Q, R, ...) is designed first (refused with the reason if it fails) and
   installed at the next block boundary, cross-faded;
-- ``iterative``: :class:`~piezo_feedforward.learning.LearningStream` on the trajectory's period
+- ``iterative``: :class:`~piezo_feedforward.learning_stream.LearningStream` on the trajectory's period
   (from the generator's ``trajectory`` topic) within the hardware side's ``drive_limits``;
   ``desired_position`` blocks that come before both are known are held, in order;
 - every output sample is checked against the drive limits in stretches (time domain,
@@ -28,8 +28,10 @@ from piezo_model.limits import DriveLimits, stream_peaks
 from piezo_model.lti import load_model
 from piezo_waveform import WARN, BlockIntake, BlockSequencer
 
-from piezo_feedforward.learning import InputLimits, LearningConfig, LearningStream, load_wave_table
+from piezo_feedforward.learning import InputLimits, LearningConfig
+from piezo_feedforward.learning_stream import LearningStream
 from piezo_feedforward.stream import FeedforwardStream
+from piezo_feedforward.wave_table import load_wave_table
 
 __all__ = ["FIR_PARAMS", "ILC_RUNTIME", "FeedforwardCore"]
 

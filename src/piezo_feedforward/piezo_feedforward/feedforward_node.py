@@ -8,7 +8,7 @@ Modes (parameter ``mode``):
 - ``optimal_inverse``: eq. 8, u = G* Q / (R + G* Q G) y_d, with Q = ``error_weight_q``
   and R = ``input_weight_r`` (times (1 + (f / r_corner_hz)^(2 r_order)) above a corner).
 - ``iterative``: inversion-based iterative learning for a periodic trajectory
-  (:mod:`piezo_feedforward.learning`) on the period the generator announces on ``trajectory``,
+  (:mod:`piezo_feedforward.learning_stream`) on the period the generator announces on ``trajectory``,
   within the limits the hardware side announces on ``drive_limits``; progress on
   ``learning_state`` (piezo_msgs/LearningState). Switching between ``iterative`` and the FIR
   modes at run time is refused (restart the node).
@@ -45,7 +45,7 @@ from piezo_waveform.ros_glue import (
 from rclpy.node import Node
 
 from piezo_feedforward.feedforward import FeedforwardCore
-from piezo_feedforward.learning import save_wave_table
+from piezo_feedforward.wave_table import save_wave_table
 from piezo_msgs.msg import DriveLimits as DriveLimitsMsg
 from piezo_msgs.msg import LearningState, TrajectoryInfo, Waveform
 

@@ -1,4 +1,4 @@
-"""Iterative learning core (piezo_feedforward.learning): convergence condition, limits, stream, wave tables."""
+"""Iterative learning cores (learning, learning_stream, wave_table): convergence, limits, stream, files."""
 
 import numpy as np
 import pytest
@@ -6,13 +6,12 @@ from piezo_feedforward.learning import (
     InputLimits,
     IterativeLearner,
     LearningConfig,
-    LearningStream,
     convergence_factor,
-    load_wave_table,
-    save_wave_table,
     uncertainty_bound,
 )
+from piezo_feedforward.learning_stream import LearningStream
 from piezo_feedforward.trajectories import make_trajectory
+from piezo_feedforward.wave_table import load_wave_table, save_wave_table
 from piezo_model.limits import DriveLimits
 from piezo_model.lti import load_model
 
