@@ -1,6 +1,8 @@
 """Streaming-signal contract of ``piezo_msgs/Waveform``, shared by every node and by any DAQ driver.
 
-Pure Python (numpy, no rclpy) except :mod:`piezo_waveform.ros_glue`, the thin rclpy side:
+Pure Python (numpy, no rclpy) except the thin rclpy side, imported through
+:mod:`piezo_waveform.ros_glue` (``ros_topics``, ``ros_parameters``, ``ros_diagnostics``,
+``ros_lifecycle``, ``ros_main``):
 
 - :mod:`~piezo_waveform.sequencer`: contiguity by ``first_sample`` and metadata checks;
 - :mod:`~piezo_waveform.intake`: accepting a block (check, report, hold NaN, clamp);

@@ -6,7 +6,7 @@ duplicate about one time in two. A second ``/piezo/trajectory_generator`` starte
 graph interleaves its blocks with the first one's. On one machine the kernel answers at once:
 every node holds an exclusive ``flock`` on its claim file for as long as its process lives (a
 SIGKILLed process releases it too), and a second claim of the same name fails immediately, naming
-the holder. Nodes on other hosts are still found by the DDS check (``ros_glue.find_running``).
+the holder. Nodes on other hosts are still found by the DDS check (``ros_main.find_running``).
 """
 
 from __future__ import annotations
