@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import importlib.metadata
+
 from lifecycle_msgs.msg import State, Transition
 from rclpy.duration import Duration
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
@@ -11,7 +13,70 @@ from piezo_waveform.intake import ERROR, WARN
 from piezo_waveform.matched import MatchedPublisher
 from piezo_waveform.ros_topics import subscribe_waveform, waveform_qos
 
-__all__ = ["ManagedWaveformNode"]
+__all__ = ["ManagedWaveformNode", "RclpyInternalsChanged", "check_lifecycle_internals"]
+
+
+# rclpy 7.1 (Jazzy) has no public way to refuse a change_state request before its state machine
+# sees it (an unregistered transition raises in the service callback and ends the process), nor
+# to read the current state or the transitions available in it. ManagedWaveformNode therefore
+# relies on two private attributes of rclpy.lifecycle.LifecycleNode, checked here on every node
+# it builds, so that an rclpy that changes them fails at start-up, naming what changed:
+# - ``_service_change_state``: the rclpy.service.Service of ``change_state``, whose ``callback``
+#   attribute the executor calls with (request, response), and which may be replaced;
+# - ``_state_machine``: ``current_state`` an (id, label) pair, ``available_transitions`` rows
+#   that start (transition id, transition label, ...).
+class RclpyInternalsChanged(RuntimeError):
+    """The installed rclpy lacks the LifecycleNode internals that ManagedWaveformNode relies on."""
+
+
+def _rclpy_version() -> str:
+    try:
+        return importlib.metadata.version("rclpy")
+    except importlib.metadata.PackageNotFoundError:
+        return "(version unknown)"
+
+
+def _internals_problems(node) -> list[str]:
+    problems = []
+    service = getattr(node, "_service_change_state", None)
+    if service is None:
+        problems.append("LifecycleNode._service_change_state (the change_state service) is gone")
+    elif not callable(getattr(service, "callback", None)):
+        problems.append("_service_change_state.callback is no longer the callable that serves change_state")
+    machine = getattr(node, "_state_machine", None)
+    if machine is None:
+        return problems + ["LifecycleNode._state_machine is gone"]
+    try:
+        state_id, label = machine.current_state
+        if not (isinstance(state_id, int) and isinstance(label, str)):
+            raise TypeError(f"got ({type(state_id).__name__}, {type(label).__name__})")
+    except (AttributeError, TypeError, ValueError) as exc:
+        problems.append(f"_state_machine.current_state is no longer an (id, label) pair ({exc})")
+    try:
+        rows = [(row[0], row[1]) for row in machine.available_transitions]
+        if not all(isinstance(tid, int) and isinstance(name, str) for tid, name in rows):
+            raise TypeError("a row does not start (int id, str label)")
+    except (AttributeError, TypeError, IndexError) as exc:
+        problems.append(f"_state_machine.available_transitions no longer lists (id, label, ...) rows ({exc})")
+    return problems
+
+
+def check_lifecycle_internals(node) -> None:
+    """Refuse, naming what changed, a ``node`` whose rclpy lacks the internals relied upon (see above).
+
+    Raises
+    ------
+    RclpyInternalsChanged
+        With every attribute that is missing or behaves differently, and the rclpy version.
+
+    """
+    problems = _internals_problems(node)
+    if problems:
+        raise RclpyInternalsChanged(
+            f"rclpy {_rclpy_version()}: ManagedWaveformNode relies on private LifecycleNode internals that "
+            f"changed: {'; '.join(problems)}. rclpy 7.1 offers no public replacement; adapt "
+            "piezo_waveform/ros_lifecycle.py (ManagedWaveformNode.lifecycle_state and _checked_change_state) to "
+            "this rclpy")
 
 
 class ManagedWaveformNode(LifecycleNode):
@@ -38,12 +103,25 @@ class ManagedWaveformNode(LifecycleNode):
         self._lifecycle_pub = None
         self._flush_timer = None
         self.diag = None
+        check_lifecycle_internals(self)
         original = self._service_change_state.callback
-        self._service_change_state.callback = lambda req, resp: self._checked_change_state(original, req, resp)
+
+        def checked(req, resp):
+            return self._checked_change_state(original, req, resp)
+
+        try:
+            self._service_change_state.callback = checked
+        except AttributeError as exc:
+            raise RclpyInternalsChanged(f"rclpy {_rclpy_version()}: _service_change_state.callback can no "
+                                        f"longer be replaced ({exc})") from exc
+        if self._service_change_state.callback is not checked:
+            raise RclpyInternalsChanged(f"rclpy {_rclpy_version()}: _service_change_state.callback does not keep "
+                                        "a replacement, so invalid transitions would reach rclpy unchecked")
 
     # ------------------------------------------------------------------ state machine
     @property
     def lifecycle_state(self) -> str:
+        """Label of the current state: ``unconfigured``, ``inactive``, ``active``, ``finalized``, ..."""
         return self._state_machine.current_state[1]
 
     def _checked_change_state(self, original, req, resp):
