@@ -14,8 +14,6 @@ import dataclasses
 
 import pytest
 from graph_helpers import run_executable, start_executable, stop_process
-from lifecycle_msgs.msg import Transition
-from lifecycle_msgs.srv import ChangeState
 from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
 from rcl_interfaces.srv import DescribeParameters, GetParameters, ListParameters, SetParameters
 
@@ -179,21 +177,13 @@ def test_feedforward_mode_bogus_is_refused(test_node, tmp_path):
 
 
 def test_amplifier_drive_mode_bogus_is_refused(test_node, tmp_path):
-    """A managed node validates on configure: started with drive_mode bogus it stays unconfigured
-    (configure refused, the log names drive_mode); at run time SetParameters refuses it."""
-    fqn = "/piezo/amplifier"
-    log = tmp_path / "amplifier_bogus.log"
-    proc = start_executable("piezo_charge_amp", "amplifier", "-p", "drive_mode:=bogus", log_path=log)
-    try:
-        assert test_node.lifecycle().state(fqn, 30.0) == "unconfigured"
-        req = ChangeState.Request(transition=Transition(id=Transition.TRANSITION_CONFIGURE))
-        assert not call(test_node, ChangeState, f"{fqn}/change_state", req).success
-        assert test_node.lifecycle().state(fqn, 30.0) == "unconfigured"
-        text = log.read_text(errors="replace")
-        assert "drive_mode" in text and "bogus" in text, text
-    finally:
-        stop_process(proc)
+    """A value outside a parameter's choices is refused at declaration, as a range is, managed node or
+    not: started with drive_mode bogus the amplifier exits naming the choices; at run time
+    SetParameters refuses it."""
+    choices = "drive_mode must be one of ['voltage', 'charge', 'charge_dc_accurate'], got 'bogus'"
+    assert_startup_refused("piezo_charge_amp", "amplifier", "-p", "drive_mode:=bogus", mentions=(choices,))
 
+    fqn = "/piezo/amplifier"
     proc = start_executable("piezo_charge_amp", "amplifier", log_path=tmp_path / "amplifier.log")
     try:
         res = set_param(test_node, fqn, "drive_mode", ParameterType.PARAMETER_STRING, "bogus")
@@ -205,6 +195,14 @@ def test_amplifier_drive_mode_bogus_is_refused(test_node, tmp_path):
         assert get_param(test_node, fqn, "drive_mode") == "charge"
     finally:
         stop_process(proc)
+
+
+def test_recorder_storage_bogus_is_refused_at_declaration_naming_the_choices(tmp_path):
+    # "Reason:" is rclpy's refusal of a declared value: the bag writer, which refuses the same
+    # value with the same words, is never reached.
+    assert_startup_refused("piezo_bringup", "recorder", "-p", "storage:=bogus", "-p", f"output:={tmp_path / 'bag'}",
+                           mentions=("Reason: storage must be one of ['mcap', 'sqlite3'], got 'bogus'",))
+    assert not (tmp_path / "bag").exists()
 
 
 @pytest.mark.parametrize(("executable", "name", "value"), [("recorder", "storage", "sqlite3"),

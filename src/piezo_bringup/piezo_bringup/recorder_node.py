@@ -71,8 +71,6 @@ class Recorder(Node):
     def __init__(self):
         super().__init__("recorder")
         self.params = declare_parameters(self, RECORDER)
-        if self.params["storage"] not in ("mcap", "sqlite3"):
-            raise ValueError(f"storage must be mcap or sqlite3, got {self.params['storage']!r}")
         self.diag = DiagnosticsReporter(self, "recorder")
         out = self.params["output"] or time.strftime("piezo_%Y%m%d_%H%M%S")
         self.path = Path(out).expanduser().resolve()

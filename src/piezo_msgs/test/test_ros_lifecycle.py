@@ -10,26 +10,10 @@ import rclpy
 import rclpy.lifecycle.node
 from lifecycle_msgs.msg import Transition
 from lifecycle_msgs.srv import ChangeState
-from piezo_waveform.claim import lease_domain_id
 from piezo_waveform.ros_lifecycle import ManagedWaveformNode, RclpyInternalsChanged, check_lifecycle_internals
-from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 
 ANSWER_TIMEOUT_S = 30.0  # discovery and one service round trip in this process; generous for a loaded machine
-
-
-@pytest.fixture
-def context(monkeypatch):
-    """An rclpy context of its own on a leased domain id, DDS on loopback."""
-    monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-    lease = lease_domain_id(101, 200)
-    ctx = Context()
-    rclpy.init(context=ctx, domain_id=lease.domain_id)
-    try:
-        yield ctx
-    finally:
-        rclpy.try_shutdown(context=ctx)
-        lease.release()
 
 
 def _request_change(node, client, executor, transition: Transition) -> bool:

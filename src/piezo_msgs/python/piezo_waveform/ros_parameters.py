@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
 
-__all__ = ["ParameterHandler", "declare_parameters", "parameter_descriptor"]
+__all__ = ["ParameterHandler", "declare_parameters", "outside_choices", "parameter_descriptor"]
 
 
 def parameter_descriptor(spec) -> ParameterDescriptor:
@@ -27,26 +27,55 @@ def parameter_descriptor(spec) -> ParameterDescriptor:
     return descriptor
 
 
+def outside_choices(table, values) -> list[str]:
+    """Reasons against each of ``values`` (``{name: value}``) that is not one of its parameter's ``choices``.
+
+    Names without choices in ``table`` pass. Each reason names the valid choices.
+    """
+    choices = {spec.name: tuple(spec.choices) for spec in table if spec.choices}
+    return [f"{name} must be one of {list(choices[name])}, got {value!r}"
+            for name, value in values.items() if name in choices and value not in choices[name]]
+
+
 def declare_parameters(node, table, read_at_start_only: bool = True) -> dict:
     """Declare a node's parameters up front from its table; return their values.
 
     Ranges go into the descriptors, so rclpy itself refuses out-of-range values at start-up (from a
-    params file or ``-p``). These parameters are read once: a change at run time (``ros2 param set``)
-    is refused with that reason rather than stored and ignored. Nodes whose parameters may change
-    while they run use :class:`ParameterHandler` instead.
+    params file or ``-p``); a value outside a parameter's ``choices`` is refused the same way, at
+    start-up and at run time, with a reason that names the choices (rclpy's descriptors have no
+    field for them). With ``read_at_start_only`` the parameters are read once: a change at run
+    time (``ros2 param set``) is refused with that reason rather than stored and ignored. Nodes
+    whose parameters may change while they run use :class:`ParameterHandler` instead.
+
+    Raises
+    ------
+    rclpy.exceptions.InvalidParameterValueException
+        A value given at start-up is outside its range or its choices.
+
     """
+    table = tuple(table)
+
+    def refuse_outside_choices(params):
+        reasons = outside_choices(table, {p.name: p.value for p in params})
+        return SetParametersResult(successful=not reasons, reason="; ".join(reasons))
+
+    # Registered before the declarations: rclpy runs it on each declared value, so a bad value
+    # from -p or a params file ends the start-up.
+    node.add_on_set_parameters_callback(refuse_outside_choices)
     values = {spec.name: node.declare_parameter(spec.name, spec.default, parameter_descriptor(spec)).value
               for spec in table}
-    if not read_at_start_only:
-        return values
-    names = sorted(values)
+    if read_at_start_only:
+        names = sorted(values)
 
-    def refuse(params):
-        return SetParametersResult(successful=False, reason=f"{[p.name for p in params]} cannot change while "
-                                   f"{node.get_name()} runs (its parameters {names} are read at start-up): "
-                                   "restart it with the new value")
+        def refuse(params):
+            return SetParametersResult(successful=False, reason=f"{[p.name for p in params]} cannot change while "
+                                       f"{node.get_name()} runs (its parameters {names} are read at start-up): "
+                                       "restart it with the new value")
 
-    node.add_on_set_parameters_callback(refuse)
+        node.add_on_set_parameters_callback(refuse)
+        # rclpy runs the callback added last first: a value outside the choices is refused for that reason.
+        node.remove_on_set_parameters_callback(refuse_outside_choices)
+        node.add_on_set_parameters_callback(refuse_outside_choices)
     return values
 
 
