@@ -96,10 +96,7 @@ class Feedforward(Node):
         reasons = validate_all(FEEDFORWARD, changes)
         if reasons:
             return "; ".join(reasons)
-        fixed = sorted(k for k in changes if not next(s for s in FEEDFORWARD if s.name == k).dynamic)
-        if fixed:
-            return f"{fixed} cannot change while streaming (restart the node)"
-        return self.core.validate_change(changes)
+        return self.params.refuse_fixed(changes) or self.core.validate_change(changes)
 
     def _apply(self, changes: dict) -> None:
         if self.core.apply_change(changes):

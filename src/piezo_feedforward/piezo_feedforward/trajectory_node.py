@@ -84,9 +84,9 @@ class TrajectoryGenerator(Node):
         reasons = validate_all(GENERATOR, changes)
         if reasons:
             return "; ".join(reasons)
-        fixed = sorted(k for k in changes if not next(s for s in GENERATOR if s.name == k).dynamic)
+        fixed = self.params.refuse_fixed(changes)
         if fixed:
-            return f"{fixed} cannot change while streaming (restart the node)"
+            return fixed
         if "wait_for_topics" in changes:
             try:
                 parse_topic_counts(changes["wait_for_topics"])

@@ -20,9 +20,11 @@ class Spec:
     description: str = ""
     range: tuple | None = None
     choices: tuple | None = None
+    dynamic: bool = False
 
 
-TABLE = (Spec("storage", "mcap", choices=("mcap", "sqlite3")), Spec("chunk_s", 1.0, range=(0.1, 10.0)))
+TABLE = (Spec("storage", "mcap", choices=("mcap", "sqlite3")), Spec("chunk_s", 1.0, range=(0.1, 10.0)),
+         Spec("gain", 2.0, dynamic=True))
 
 
 def _node(context, name: str, **overrides):
@@ -46,7 +48,8 @@ def test_a_start_up_value_outside_the_choices_is_refused_naming_them(context, re
         node.destroy_node()
     node = _node(context, "choices_start_ok", storage="sqlite3")
     try:
-        assert declare_parameters(node, TABLE, read_at_start_only) == {"storage": "sqlite3", "chunk_s": 1.0}
+        assert declare_parameters(node, TABLE, read_at_start_only) == {"storage": "sqlite3", "chunk_s": 1.0,
+                                                                        "gain": 2.0}
     finally:
         node.destroy_node()
 
@@ -74,5 +77,16 @@ def test_a_handler_refuses_a_value_outside_the_choices_even_when_its_validator_a
         assert applied == [] and handler.values["storage"] == "mcap"
         assert node.set_parameters([Parameter("storage", value="sqlite3")])[0].successful
         assert applied == [{"storage": "sqlite3"}] and handler.values["storage"] == "sqlite3"
+    finally:
+        node.destroy_node()
+
+
+def test_a_handler_names_the_parameters_that_are_not_dynamic(context):
+    node = _node(context, "fixed_while_streaming")
+    try:
+        handler = ParameterHandler(node, TABLE, validate=lambda changes: None)
+        assert handler.refuse_fixed({"gain": 3.0}) is None
+        assert handler.refuse_fixed({"gain": 3.0, "storage": "sqlite3", "chunk_s": 2.0}) == (
+            "['chunk_s', 'storage'] cannot change while streaming (restart the node)")
     finally:
         node.destroy_node()

@@ -1,7 +1,7 @@
 """Declaring a node's parameters from its table, and validating every change to them.
 
 A table is a sequence of ``piezo_model.parameters.ParameterSpec``; only its attributes (name,
-default, description, range, choices) are read here, so this module needs nothing of
+default, description, range, choices, dynamic) are read here, so this module needs nothing of
 ``piezo_model``.
 """
 
@@ -101,10 +101,16 @@ class ParameterHandler:
         self.node = node
         self.table = tuple(table)
         self.values = declare_parameters(node, self.table, read_at_start_only=False)
+        self._dynamic = {spec.name for spec in self.table if spec.dynamic}
         self._validate = validate
         self._apply = apply
         node.add_on_set_parameters_callback(self._on_set)
         node.add_post_set_parameters_callback(self._post_set)
+
+    def refuse_fixed(self, changes) -> str | None:
+        """Why ``changes`` cannot be applied while the node streams: parameters not ``dynamic``, or None."""
+        fixed = sorted(name for name in changes if name not in self._dynamic)
+        return f"{fixed} cannot change while streaming (restart the node)" if fixed else None
 
     def _on_set(self, params) -> SetParametersResult:
         changes = {p.name: p.value for p in params}
