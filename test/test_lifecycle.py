@@ -114,7 +114,8 @@ def test_tube_sim_refuses_a_bad_truth_model_then_configures(test_node, tmp_path)
         assert state(test_node, fqn) == "inactive"
         # Configured: the simulator refuses parameter changes with a reason.
         res = test_node.lifecycle()._call(SetParameters, f"{fqn}/set_parameters", req, 30.0)
-        assert [r.successful for r in res.results] == [False] and res.results[0].reason
+        assert [r.successful for r in res.results] == [False]
+        assert "tube_sim parameters change only while unconfigured (now inactive" in res.results[0].reason, res
 
         assert change(test_node, fqn, Transition.TRANSITION_ACTIVATE)
         assert state(test_node, fqn) == "active"

@@ -19,6 +19,7 @@ from piezo_waveform.ros_glue import (
     DiagnosticsReporter,
     ManagedWaveformNode,
     ParameterHandler,
+    drive_limits_msg,
     latched_qos,
     run_node,
     samples_of,
@@ -33,6 +34,8 @@ from piezo_msgs.msg import DriveLimits, Waveform
 class Amplifier(ManagedWaveformNode):
     """Voltage / charge amplifier emulation with enforced voltage, current and slew limits."""
 
+    parameters_fixed_because = "as on real hardware"
+
     def __init__(self):
         super().__init__("amplifier")
         self.params = ParameterHandler(self, AMPLIFIER, self._validate)
@@ -42,13 +45,7 @@ class Amplifier(ManagedWaveformNode):
 
     # ------------------------------------------------------------------ parameters
     def _validate(self, changes: dict) -> str | None:
-        reasons = validate_all(AMPLIFIER, changes)
-        if reasons:
-            return "; ".join(reasons)
-        if self.lifecycle_state != "unconfigured":
-            return (f"amplifier parameters change only while unconfigured (now {self.lifecycle_state}: "
-                    "deactivate and clean up first), as on real hardware")
-        return None
+        return self.refuse_unless_unconfigured(validate_all(AMPLIFIER, changes))
 
     # ------------------------------------------------------------------ lifecycle
     def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
@@ -85,13 +82,7 @@ class Amplifier(ManagedWaveformNode):
 
     # ------------------------------------------------------------------ stream
     def _limits_msg(self) -> DriveLimits:
-        lim = self.core.drive_limits
-        msg = DriveLimits(drive_quantity=lim.drive_quantity, drive_unit=lim.drive_unit, gain=lim.gain,
-                          output_voltage_limit_v=lim.amplifier.output_voltage_limit_v,
-                          output_current_limit_a=lim.amplifier.output_current_limit_a,
-                          load_capacitance_f=lim.amplifier.load_capacitance_f, input_range_v=0.0)
-        msg.header.stamp = self.get_clock().now().to_msg()
-        return msg
+        return drive_limits_msg(self.core.drive_limits, self.get_clock().now().to_msg())
 
     def _msg(self, first_sample: int, out) -> Waveform:
         return waveform_msg(first_sample, out, self.core.sample_rate_hz, self.core.output_quantity,

@@ -33,6 +33,7 @@ from piezo_waveform.ros_glue import (
     ManagedWaveformNode,
     MatchedPublisher,
     ParameterHandler,
+    drive_limits_msg,
     latched_qos,
     run_node,
     samples_of,
@@ -54,6 +55,8 @@ _AXES = next(s for s in DAQ_DRIVER if s.name == "axes")
 
 class DaqDriver(ManagedWaveformNode):
     """One AO task + one AI task on its clock, behind the waveform topics of one or more axes."""
+
+    parameters_fixed_because = "as the tasks are made at configure"
 
     def __init__(self):
         super().__init__("daq_driver")
@@ -86,13 +89,7 @@ class DaqDriver(ManagedWaveformNode):
     def _validate(self, changes: dict) -> str | None:
         if "axes" in changes and changes["axes"] is None:  # declared without a value: the default []
             changes = dict(changes, axes=[])
-        reasons = validate_all(DAQ_DRIVER, changes)
-        if reasons:
-            return "; ".join(reasons)
-        if self.lifecycle_state != "unconfigured":
-            return (f"driver parameters change only while unconfigured (now {self.lifecycle_state}: deactivate and "
-                    "clean up first), as the tasks are made at configure")
-        return None
+        return self.refuse_unless_unconfigured(validate_all(DAQ_DRIVER, changes))
 
     def _axes_set(self, params) -> None:
         # ParameterHandler stores what was set; None (no value) means the default, [].
@@ -295,13 +292,7 @@ class DaqDriver(ManagedWaveformNode):
         self.diag.publish(force=force)
 
     def _limits_msg(self) -> DriveLimits:
-        lim = self.settings.drive_limits
-        msg = DriveLimits(drive_quantity=lim.drive_quantity, drive_unit=lim.drive_unit, gain=lim.gain,
-                          output_voltage_limit_v=lim.amplifier.output_voltage_limit_v,
-                          output_current_limit_a=lim.amplifier.output_current_limit_a,
-                          load_capacitance_f=lim.amplifier.load_capacitance_f, input_range_v=lim.input_range_v)
-        msg.header.stamp = self.get_clock().now().to_msg()
-        return msg
+        return drive_limits_msg(self.settings.drive_limits, self.get_clock().now().to_msg())
 
 
 def main(args=None) -> int:

@@ -95,3 +95,28 @@ def test_a_managed_node_on_such_an_rclpy_fails_at_construction(context, monkeypa
 
 def test_the_internals_of_a_healthy_fake_pass():
     check_lifecycle_internals(SimpleNamespace(_service_change_state=_service(), _state_machine=_machine()))
+
+
+class _FixedWhileConfigured(ManagedWaveformNode):
+    parameters_fixed_because = "as the probe's hardware is made at configure"
+
+
+def test_parameters_change_only_while_unconfigured_with_the_reason(context):
+    node = _FixedWhileConfigured("unconfigured_only", context=context)
+    try:
+        assert node.refuse_unless_unconfigured() is None
+        assert node.refuse_unless_unconfigured(["a is bad", "b is bad"]) == "a is bad; b is bad"
+        node.trigger_configure()
+        assert node.lifecycle_state == "inactive"
+        assert node.refuse_unless_unconfigured() == (
+            "unconfigured_only parameters change only while unconfigured (now inactive: deactivate and clean up "
+            "first), as the probe's hardware is made at configure")
+        assert node.refuse_unless_unconfigured(["a is bad"]) == "a is bad"   # the values' own reason comes first
+        node.trigger_activate()
+        assert "(now active:" in node.refuse_unless_unconfigured()
+        node.trigger_deactivate()
+        node.trigger_cleanup()
+        assert node.lifecycle_state == "unconfigured"
+        assert node.refuse_unless_unconfigured() is None
+    finally:
+        node.destroy_node()

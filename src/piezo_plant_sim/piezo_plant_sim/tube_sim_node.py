@@ -52,13 +52,7 @@ class TubeSim(ManagedWaveformNode):
         self.blocks_published = 0
 
     def _validate(self, changes: dict) -> str | None:
-        reasons = validate_all(TUBE_SIM, changes)
-        if reasons:
-            return "; ".join(reasons)
-        if self.lifecycle_state != "unconfigured":
-            return (f"simulator parameters change only while unconfigured (now {self.lifecycle_state}: "
-                    "deactivate and clean up first)")
-        return None
+        return self.refuse_unless_unconfigured(validate_all(TUBE_SIM, changes))
 
     # ------------------------------------------------------------------ lifecycle
     def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:

@@ -3,7 +3,8 @@
 These six are the only modules of ``piezo_waveform`` that import rclpy; the rest is pure:
 
 - :mod:`~piezo_waveform.ros_topics`: waveform messages and QoS (:func:`waveform_qos`,
-  :func:`waveform_msg`, :func:`samples_of`, :func:`subscribe_waveform`, :func:`latched_qos`);
+  :func:`waveform_msg`, :func:`samples_of`, :func:`subscribe_waveform`, :func:`latched_qos`,
+  :func:`drive_limits_msg`);
 - :mod:`~piezo_waveform.ros_parameters`: :func:`declare_parameters` and :class:`ParameterHandler`;
 - :mod:`~piezo_waveform.ros_diagnostics`: :class:`DiagnosticsReporter`;
 - :mod:`~piezo_waveform.ros_lifecycle`: :class:`ManagedWaveformNode`;
@@ -23,6 +24,7 @@ from piezo_waveform.ros_main import NAMESPACE_CHECKED_ENV, DuplicateNodeError, f
 from piezo_waveform.ros_parameters import ParameterHandler, declare_parameters, parameter_descriptor
 from piezo_waveform.ros_topics import (
     WAVEFORM_QOS_DEPTH,
+    drive_limits_msg,
     latched_qos,
     samples_of,
     subscribe_waveform,
@@ -32,6 +34,7 @@ from piezo_waveform.ros_topics import (
 
 __all__ = [
     "NAMESPACE_CHECKED_ENV", "WAVEFORM_QOS_DEPTH", "DiagnosticsReporter", "DuplicateNodeError", "ManagedWaveformNode",
-    "MatchedPublisher", "ParameterHandler", "declare_parameters", "find_running", "latched_qos", "parameter_descriptor",
+    "MatchedPublisher", "ParameterHandler", "declare_parameters", "drive_limits_msg", "find_running", "latched_qos",
+    "parameter_descriptor",
     "run_node", "samples_of", "subscribe_waveform", "waveform_msg", "waveform_qos",
 ]

@@ -93,8 +93,15 @@ class ManagedWaveformNode(LifecycleNode):
       through deactivate first, so whatever stops the process, the output is ramped to zero
       (the subclass's ``on_deactivate``) before it exits.
 
+    - Parameters change only while unconfigured, as on real hardware: what configure built from
+      them would not see a change. :meth:`refuse_unless_unconfigured` is the validator's verdict
+      (``ParameterHandler(self, table, validate)``).
+
     ``release`` frees the output and input on cleanup and shutdown; subclasses extend it.
     """
+
+    #: Appended to the refusal of a parameter change outside unconfigured (the subclass's why).
+    parameters_fixed_because = ""
 
     def __init__(self, name: str, **kwargs):
         super().__init__(name, **kwargs)
@@ -148,6 +155,30 @@ class ManagedWaveformNode(LifecycleNode):
                 self.diag.event("lifecycle_error", f"{type(exc).__name__}: {exc}", ERROR)
             resp.success = False
             return resp
+
+    def refuse_unless_unconfigured(self, reasons=()) -> str | None:
+        """Why a parameter change is refused: the values' own ``reasons`` first, then any state but unconfigured.
+
+        Parameters
+        ----------
+        reasons : iterable of str
+            What is wrong with the values themselves (e.g. ``piezo_model.parameters.validate_all``).
+
+        Returns
+        -------
+        str or None
+            The reason to refuse the whole change, or None to accept it.
+
+        """
+        reasons = list(reasons)
+        if reasons:
+            return "; ".join(reasons)
+        state = self.lifecycle_state
+        if state != "unconfigured":
+            because = f", {self.parameters_fixed_because}" if self.parameters_fixed_because else ""
+            return (f"{self.get_name()} parameters change only while unconfigured (now {state}: deactivate and clean "
+                    f"up first){because}")
+        return None
 
     def prepare_stop(self) -> None:
         """Before the process exits: an active node deactivates (the subclass ramps its output to zero)."""

@@ -1,4 +1,4 @@
-"""Waveform messages and the QoS of the topics that carry them: build, read, subscribe.
+"""The messages of the block stream and the QoS of the topics that carry them: build, read, subscribe.
 
 Every waveform topic (``desired_position``, ``amplifier_input``, ``drive``, ``measured_position``)
 uses :func:`waveform_qos`; a description a late joiner must still get (``trajectory``,
@@ -8,15 +8,17 @@ uses :func:`waveform_qos`; a description a late joiner must still get (``traject
 from __future__ import annotations
 
 import array
+import math
 
 import numpy as np
 from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-from piezo_msgs.msg import Waveform
+from piezo_msgs.msg import DriveLimits, Waveform
 from piezo_waveform.intake import ERROR
 
-__all__ = ["WAVEFORM_QOS_DEPTH", "latched_qos", "samples_of", "subscribe_waveform", "waveform_msg", "waveform_qos"]
+__all__ = ["WAVEFORM_QOS_DEPTH", "drive_limits_msg", "latched_qos", "samples_of", "subscribe_waveform", "waveform_msg",
+           "waveform_qos"]
 
 # Reliable, volatile, deep history: a subscriber that falls behind for a few seconds
 # (start-up, a GC pause, a busy core) still receives every block, and a node that
@@ -79,3 +81,20 @@ def waveform_msg(first_sample: int, samples: np.ndarray, sample_rate: float, qua
 def samples_of(msg: Waveform) -> np.ndarray:
     """The samples of a Waveform as a read-only float64 array (zero copy)."""
     return np.frombuffer(msg.samples, dtype=np.float64)
+
+
+def drive_limits_msg(limits, stamp=None) -> DriveLimits:
+    """The ``drive_limits`` message of a ``piezo_model.limits.DriveLimits`` (what the hardware side can put out).
+
+    An input without a range of its own (``input_range_v`` infinite: the emulated amplifier) is
+    sent as 0, the message's "none".
+    """
+    amplifier = limits.amplifier
+    msg = DriveLimits(drive_quantity=limits.drive_quantity, drive_unit=limits.drive_unit, gain=limits.gain,
+                      output_voltage_limit_v=amplifier.output_voltage_limit_v,
+                      output_current_limit_a=amplifier.output_current_limit_a,
+                      load_capacitance_f=amplifier.load_capacitance_f,
+                      input_range_v=limits.input_range_v if math.isfinite(limits.input_range_v) else 0.0)
+    if stamp is not None:
+        msg.header.stamp = stamp
+    return msg
