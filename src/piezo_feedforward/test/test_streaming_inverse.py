@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 from piezo_feedforward.stream import StreamingInverse
 from piezo_feedforward.trajectories import FilteredTriangle
-from piezo_model.inverse import InverseFIR, periodic_inverse
+from piezo_model.builders.feedforward import shipped_model_firs
+from piezo_model.inverse import periodic_inverse
 from piezo_model.lti import load_model
 
 FS_HZ = 63000.0
@@ -20,14 +21,8 @@ def model(request):
 
 @pytest.fixture(scope="module")
 def firs():
-    """InverseFIR per (table, mode), designed once (each takes ~20 ms)."""
-    out = {}
-    for name in TABLES:
-        m = load_model(name)
-        out[name, "exact"] = InverseFIR(m, FS_HZ, "exact_inverse")
-        out[name, "optimal"] = InverseFIR(m, FS_HZ, "optimal_inverse", input_weight_r=1e-4)
-        out[name, "dc"] = InverseFIR(m, FS_HZ, "dc_gain")
-    return out
+    """InverseFIR per (table, mode), designed once."""
+    return shipped_model_firs(FS_HZ, input_weight_r=1e-4)
 
 
 def _stream_all(fir, x, sizes):
@@ -45,14 +40,14 @@ def _stream_all(fir, x, sizes):
 
 
 @pytest.mark.parametrize("name", TABLES)
-@pytest.mark.parametrize("mode", ["exact", "optimal"])
+@pytest.mark.parametrize("mode", ["exact_inverse", "optimal_inverse"])
 @pytest.mark.parametrize("f_hz", [75.0, 200.0])
 def test_streamed_equals_fft_reference(firs, name, mode, f_hz):
     fir = firs[name, mode]
     m = load_model(name)
     tri = FilteredTriangle(f_hz)
     p = tri.period_samples
-    kw = {"input_weight_r": 1e-4} if mode == "optimal" else {}
+    kw = {"input_weight_r": 1e-4} if mode == "optimal_inverse" else {}
     u_ref = periodic_inverse(m, tri.one_period(), FS_HZ, mode=fir.mode, **kw)
     n_in = fir.n_taps + 4 * p + 2048
     s = StreamingInverse(fir)
@@ -67,7 +62,7 @@ def test_streamed_equals_fft_reference(firs, name, mode, f_hz):
 
 
 def test_streaming_block_sizes_do_not_matter(firs):
-    fir = firs["table1_voltage", "optimal"]
+    fir = firs["table1_voltage", "optimal_inverse"]
     x = FilteredTriangle(200.0).samples(0, 60000) + 0.01 * np.random.default_rng(5).normal(size=60000)
     whole, _ = _stream_all(fir, x, [len(x)])
     rng = np.random.default_rng(7)
@@ -80,7 +75,7 @@ def test_streaming_block_sizes_do_not_matter(firs):
 
 
 def test_streaming_hold_and_reset(firs):
-    fir = firs["table2_charge", "exact"]
+    fir = firs["table2_charge", "exact_inverse"]
     s = StreamingInverse(fir, segment_samples=512, start_sample=1000)
     assert len(s.push(np.full(fir.preview_samples + 100, 0.7))) == 0   # not yet a whole segment
     out = s.push(np.full(1000, 0.7))
@@ -98,7 +93,7 @@ def test_dc_gain_mode(model, firs):
     y = FilteredTriangle(75.0, offset_um=0.3).one_period()
     u = periodic_inverse(model, y, FS_HZ, mode="dc_gain")
     assert np.allclose(u, y / model.dc_gain(), rtol=1e-13, atol=1e-15)
-    fir = firs[model.name, "dc"]
+    fir = firs[model.name, "dc_gain"]
     assert fir.preview_samples == 0 and fir.tail_samples == 0
     assert fir.taps[0] == pytest.approx(1 / model.dc_gain(), rel=1e-12)
     s = StreamingInverse(fir)

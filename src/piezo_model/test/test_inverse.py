@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 import scipy.optimize
 import scipy.signal
+from piezo_model.builders.feedforward import shipped_model_firs
 from piezo_model.inverse import InverseFIR, input_weight, inverse_response, periodic_inverse, tracking_weight
 from piezo_model.lti import load_model
 
@@ -29,14 +30,8 @@ def model(request):
 
 @pytest.fixture(scope="module")
 def firs():
-    """InverseFIR per (table, mode), designed once (each takes ~20 ms)."""
-    out = {}
-    for name in TABLES:
-        m = load_model(name)
-        out[name, "exact"] = InverseFIR(m, FS_HZ, "exact_inverse")
-        out[name, "optimal"] = InverseFIR(m, FS_HZ, "optimal_inverse", input_weight_r=1e-4)
-        out[name, "dc"] = InverseFIR(m, FS_HZ, "dc_gain")
-    return out
+    """InverseFIR per (table, mode), designed once."""
+    return shipped_model_firs(FS_HZ, input_weight_r=1e-4)
 
 
 def _zoh_steady_state(model, u_period, n_periods):
@@ -159,8 +154,10 @@ def test_dc_gain_error_grows_toward_the_resonance():
 
 # ---------------------------------------------------------------------------- FIR design
 def test_fir_lengths_reflect_the_zeros(firs):
+    assert set(firs) == {(name, mode) for name in TABLES for mode in ("dc_gain", "exact_inverse", "optimal_inverse")}
+    assert all(fir.mode == mode for (_, mode), fir in firs.items())
     for name in TABLES:
-        exact, opt = firs[name, "exact"], firs[name, "optimal"]
+        exact, opt = firs[name, "exact_inverse"], firs[name, "optimal_inverse"]
         # NMP zeros: short anticausal part; lightly damped zeros: ~12 ms causal tail.
         assert 1 <= exact.preview_samples < 200 and exact.tail_samples > 5000
         # R > 0: mirror-image poles give an equally slow anticausal part.
