@@ -1,4 +1,9 @@
-"""The managed (lifecycle) node that the hardware-side nodes build on: amplifier, simulator, DAQ driver."""
+"""The managed (lifecycle) node that the hardware-side nodes build on: amplifier, simulator, DAQ driver.
+
+It relies on two private internals of rclpy's LifecycleNode, for want of a public way; every node
+it builds checks them first (:func:`check_lifecycle_internals`), so that another rclpy fails at
+start-up naming what changed rather than misbehaving later.
+"""
 
 from __future__ import annotations
 
