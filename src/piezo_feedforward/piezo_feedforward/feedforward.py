@@ -9,7 +9,7 @@
   :class:`~piezo_feedforward.stream.FeedforwardStream`, restarted at a gap or a restart of the
   input; re-tuning (mode, Q, R, ...) is designed first (refused with the reason if it fails) and
   installed at the next block boundary, cross-faded;
-- ``iterative``: :class:`~piezo_feedforward.learning.LearningStream` on the trajectory's period
+- ``iterative``: :class:`~piezo_feedforward.learning_stream.LearningStream` on the trajectory's period
   (from the generator's ``trajectory`` topic) within the hardware side's ``drive_limits``;
   ``desired_position`` blocks that come before both are known are held, in order;
 - every output sample is checked against the drive limits in stretches (time domain,
@@ -28,8 +28,10 @@ from piezo_model.limits import DriveLimits, stream_peaks
 from piezo_model.lti import load_model
 from piezo_waveform import WARN, BlockIntake, BlockSequencer
 
-from piezo_feedforward.learning import InputLimits, LearningConfig, LearningStream, load_wave_table
+from piezo_feedforward.learning import InputLimits, LearningConfig
+from piezo_feedforward.learning_stream import LearningStream
 from piezo_feedforward.stream import FeedforwardStream
+from piezo_feedforward.wave_table import load_wave_table
 
 __all__ = ["FIR_PARAMS", "ILC_RUNTIME", "FeedforwardCore"]
 
@@ -212,14 +214,18 @@ class FeedforwardCore:
         """
         if not self.iterative or self.learning is None or not self._held:
             return [], []
-        outs, events = [], []
-        while self._held:
-            f0, y0 = self._held.popleft()
-            o, e = self.learning.push_desired(f0, y0)
-            outs += o
-            events += e
+        outs, events = self._drain_held()
         for _, block in outs:
             self._check_limits(block)
+        return outs, events
+
+    def _drain_held(self) -> tuple[list[tuple[int, np.ndarray]], list[dict]]:
+        """Answer the held desired blocks, oldest first, now that the learning stream exists."""
+        outs, events = [], []
+        while self._held:
+            o, e = self.learning.push_desired(*self._held.popleft())
+            outs += o
+            events += e
         return outs, events
 
     def _push_iterative(self, first: int, y_d: np.ndarray):
@@ -230,12 +236,7 @@ class FeedforwardCore:
                 self.report("held_dropped", f"block {old} dropped: waiting too long for " + ", ".join(self.waiting_for),
                             WARN, 1)
             return [], []
-        outs, events = [], []
-        while self._held:
-            f0, y0 = self._held.popleft()
-            o, e = self.learning.push_desired(f0, y0)
-            outs += o
-            events += e
+        outs, events = self._drain_held()
         o, e = self.learning.push_desired(first, y_d)
         outs += o
         events += e

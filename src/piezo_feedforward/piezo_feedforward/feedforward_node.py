@@ -8,7 +8,7 @@ Modes (parameter ``mode``):
 - ``optimal_inverse``: eq. 8, u = G* Q / (R + G* Q G) y_d, with Q = ``error_weight_q``
   and R = ``input_weight_r`` (times (1 + (f / r_corner_hz)^(2 r_order)) above a corner).
 - ``iterative``: inversion-based iterative learning for a periodic trajectory
-  (:mod:`piezo_feedforward.learning`) on the period the generator announces on ``trajectory``,
+  (:mod:`piezo_feedforward.learning_stream`) on the period the generator announces on ``trajectory``,
   within the limits the hardware side announces on ``drive_limits``; progress on
   ``learning_state`` (piezo_msgs/LearningState). Switching between ``iterative`` and the FIR
   modes at run time is refused (restart the node).
@@ -45,7 +45,7 @@ from piezo_waveform.ros_glue import (
 from rclpy.node import Node
 
 from piezo_feedforward.feedforward import FeedforwardCore
-from piezo_feedforward.learning import save_wave_table
+from piezo_feedforward.wave_table import save_wave_table
 from piezo_msgs.msg import DriveLimits as DriveLimitsMsg
 from piezo_msgs.msg import LearningState, TrajectoryInfo, Waveform
 
@@ -96,10 +96,7 @@ class Feedforward(Node):
         reasons = validate_all(FEEDFORWARD, changes)
         if reasons:
             return "; ".join(reasons)
-        fixed = sorted(k for k in changes if not next(s for s in FEEDFORWARD if s.name == k).dynamic)
-        if fixed:
-            return f"{fixed} cannot change while streaming (restart the node)"
-        return self.core.validate_change(changes)
+        return self.params.refuse_fixed(changes) or self.core.validate_change(changes)
 
     def _apply(self, changes: dict) -> None:
         if self.core.apply_change(changes):
@@ -200,7 +197,8 @@ class Feedforward(Node):
         if learner is not None:
             msg.iteration = int(learner.iteration)
             msg.learned_harmonics = int(learner.learned.sum())
-            msg.best_iteration = int(learner.best[1]) if learner.best is not None else -1
+            best = learner.best_iteration
+            msg.best_iteration = -1 if best is None else best
             msg.stop_reason = learner.stop_reason
             msg.period_samples = int(ls.period_samples)
             if ls.version is not None and ls.version.start >= 0:
@@ -212,7 +210,7 @@ class Feedforward(Node):
             msg.periods = int(ev["periods"])
             msg.action = str(ev["action"])
         else:
-            msg.best_iteration = -1 if learner is None or learner.best is None else msg.best_iteration
+            msg.best_iteration = -1 if learner is None else msg.best_iteration
         self.learning_pub.publish(msg)
         self.diag.set_value("ilc_state", msg.state)
         self.diag.set_value("ilc_iteration", msg.iteration)
