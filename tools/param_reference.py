@@ -34,8 +34,10 @@ table, run `{WRITE_COMMAND}`. `make test` fails while this page
 differs from what the tool writes.*
 
 Every parameter is declared up front with a description and, where it has one, a range that rclpy
-enforces at start-up (params file or `-p`) and at run time (`ros2 param set`), refusing with the
-reason. "at run time" yes: the value may change while the node runs (applied at the next block
+enforces or a set of choices that the declaration enforces (`piezo_waveform.ros_parameters`), at
+start-up (params file or `-p`) and at run time (`ros2 param set`), refusing with the reason, which
+names the range or the valid choices (`storage must be one of ['mcap', 'sqlite3'], got 'bogus'`); a
+node started with such a value exits with status 2, managed nodes too. "at run time" yes: the value may change while the node runs (applied at the next block
 boundary); no: a change while it runs is refused with the reason (managed nodes take any change
 while unconfigured).
 """
