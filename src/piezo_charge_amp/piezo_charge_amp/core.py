@@ -3,8 +3,8 @@
 :class:`AmplifierCore` is what the ``amplifier`` node runs and what a DAQ emulator puts behind an
 analog output: the block intake of ``piezo_waveform`` (sequence checks, reported), the amplifier
 model of ``piezo_model`` built from the node's parameters (eqs. 1-5 with its voltage, current and
-slew limits, NaN held and absurd inputs clamped before its dynamics), and the ramp to zero that
-every stop ends with.
+slew limits, NaN held and absurd inputs clamped before its dynamics), and the raised-cosine ramp to
+zero that every stop ends with.
 """
 
 from __future__ import annotations
@@ -74,22 +74,26 @@ class AmplifierCore:
         return accepted.first_sample, out
 
     def ramp_to_zero(self, max_blocks: int = 10) -> list[tuple[int, np.ndarray]]:
-        """Blocks that take the output to 0 within the slew limit, indexed after the last input block.
+        """Blocks that take the output to 0, indexed after the last input block: the stop ramp.
 
-        Empty if nothing was ever put out or the output is already at rest. The stream position
-        moves past the ramp and is then forgotten, so the next input block starts a new stream.
+        A raised cosine from the last output sent over ``stop_ramp_s`` (lengthened where the slew
+        limit needs more; :mod:`piezo_model.stop_ramp`), in blocks of at most one second, at most
+        ``max_blocks`` of them (a longer ramp is reported incomplete). Empty if nothing was ever
+        put out or the output is already at rest. The stream position moves past the ramp and is
+        then forgotten, so the next input block starts a new stream.
         """
         first = self.intake.expected
         blocks: list[tuple[int, np.ndarray]] = []
         if first is not None:
+            wanted = max(1, round(float(self.params["stop_ramp_s"]) * self.sample_rate_hz))
             for _ in range(int(max_blocks)):
-                ramp = self.amplifier.ramp_to_zero(n_max=int(self.sample_rate_hz))
+                ramp = self.amplifier.ramp_to_zero(wanted, n_max=int(self.sample_rate_hz))
                 if len(ramp) == 0:
                     break
                 blocks.append((first, ramp))
                 first += len(ramp)
             if self.amplifier.last_output != 0.0:
                 self.report("ramp_incomplete", f"output still at {self.amplifier.last_output:.4g} "
-                            f"{self.output_unit} after {max_blocks} s of ramp at the slew limit", WARN, 1)
+                            f"{self.output_unit} after {max_blocks} s of ramp within the slew limit", WARN, 1)
         self.intake.reset()
         return blocks

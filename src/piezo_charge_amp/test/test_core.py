@@ -1,7 +1,8 @@
 """AmplifierCore: what the amplifier node streams, without ROS.
 
 The limits hold whatever the input (NaN, Inf, 1e300, any block sizes); an absurd block does not
-poison the state; the ramp to zero ends exactly at 0 within the slew limit.
+poison the state; the stop ramp is a raised cosine over ``stop_ramp_s`` that ends exactly at 0 within
+the slew limit.
 """
 
 import numpy as np
@@ -88,6 +89,38 @@ def test_ramp_to_zero_ends_at_zero_within_slew_and_follows_the_stream(mode):
     assert steps.max() <= SLEW_V_PER_SAMPLE * scale * (1 + 1e-9)
     # The stream is forgotten: the next block starts a new one.
     assert c.process(0, np.zeros(16), FS) is not None
+
+
+@pytest.mark.parametrize("mode", ["voltage", "charge_dc_accurate"])
+def test_the_stop_ramp_is_a_raised_cosine_over_stop_ramp_s_from_the_last_sample_sent(mode):
+    """From 200 V the slew limit (106 V per sample) would allow 2 samples: the stop takes 50 ms."""
+    c, _ = core(mode)
+    out = stream(c, [np.full(4096, 10.0)])
+    y0 = out[-1]
+    ramp = np.concatenate([b for _, b in c.ramp_to_zero()])
+    n = round(0.05 * FS)
+    assert len(ramp) == n == 3150 and ramp[-1] == 0.0
+    k = np.arange(1, n + 1)
+    np.testing.assert_allclose(ramp, y0 * (1 + np.cos(np.pi * k / n)) / 2, rtol=1e-12, atol=1e-15 * abs(y0))
+    steps = np.abs(np.diff(np.concatenate([[y0], ramp])))
+    # 200 V * sin(pi / 6300) = 0.0997 V per sample at most (charge: 300 V-equivalent, 0.15 V), where a
+    # ramp at the slew limit steps by 100 V.
+    assert steps.max() <= abs(y0) * np.sin(np.pi / (2 * n)) * (1 + 1e-9)
+    assert steps.max() < 2e-3 * SLEW_V_PER_SAMPLE * (1.0 if mode == "voltage" else 15e-9)
+
+
+def test_the_stop_ramp_follows_stop_ramp_s_and_is_lengthened_only_by_the_slew_limit():
+    c, _ = core(stop_ramp_s=0.2)
+    stream(c, [np.full(2048, 10.0)])
+    assert sum(len(b) for _, b in c.ramp_to_zero()) == round(0.2 * FS)
+    # 1 mA into 15 nF: 1.06 V per sample; a raised cosine from 200 V needs >= 297 samples.
+    c, _ = core(stop_ramp_s=0.0, output_current_limit_a=1e-3)
+    out = stream(c, [np.full(63000, 10.0)])
+    y0 = out[-1]
+    ramp = np.concatenate([b for _, b in c.ramp_to_zero()])
+    step = 1e-3 / 15e-9 / FS
+    assert len(ramp) == np.ceil(np.pi / (2 * np.arcsin(step / abs(y0)))) and ramp[-1] == 0.0
+    assert np.abs(np.diff(np.concatenate([[y0], ramp]))).max() <= step
 
 
 def test_ramp_of_an_idle_amplifier_is_empty():

@@ -39,6 +39,7 @@ from piezo_model.drives import DRIVE_MODES, model_for_drive
 from piezo_model.limits import AmplifierLimits
 from piezo_model.limits import positive_finite as _positive_finite
 from piezo_model.lti import PlantModel, load_model, zoh_sos, zpk_transfer_function
+from piezo_model.stop_ramp import raised_cosine_to_zero, stop_ramp_samples
 
 if TYPE_CHECKING:
     import control
@@ -173,6 +174,7 @@ class _Amplifier:
         self._filter.reset(0.0)
         self._last_finite_input = 0.0
         self._last_output = 0.0
+        self._ramp_plan = None  # a stop ramp in progress: (start, n, last value, next sample)
 
     @property
     def last_output(self) -> float:
@@ -217,43 +219,45 @@ class _Amplifier:
         target = np.clip(u, -lim, lim) if n_volt else u
         y, n_slew = _slew_limit(target, self._last_output, self.slew_limit_per_sample)
         self._last_output = float(y[-1])
+        self._ramp_plan = None
         return y, BlockStats(n, n_volt, n_slew, n_nonfinite, n_input)
 
-    def ramp_to_zero(self, n_max: int, n_min: int = 1) -> np.ndarray:
-        """A block that takes the output from :attr:`last_output` to 0 within the slew limit.
+    def ramp_to_zero(self, n_samples: int, n_max: int | None = None) -> np.ndarray:
+        """A raised cosine from :attr:`last_output` to exactly 0 (:mod:`piezo_model.stop_ramp`).
 
-        Used on lifecycle deactivate. The ramp is linear over
-        ``n = clip(ceil(|y|/slew), n_min, n_max)`` samples and ends exactly at 0 if
-        ``n_max`` is long enough; otherwise it moves at the full slew limit for ``n_max``
-        samples and ends short of 0 (call again). Empty if the output is already 0.
-        The filter is put back at rest (the reference is gone), so a later
-        :meth:`process` starts from rest, slewing from where the ramp ended.
+        Used on every stop. The ramp lasts ``n_samples``, lengthened where the slew limit needs
+        more, so its steps stay within the slew limit and its value and slope are continuous at
+        both ends (from a still drive). A ramp longer than ``n_max`` comes in pieces: this call
+        returns its first ``n_max`` samples and the next call continues the same cosine (unless
+        :meth:`process` or :meth:`reset` ran in between). Empty if the output is already 0.
+        The filter is put back at rest (the reference is gone), so a later :meth:`process`
+        starts from rest, slewing from where the ramp ended.
 
         Parameters
         ----------
-        n_max : int
-            Longest ramp [samples], >= 1.
-        n_min : int
-            Shortest ramp [samples]: a gentler ramp than the slew limit allows.
+        n_samples : int
+            Wanted ramp length [samples], >= 1 (``stop_ramp_s`` times the sample rate).
+        n_max : int, optional
+            Most samples to return now, >= 1 (default: the whole ramp).
 
         """
-        n_max, n_min = int(n_max), int(n_min)
-        if n_max < 1 or n_min < 1:
-            raise ValueError("n_max and n_min must be >= 1")
-        y0 = self._last_output
+        n_samples = int(n_samples)
+        if n_samples < 1 or (n_max is not None and int(n_max) < 1):
+            raise ValueError("n_samples and n_max must be >= 1")
         self._filter.reset(0.0)
         self._last_finite_input = 0.0
-        if y0 == 0.0:
-            return np.zeros(0)
-        step = self.slew_limit_per_sample
-        n_needed = math.ceil(abs(y0) / step)
-        k = np.arange(1, n_max + 1, dtype=float)
-        if n_needed > n_max:
-            ramp = y0 - math.copysign(step, y0) * k
-        else:
-            n = min(max(n_needed, n_min), n_max)
-            ramp = y0 * (1.0 - k[:n] / n)  # |step| = |y0|/n <= slew; k = n gives exactly 0
+        y0 = self._last_output
+        plan = self._ramp_plan
+        if plan is None or plan[2] != y0:
+            if y0 == 0.0:
+                return np.zeros(0)
+            n = stop_ramp_samples(y0, n_samples, self.slew_limit_per_sample)
+            plan = (y0, n, y0, 1)  # start value, length, value last put out, next sample
+        start, n, _, k = plan
+        count = n - k + 1 if n_max is None else min(int(n_max), n - k + 1)
+        ramp = raised_cosine_to_zero(start, n, first=k, count=count)
         self._last_output = float(ramp[-1])
+        self._ramp_plan = (start, n, self._last_output, k + count) if k + count <= n else None
         return ramp
 
     # ------------------------------------------------------------ linear part

@@ -201,6 +201,9 @@ AMPLIFIER = (
        "dynamics (and counted): ten times a DAQ's +-10 V, a plausible range [V]", (1.0, 1.0e6)),
     _p("max_block_samples", 1 << 20, "Larger input blocks are refused", (1, 1 << 26)),
     _p("wait_for_subscribers", 1, "Hold the first blocks until drive has this many subscriptions", (0, 100)),
+    _p("stop_ramp_s", 0.05, "Every stop (deactivate, SIGINT/SIGTERM, a dead upstream node; the DAQ driver's faults "
+       "too) takes the output from its last value to 0 along a raised cosine this long: about ten periods of the "
+       "tube's 212 Hz resonance; longer where the slew limit I_lim / C_L needs it [s]", (0.0, 10.0)),
 )
 
 TUBE_SIM = (

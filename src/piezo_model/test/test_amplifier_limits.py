@@ -60,17 +60,17 @@ def test_output_within_limits_for_any_input(mode, x, rate, limits, data):
 
 @pytest.mark.parametrize("mode", DRIVE_MODES)
 @settings(max_examples=30, deadline=None)
-@given(x=signals, rate=rates)
-def test_ramp_to_zero_respects_slew_and_ends_at_zero(mode, x, rate):
+@given(x=signals, rate=rates, n_samples=st.integers(1, 5000))
+def test_ramp_to_zero_respects_slew_and_ends_at_zero(mode, x, rate, n_samples):
     amp = make_amplifier(mode, sample_rate_hz=rate)
     y, _ = amp.process(x)
     y0 = amp.last_output
-    n_max = math.ceil(2 * amp.output_limit / amp.slew_limit_per_sample) + 1
-    ramp = amp.ramp_to_zero(n_max)
+    ramp = amp.ramp_to_zero(n_samples)
     assert amp.last_output == 0.0
     if y0 == 0.0:
         assert len(ramp) == 0
         return
-    assert ramp[-1] == 0.0
+    assert ramp[-1] == 0.0 and len(ramp) >= n_samples
     check_limits(amp, ramp, y0)
     assert np.all(np.abs(ramp) <= abs(y0))  # monotone toward zero, no overshoot
+    assert np.all(np.diff(np.abs(np.concatenate([[y0], ramp]))) <= 0)

@@ -310,34 +310,49 @@ def test_input_beyond_the_plausible_range_is_clamped_and_counted():
 
 # ------------------------------------------------------------------------ ramp to zero
 @pytest.mark.parametrize("mode", DRIVE_MODES)
-def test_ramp_to_zero(mode):
+def test_ramp_to_zero_is_a_raised_cosine_from_the_last_output(mode):
     amp = make_amplifier(mode, sample_rate_hz=1e6)
     amp.process(np.full(3000, 4.0))
     y0 = amp.last_output
     assert y0 != 0
-    step = amp.slew_limit_per_sample
-    n_needed = math.ceil(abs(y0) / step)
-    ramp = amp.ramp_to_zero(n_max=n_needed + 50)
-    assert len(ramp) == n_needed and ramp[-1] == 0.0 and amp.last_output == 0.0
-    assert np.all(np.abs(np.diff(np.concatenate([[y0], ramp]))) <= step * (1 + 1e-12))
+    n = 2000  # 2 ms; the slew limit alone would allow about 20 samples
+    ramp = amp.ramp_to_zero(n)
+    k = np.arange(1, n + 1)
+    np.testing.assert_allclose(ramp, y0 * (1 + np.cos(np.pi * k / n)) / 2, rtol=1e-12, atol=1e-15 * abs(y0))
+    assert len(ramp) == n and ramp[-1] == 0.0 and amp.last_output == 0.0
+    steps = np.diff(np.concatenate([[y0], ramp, [0.0]]))
+    # Smooth: no sample moves more than pi/2 |y0| / n, and the slope starts and ends at ~0 (the
+    # first and last steps are about pi / (2 n) of the largest, here 1/1000 of it).
+    assert np.max(np.abs(steps)) <= np.pi / 2 * abs(y0) / n * (1 + 1e-9)
+    assert abs(steps[0]) < 1e-3 * np.max(np.abs(steps)) and abs(steps[-2]) < 1e-3 * np.max(np.abs(steps))
     # After the ramp the amplifier is at rest: zero input gives zero output.
     y, _ = amp.process(np.zeros(100))
     assert np.array_equal(y, np.zeros(100))
     assert len(amp.ramp_to_zero(10)) == 0
 
 
-def test_ramp_to_zero_gentle_and_truncated():
+def test_ramp_to_zero_lengthened_by_the_slew_limit_and_in_pieces():
     amp = VoltageAmplifier(sample_rate_hz=1e6)
     amp.process(np.full(3000, 5.0))
-    y0 = amp.last_output  # 100 V, 15 samples at 6.7 V/sample
-    gentle = amp.ramp_to_zero(n_max=1000, n_min=1000)
-    assert len(gentle) == 1000 and gentle[-1] == 0.0
-    np.testing.assert_allclose(np.diff(np.concatenate([[y0], gentle])), -y0 / 1000, rtol=1e-9)
+    y0 = amp.last_output  # 100 V at 6.67 V/sample: a raised cosine needs >= 24 samples
+    step = amp.slew_limit_per_sample
+    fast = amp.ramp_to_zero(1)
+    n = math.ceil(np.pi / (2 * math.asin(step / y0)))
+    assert len(fast) == n == 24 and fast[-1] == 0.0
+    steps = np.abs(np.diff(np.concatenate([[y0], fast])))
+    assert steps.max() <= step and steps.max() > 0.95 * step  # as fast as the slew limit allows, no faster
     amp.reset()
     amp.process(np.full(3000, 5.0))
-    short = amp.ramp_to_zero(n_max=5)
-    step = amp.slew_limit_per_sample
-    np.testing.assert_allclose(short, y0 - step * np.arange(1, 6), rtol=1e-12)
-    assert amp.last_output == short[-1] > 0
-    rest = amp.ramp_to_zero(n_max=100)
-    assert rest[-1] == 0.0 and np.all(np.abs(np.diff(np.concatenate([short[-1:], rest]))) <= step * (1 + 1e-12))
+    whole = amp.ramp_to_zero(1000)
+    amp.reset()
+    amp.process(np.full(3000, 5.0))
+    pieces = [amp.ramp_to_zero(1000, n_max=300) for _ in range(4)]
+    assert [len(p) for p in pieces] == [300, 300, 300, 100] and amp.last_output == 0.0
+    np.testing.assert_array_equal(np.concatenate(pieces), whole)  # one cosine, continued
+    # A block processed in between ends the old plan: the next ramp starts from the new output.
+    amp.reset()
+    amp.process(np.full(3000, 5.0))
+    amp.ramp_to_zero(1000, n_max=300)
+    amp.process(np.full(10, 0.0))
+    again = amp.ramp_to_zero(1000)
+    assert len(again) == 1000 and again[-1] == 0.0
