@@ -25,8 +25,8 @@ thread (:class:`StreamEngine`) drives a :class:`DeviceIO` (the ``nidaqmx`` tasks
 - **Measured blocks.** One ``measured_position`` block per input block, same first sample (a block
   whose head came late gives its tail), in um: gain * volts + offset. Held stretches give none.
 - **Safety.** Every written sample lies within +-``ao_range_v`` (clipped, counted) and is finite.
-  Stopping (deactivate) appends a ramp to zero at most ``ramp_step_v`` per sample, measures it, and
-  stops with zeros still queued.
+  Stopping (deactivate) appends a raised-cosine ramp to zero over ``stop_ramp_s`` (within the slew
+  limit, ``ramp_step_v`` per sample), measures it, and stops with zeros still queued.
 - **Faults** (:class:`DeviceFault`): underflow, input overflow, a stalled clock, a device error: stop,
   ramp to zero from the value the output holds (a finite generation), end; a lost connection: end.
   What was measured before is published; partial blocks too.
@@ -43,6 +43,8 @@ from collections.abc import Callable
 from typing import Protocol
 
 import numpy as np
+from piezo_model.stop_ramp import raised_cosine_to_zero
+from piezo_model.stop_ramp import stop_ramp_samples as _stop_ramp_samples
 from piezo_waveform import ERROR, OK, WARN, BlockIntake, BlockSequencer, hold_last_finite
 
 from piezo_daq.parameters import DriverSettings
@@ -114,18 +116,18 @@ def clip_block(block: np.ndarray, range_v: float) -> tuple[np.ndarray, np.ndarra
     return block, counts
 
 
-def ramp_to_zero(start_v: np.ndarray, step_v: float, block: int) -> np.ndarray:
-    """Linear ramps from ``start_v`` (per axis) to exactly 0, at most ``step_v`` per sample, in whole blocks.
+def ramp_to_zero(start_v: np.ndarray, step_v: float, block: int, stop_ramp_samples: int = 1) -> np.ndarray:
+    """Raised cosines from ``start_v`` (per axis) to exactly 0 (:mod:`piezo_model.stop_ramp`), in whole blocks.
 
-    All axes take the same number of samples (the largest needs them), then zeros to the block's end;
-    at least one block, so that even an output at rest is confirmed at 0.
+    All axes take the same ``stop_ramp_samples`` samples, more if the largest start needs them to keep
+    every step within ``step_v``; then zeros to the block's end. At least one block, so that even an
+    output at rest is confirmed at 0.
     """
-    start = np.asarray(start_v, dtype=float).reshape(-1, 1)
+    start = np.asarray(start_v, dtype=float).reshape(-1)
     peak = float(np.max(np.abs(start))) if start.size else 0.0
-    n = max(1, math.ceil(peak / step_v)) if step_v > 0 else 1
+    n = _stop_ramp_samples(peak, stop_ramp_samples, step_v if step_v > 0 else math.inf)
     total = block * max(1, math.ceil(n / block))
-    k = np.arange(1, total + 1, dtype=float)
-    return start * np.clip(1.0 - k / n, 0.0, 1.0)[None, :]
+    return raised_cosine_to_zero(start, n, count=total)
 
 
 class DeviceClock:
@@ -781,7 +783,7 @@ class StreamEngine:
         """Append a ramp to zero, measure it (publishing it), stop with zeros still queued."""
         b = self.s.block_size
         self._set_state("ramping", f"from {self._volts(self.last_written)}")
-        ramp = ramp_to_zero(self.last_written, self.s.ramp_step_v, b)
+        ramp = ramp_to_zero(self.last_written, self.s.ramp_step_v, b, self.s.stop_ramp_samples)
         for k in range(0, ramp.shape[1], b):
             blk = ramp[:, k:k + b]
             for stream in self.streams:
@@ -851,7 +853,7 @@ class StreamEngine:
             held = self._held_output()
             try:
                 self.dev.stop()
-                self.dev.ramp(ramp_to_zero(held, self.s.ramp_step_v, self.s.block_size))
+                self.dev.ramp(ramp_to_zero(held, self.s.ramp_step_v, self.s.block_size, self.s.stop_ramp_samples))
                 self.last_written = np.zeros(self.s.n_axes)
                 after = f"output ramped from {self._volts(held)} to 0 V"
             except DeviceFault as again:

@@ -64,6 +64,7 @@ DAQ_DRIVER = (
     _AMP["output_voltage_limit_v"],
     _AMP["output_current_limit_a"],
     _AMP["load_capacitance_f"],
+    _AMP["stop_ramp_s"],
     _p("max_block_samples", 1 << 20, "Larger input blocks are refused", (1, 1 << 26)),
     _p("wait_for_subscribers", 1, "Hold the first measured blocks until measured_position has this many "
        "subscriptions (each axis)", (0, 100)),
@@ -118,6 +119,7 @@ class DriverSettings:
     wait_for_subscribers: int
     drive_limits: DriveLimits
     amplifier: dict
+    stop_ramp_s: float
 
     @property
     def n_axes(self) -> int:
@@ -155,6 +157,11 @@ class DriverSettings:
     def ramp_step_v(self) -> float:
         """Largest AO step per sample of a ramp to zero (within the slew limit) [V]."""
         return self.input_slew_v_per_s / self.sample_rate_hz
+
+    @property
+    def stop_ramp_samples(self) -> int:
+        """Wanted length of the raised-cosine ramp to zero [samples] (longer where ``ramp_step_v`` needs it)."""
+        return max(1, round(self.stop_ramp_s * self.sample_rate_hz))
 
 
 def driver_settings(values: dict) -> DriverSettings:
@@ -212,5 +219,6 @@ def driver_settings(values: dict) -> DriverSettings:
         sensor_gain_um_per_v=float(v["sensor_gain_um_per_v"]), sensor_offset_um=float(v["sensor_offset_um"]),
         grpc_address=address, rpc_timeout_s=float(v["rpc_timeout_s"]), realtime=bool(v["realtime"]),
         axis_timeout_s=float(v["axis_timeout_s"]), max_block_samples=int(v["max_block_samples"]),
-        wait_for_subscribers=int(v["wait_for_subscribers"]), drive_limits=limits, amplifier=amplifier)
+        wait_for_subscribers=int(v["wait_for_subscribers"]), drive_limits=limits, amplifier=amplifier,
+        stop_ramp_s=float(v["stop_ramp_s"]))
 

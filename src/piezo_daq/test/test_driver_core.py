@@ -24,6 +24,7 @@ from piezo_daq.driver_core import (
 )
 from piezo_daq.parameters import driver_settings
 from piezo_model.parameters import defaults
+from piezo_model.stop_ramp import stop_ramp_samples
 
 B = 256
 FS = 63000.0
@@ -142,12 +143,30 @@ def test_clip_counts_per_axis_and_ramp_stays_within_the_slew_limit():
     block, counts = clip_block(np.array([[1.0, 11.0, -12.0], [0.0, 9.0, 10.0]]), 10.0)
     assert counts.tolist() == [2, 0] and block.tolist() == [[1.0, 10.0, -10.0], [0.0, 9.0, 10.0]]
     start = np.array([7.3, -2.0])
+    # 7.3 V at 0.1 V per sample: a raised cosine needs 115 samples (a linear ramp 73), both axes alike.
     ramp = ramp_to_zero(start, 0.1, B)
-    assert ramp.shape[1] % B == 0 and ramp.shape[1] >= 73
+    assert ramp.shape[1] % B == 0 and ramp.shape[1] >= 115
     steps = np.diff(np.concatenate([start[:, None], ramp], axis=1), axis=1)
-    assert np.max(np.abs(steps)) <= 0.1 + 1e-12
-    assert np.all(ramp[:, -1] == 0.0) and np.all(ramp[:, 73:] == 0.0)
+    assert np.max(np.abs(steps)) <= 0.1 + 1e-12 and np.max(np.abs(steps)) > 0.099
+    assert np.all(ramp[:, -1] == 0.0) and np.all(ramp[:, 115:] == 0.0) and np.all(ramp[:, 113] != 0.0)
     assert ramp_to_zero(np.zeros(1), 0.1, B).shape == (1, B)  # at rest: one block of zeros, confirmed
+
+
+def test_the_stop_ramp_is_a_raised_cosine_over_stop_ramp_s():
+    """At the default slew limit (5.3 V per AO sample) a linear ramp from 7.3 V takes 2 samples: a step."""
+    s = settings()
+    assert s.stop_ramp_s == 0.05 and s.stop_ramp_samples == 3150 and s.ramp_step_v > 5.0
+    start = np.array([7.3, -2.0])
+    ramp = ramp_to_zero(start, s.ramp_step_v, B, s.stop_ramp_samples)
+    n = 3150
+    assert ramp.shape == (2, 13 * B) and np.all(ramp[:, n - 1:] == 0.0)
+    k = np.arange(1, n + 1)
+    np.testing.assert_allclose(ramp[:, :n], start[:, None] * (1 + np.cos(np.pi * k / n))[None, :] / 2,
+                               rtol=1e-12, atol=1e-14)
+    steps = np.abs(np.diff(np.concatenate([start[:, None], ramp], axis=1), axis=1))
+    assert steps.max() <= 7.3 * np.sin(np.pi / (2 * n)) * (1 + 1e-9)  # 3.6 mV per sample
+    # value and slope continuous at both ends: first and last steps ~ pi / (2 n) of the largest
+    assert steps[0, 0] < 1e-3 * steps[0].max() and steps[0, n - 1] < 1e-3 * steps[0].max()
 
 
 def test_device_clock_is_a_lower_bound_reanchored_by_reads():
@@ -232,6 +251,9 @@ def test_stream_writes_what_came_measures_it_once_and_ramps_to_zero_on_stop():
     # the ramp: from the last written value to exactly 0 within the slew limit, measured and published
     tail = written[12 * B - 1:]
     assert np.max(np.abs(np.diff(tail))) <= h.s.ramp_step_v + 1e-12 and tail[-1] == 0.0
+    # a raised cosine over stop_ramp_s (3150 samples), not a step at the slew limit
+    assert np.max(np.abs(np.diff(tail))) <= abs(tail[0]) * np.sin(np.pi / 6300) * (1 + 1e-9)
+    assert np.count_nonzero(tail[1:]) == 3150 - 1
     assert any(f >= 12 * B for f in got)  # the ramp's measured block
     assert h.card.calls[-1] == "stop"
     kinds = h.kinds()
@@ -305,6 +327,7 @@ def test_a_device_fault_stops_ramps_from_the_held_output_and_ends(kind):
     r = ramp[0][1][0]
     held = h.card.written()[0, h.card.generated() - 1]
     assert np.max(np.abs(np.diff(np.concatenate([[held], r])))) <= h.s.ramp_step_v + 1e-12 and r[-1] == 0.0
+    assert np.max(np.abs(np.diff(np.concatenate([[held], r])))) <= abs(held) * np.sin(np.pi / 6300) * (1 + 1e-9)
     err = [e for e in h.events if e[0] == kind]
     assert err and err[0][2] == 2 and "ramped" in err[0][1] and "going inactive" in err[0][1]
     assert h.states[-1][0] == "fault"
@@ -320,7 +343,10 @@ def test_the_held_output_after_an_underflow_is_the_last_sample_generated():
         h.feed(0, k * B, np.arange(B, dtype=float) / B + k)
     assert h.wait(lambda: not h.core.running)
     ramp = next(c for c in h.card.calls if isinstance(c, tuple))[1][0]
-    assert ramp[0] == pytest.approx((3 + 9 / B) * (1 - 1 / np.ceil((3 + 9 / B) / h.s.ramp_step_v)))
+    held = 3 + 9 / B
+    n = stop_ramp_samples(held, h.s.stop_ramp_samples, h.s.ramp_step_v)
+    assert ramp[0] == pytest.approx(held * (1 + np.cos(np.pi / n)) / 2)
+    assert np.max(np.abs(np.diff(np.concatenate([[held], ramp])))) <= h.s.ramp_step_v * (1 + 1e-12)
 
 
 def test_a_lost_connection_ends_without_touching_the_card_and_says_so():
