@@ -4,8 +4,9 @@ On real hardware a process that dies leaves the amplifier at its last value, so 
 stopping the graph must end with the drive at 0: Ctrl-C once or twice, SIGTERM, a node that dies
 (the launcher stops the rest), the launcher itself SIGKILLed (its nodes get SIGINT from the kernel
 and stop by themselves), and the amplifier's own SIGINT. Each case checks the last drive sample
-is exactly 0, within the slew limit on the way, with no traceback and no process or temporary
-directory left behind.
+is exactly 0, reached along the raised cosine over ``stop_ramp_s`` from the last sample sent (no
+step: a step rings the tube's 212 Hz mode), within the slew limit on the way, with no traceback and
+no process or temporary directory left behind.
 """
 
 from __future__ import annotations
@@ -22,12 +23,18 @@ import pytest
 from fault_helpers import SLEW_V_PER_SAMPLE, alive, cmdline, descendants, drive_of
 from graph_helpers import graph, start_executable, stop_process, waveform
 from piezo_bringup.launcher import TMP_PREFIX, remove_stale_temp_dirs, resolve_executable
+from piezo_model.parameters import defaults
 from piezo_waveform.ros_glue import waveform_qos
 
 from piezo_msgs.msg import Waveform
 
 NS = "/piezo_stop"
 START_S = 60.0
+#: The amplifier's stop ramp at the shipped parameters: 50 ms at 63 kS/s (the slew limit needs far fewer).
+STOP_RAMP_SAMPLES = round(defaults("amplifier")["stop_ramp_s"] * 63000.0)
+#: The running drive of the +-2 um 10 Hz triangle moves up to 0.108 V per sample; a step to 0 from it
+#: (the ramp at the slew limit this replaced) was up to 133 V.
+MAX_STOP_STEP_V = 0.12
 
 
 def start_launcher(log):
@@ -60,6 +67,14 @@ def assert_ramped_to_zero(drive) -> None:
     assert len(u) > 10 * 1024 and np.ptp(u) > 50.0, "the drive never moved"   # not vacuous
     assert u[-1] == 0.0, f"last drive sample {u[-1]} V (last block at {drive[-1].first_sample})"
     assert np.max(np.abs(np.diff(u))) <= SLEW_V_PER_SAMPLE * (1 + 1e-9)
+    # The stop: a raised cosine from the last sample sent before it, and no step on the way in.
+    n = STOP_RAMP_SAMPLES
+    y0 = u[-n - 1]
+    k = np.arange(1, n + 1)
+    np.testing.assert_allclose(u[-n:], y0 * (1 + np.cos(np.pi * k / n)) / 2, rtol=1e-9, atol=1e-9,
+                               err_msg=f"the last {n} drive samples are not the stop ramp from {y0} V")
+    stop_steps = np.abs(np.diff(u[-2 * n:]))   # the last 50 ms of drive before the ramp, and the ramp
+    assert stop_steps.max() <= MAX_STOP_STEP_V, f"a step of {stop_steps.max():.3g} V during the stop"
     firsts = sorted(m.first_sample for m in drive)
     ends = {m.first_sample + len(m.samples) for m in drive}
     assert all(f in ends for f in firsts[1:]), "the drive has a hole"
@@ -153,4 +168,7 @@ def test_the_ramp_after_the_last_index_below_2_63_is_defined(test_node, tmp_path
     ramp = drive[4]
     assert ramp.first_sample == 1 << 63 and ramp.first_sample + len(ramp.samples) < 1 << 64
     assert drive[-1].samples[-1] == 0.0
+    # From 200 V: the raised cosine over stop_ramp_s, 0.1 V per sample at most (the slew limit allows 106 V).
+    steps = np.abs(np.diff(np.concatenate([drive[3].samples[-1:], ramp.samples])))
+    assert len(ramp.samples) == STOP_RAMP_SAMPLES and steps.max() <= 200.0 * np.sin(np.pi / (2 * STOP_RAMP_SAMPLES))
     assert "index_range" in (tmp_path / "amp.log").read_text()
