@@ -124,6 +124,9 @@ def test_clipping_and_nonfinite_are_never_written(test_node, tmp_path):
         assert proc.poll() is None
         assert stop_process(proc) == 0  # SIGINT while active: the node deactivates first, ramping to 0 V
         held = emu.state()["held_output_v"]
+        # Take in the ramp's measured blocks: the last one ends in the zeros that pad the ramp to a block.
+        assert test_node.spin_until(lambda: np.all(np.asarray(max(measured, key=lambda b: b.first_sample)
+                                                              .samples[-900:]) == 0.0), 10.0)
     assert held == [0.0, 0.0]
     blocks = [b for b in measured if b.first_sample < 26 * BLOCK]
     idx, got = measured_samples(blocks)
@@ -134,6 +137,14 @@ def test_clipping_and_nonfinite_are_never_written(test_node, tmp_path):
     assert np.all(np.isfinite(got)) and np.max(np.abs(got)) <= 10.0
     assert idx[0] != 0 or got[0] == 0.0  # before the first tick the output was at rest
     assert loopback_error(blocks, written) <= 1e-12
+    # The stop, seen through the loopback: the last sample written, then the raised cosine over
+    # stop_ramp_s (3150 samples, in 4 blocks) to 0; the slew limit alone would allow 5.3 V per sample.
+    idx, tail = measured_samples(sorted(measured, key=lambda b: b.first_sample)[-4:])
+    assert np.array_equal(np.diff(idx), np.ones(len(idx) - 1)) and len(tail) == 4 * BLOCK
+    n = 3150
+    cosine = tail[0] * (1 + np.cos(np.pi * np.arange(1, n + 1) / n)) / 2
+    assert np.max(np.abs(tail[1:n + 1] - cosine)) <= LSB and np.all(tail[n:] == 0.0)
+    assert np.max(np.abs(np.diff(tail))) <= abs(tail[0]) * np.sin(np.pi / (2 * n)) + LSB
     contiguous(measured, diags)
     assert counter(diags, "ao_clipped") == 13
     assert counter(diags, "nonfinite") == 4
