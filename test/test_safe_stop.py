@@ -2,11 +2,12 @@
 
 On real hardware a process that dies leaves the amplifier at its last value, so every way of
 stopping the graph must end with the drive at 0: Ctrl-C once or twice, SIGTERM, a node that dies
-(the launcher stops the rest), the launcher itself SIGKILLed (its nodes get SIGINT from the kernel
-and stop by themselves), and the amplifier's own SIGINT. Each case checks the last drive sample
-is exactly 0, reached along the raised cosine over ``stop_ramp_s`` from the last sample sent (no
-step: a step rings the tube's 212 Hz mode), within the slew limit on the way, with no traceback and
-no process or temporary directory left behind.
+(the tube simulator, or the feedforward upstream of the amplifier: the launcher stops the rest),
+the launcher itself SIGKILLed (its nodes get SIGINT from the kernel and stop by themselves), and
+the amplifier's own SIGINT. Each case checks the last drive sample is exactly 0, reached along the
+raised cosine over ``stop_ramp_s`` from the last sample sent (no step: a step rings the tube's
+212 Hz mode), within the slew limit on the way, with no traceback and no process or temporary
+directory left behind.
 """
 
 from __future__ import annotations
@@ -80,7 +81,7 @@ def assert_ramped_to_zero(drive) -> None:
     assert all(f in ends for f in firsts[1:]), "the drive has a hole"
 
 
-@pytest.mark.parametrize("how", ["ctrl_c", "ctrl_c_twice", "sigterm", "node_dies", "launcher_killed"])
+@pytest.mark.parametrize("how", ["ctrl_c", "ctrl_c_twice", "sigterm", "node_dies", "upstream_dies", "launcher_killed"])
 def test_every_stop_ramps_the_drive_to_zero(test_node, tmp_path, how):
     drive = test_node.collect(Waveform, f"{NS}/drive")
     measured = test_node.collect(Waveform, f"{NS}/measured_position")
@@ -103,6 +104,8 @@ def test_every_stop_ramps_the_drive_to_zero(test_node, tmp_path, how):
                 os.kill(launcher.pid, signal.SIGTERM)   # a service manager stops the launcher only
             elif how == "node_dies":
                 os.kill(nodes["tube_sim"], signal.SIGKILL)
+            elif how == "upstream_dies":
+                os.kill(nodes["feedforward"], signal.SIGKILL)   # the amplifier's input stops mid-triangle
             else:
                 os.kill(launcher.pid, signal.SIGKILL)   # nothing of the launcher's own stop runs
             deadline = time.monotonic() + 40
@@ -117,7 +120,8 @@ def test_every_stop_ramps_the_drive_to_zero(test_node, tmp_path, how):
                 os.killpg(launcher.pid, signal.SIGKILL)
                 launcher.wait()
     out = log_path.read_text(errors="replace")
-    expected = {"ctrl_c": 0, "ctrl_c_twice": 0, "sigterm": 0, "node_dies": 1, "launcher_killed": -signal.SIGKILL}
+    expected = {"ctrl_c": 0, "ctrl_c_twice": 0, "sigterm": 0, "node_dies": 1, "upstream_dies": 1,
+                "launcher_killed": -signal.SIGKILL}
     assert code == expected[how], out[-3000:]
     assert "Traceback" not in out, out[-4000:]
     assert_ramped_to_zero(drive)
