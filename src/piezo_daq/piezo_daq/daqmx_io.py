@@ -1,6 +1,6 @@
 """The card through NI's ``nidaqmx`` API: one continuous AO task, one AI task on its clock (pure: no rclpy).
 
-:class:`DaqmxDevice` is the :class:`~piezo_daq.driver_core.DeviceIO` the driver streams through. It uses
+:class:`DaqmxDevice` is the :class:`~piezo_daq.device_seam.DeviceIO` the driver streams through. It uses
 only the public ``nidaqmx`` API, against the local NI-DAQmx driver (``grpc_address: ''``) or an NI gRPC
 Device Server (``grpc_options``; the ``daq_emulator`` speaks the same protocol):
 
@@ -13,7 +13,7 @@ Device Server (``grpc_options``; the ``daq_emulator`` speaks the same protocol):
 
 gRPC calls get deadlines (:class:`RpcPolicy`; ``nidaqmx`` sets none, so a hung server would block a
 call for ever): a call that waits on the device gets its DAQmx timeout plus ``rpc_timeout_s``, every
-other call ``rpc_timeout_s``. Errors become :class:`~piezo_daq.driver_core.DeviceFault` (streaming) or
+other call ``rpc_timeout_s``. Errors become :class:`~piezo_daq.device_seam.DeviceFault` (streaming) or
 :class:`ConfigureError` (configure), with what to do in the message.
 """
 
@@ -26,7 +26,7 @@ import re
 import grpc
 import numpy as np
 
-from piezo_daq.driver_core import DeviceFault
+from piezo_daq.device_seam import DeviceFault
 from piezo_daq.parameters import DriverSettings
 
 __all__ = ["ConfigureError", "DaqmxDevice", "RpcPolicy", "classify", "open_channel", "preload"]

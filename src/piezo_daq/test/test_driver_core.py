@@ -12,16 +12,12 @@ import time
 
 import numpy as np
 import pytest
-from piezo_daq.driver_core import (
-    AxisQueue,
-    BlockAssembler,
-    DeviceClock,
-    DeviceFault,
-    DriverCore,
-    MeasuredStream,
-    clip_block,
-    ramp_to_zero,
-)
+from piezo_daq.assembly import AxisQueue, BlockAssembler
+from piezo_daq.clocks import DeviceClock
+from piezo_daq.device_seam import DeviceFault
+from piezo_daq.driver_core import DriverCore
+from piezo_daq.measured import MeasuredStream
+from piezo_daq.output_guard import clip_block, ramp_to_zero
 from piezo_daq.parameters import driver_settings
 from piezo_model.parameters import defaults
 
