@@ -8,9 +8,11 @@ import numpy as np
 import pytest
 from nidaqmx.constants import AcquisitionType, RegenerationMode, SampleTimingType, TerminalConfiguration, TriggerType
 from nidaqmx.error_codes import DAQmxErrors
-from piezo_daq.emulator.device import DeviceModel, _Channel, pcie_6361, quantize
+from piezo_daq.emulator.device import DeviceModel
 from piezo_daq.emulator.errors import DaqmxStatus, error_string
 from piezo_daq.emulator.plant import ChannelPlant, PlantBackend
+from piezo_daq.emulator.spec import pcie_6361
+from piezo_daq.emulator.tasks import Channel, quantize
 from piezo_model.parameters import defaults
 from piezo_model.sensor import InductiveSensor
 
@@ -24,7 +26,7 @@ def task_pair(model: DeviceModel, rate: float = 10_000.0, buf: int = 4096, n_ch:
     dev = model.device("Dev1")
     for task, kind in ((ao, "ao"), (ai, "ai")):
         for i in range(n_ch):
-            task.channels.append(_Channel(f"Dev1/{kind}{i}", f"Dev1/{kind}{i}", dev, kind, i, -10.0, 10.0,
+            task.channels.append(Channel(f"Dev1/{kind}{i}", f"Dev1/{kind}{i}", dev, kind, i, -10.0, 10.0,
                                           term_cfg=TerminalConfiguration.DIFF.value))
         task.timing_type = SampleTimingType.SAMPLE_CLOCK.value
         task.sample_mode = AcquisitionType.CONTINUOUS.value

@@ -4,7 +4,10 @@ The real ``nidaqmx`` client talks to it exactly as to NI's server on another mac
 (``nidaqmx.Task(grpc_options=...)``), so the driver is tested end to end through NI's own library.
 It is also a virtual DAQ for users without hardware.
 
-- :mod:`~piezo_daq.emulator.device`: the cards, tasks and the sample clock (pure; DAQmx semantics);
+- :mod:`~piezo_daq.emulator.device`: the cards, tasks and the sample clock (pure; DAQmx semantics), over
+  :mod:`~piezo_daq.emulator.spec` (the card's description, backends), :mod:`~piezo_daq.emulator.clock`
+  (device time), :mod:`~piezo_daq.emulator.tasks` (channels, devices, tasks),
+  :mod:`~piezo_daq.emulator.ao_path` and :mod:`~piezo_daq.emulator.ai_path`;
 - :mod:`~piezo_daq.emulator.attributes`: the DAQmx attributes the cards answer;
 - :mod:`~piezo_daq.emulator.plant`: amplifier, tube and sensor behind each AO channel (pure);
 - :mod:`~piezo_daq.emulator.server`: the gRPC service, fault injection (:class:`DaqmxEmulator`);
@@ -12,9 +15,10 @@ It is also a virtual DAQ for users without hardware.
 - :mod:`~piezo_daq.emulator.process`: start it in this process or in its own (:class:`EmulatorProcess`).
 """
 
-from piezo_daq.emulator.device import DeviceModel, DeviceSpec, LoopbackBackend, pcie_6361
+from piezo_daq.emulator.device import DeviceModel
 from piezo_daq.emulator.process import EmulatorProcess, start_emulator
 from piezo_daq.emulator.server import DaqmxEmulator, control
+from piezo_daq.emulator.spec import DeviceSpec, LoopbackBackend, pcie_6361
 
 __all__ = ["DaqmxEmulator", "DeviceModel", "DeviceSpec", "EmulatorProcess", "LoopbackBackend", "control",
            "pcie_6361", "start_emulator"]

@@ -29,8 +29,10 @@ from nidaqmx.constants import (
 )
 from nidaqmx.error_codes import DAQmxErrors
 
-from piezo_daq.emulator.device import DeviceModel, DeviceSpec, _Channel, _pick_ai_range, _Task, norm_name
+from piezo_daq.emulator.device import DeviceModel
 from piezo_daq.emulator.errors import DaqmxStatus
+from piezo_daq.emulator.spec import DeviceSpec
+from piezo_daq.emulator.tasks import Channel, Task, norm_name, pick_ai_range
 
 __all__ = ["BUFFER_ATTRS", "CHAN_ATTRS", "DEVICE_ATTRS", "PHYSCHAN_ATTRS", "READ_ATTRS", "SYSTEM_ATTRS",
            "TASK_ATTRS", "TIMING_ATTRS", "TRIGGER_ATTRS", "WRITE_ATTRS", "Attr", "attribute_name", "set_rate",
@@ -89,7 +91,7 @@ def summarize(request) -> str:
     return ", ".join(parts)
 
 
-def _same(values: list, task: _Task):
+def _same(values: list, task: Task):
     if not values:
         raise DaqmxStatus(DAQmxErrors.PHYSICAL_CHAN_DOES_NOT_EXIST, "No channels.", task_name=task.name)
     first = values[0]
@@ -115,19 +117,19 @@ class Attr:
         self.live = live  # depends on the sample clock: advance the devices first
 
 
-def set_rate(emu: DeviceModel, task: _Task, v) -> None:
+def set_rate(emu: DeviceModel, task: Task, v) -> None:
     """Requested rate, and the rate the card makes of it (timebase / integer divisor)."""
     task.rate = float(v) if v is not None else 1000.0
     dev = task.devices[0] if task.devices else None
     task.actual_rate = emu.coerce_rate(dev.spec, task.rate) if dev else task.rate
 
 
-def _set_limit(task: _Task, chans: list[_Channel], which: str, v) -> None:
+def _set_limit(task: Task, chans: list[Channel], which: str, v) -> None:
     for ch in chans:
         lo, hi = (ch.min_val, ch.max_val)
         lo, hi = (float(v), hi) if which == "min" else (lo, float(v))
         if ch.kind == "ai":
-            _pick_ai_range(ch.device.spec, lo, hi)
+            pick_ai_range(ch.device.spec, lo, hi)
         else:
             r = ch.device.spec.ao_range
             if lo < r[0] - 1e-12 or hi > r[1] + 1e-12:
@@ -271,7 +273,7 @@ def _set(field: str, default, conv=lambda v: v) -> Callable:
     return lambda emu, t, v: setattr(t, field, default if v is None else conv(v))
 
 
-def _set_samp_per_chan(emu, t: _Task, v) -> None:
+def _set_samp_per_chan(emu, t: Task, v) -> None:
     t.samps_per_chan = 1000 if v is None else int(v)
 
 
@@ -326,7 +328,7 @@ TRIGGER_ATTRS: dict[int, Attr] = {
 }
 
 
-def _default_read_count(emu, t: _Task) -> int:
+def _default_read_count(emu, t: Task) -> int:
     if t.continuous or t.read_all_avail:
         return t.ai_available() if t.running else 0
     return t.samps_per_chan

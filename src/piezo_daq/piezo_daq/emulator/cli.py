@@ -33,9 +33,10 @@ from collections.abc import Sequence
 
 import yaml
 
-from piezo_daq.emulator.device import CLOCKS, LoopbackBackend, pcie_6361
+from piezo_daq.emulator.clock import CLOCKS
 from piezo_daq.emulator.plant import PlantBackend, channel_parameters
 from piezo_daq.emulator.server import DaqmxEmulator
+from piezo_daq.emulator.spec import LoopbackBackend, pcie_6361
 
 __all__ = ["build_emulator", "main", "parse_overrides"]
 

@@ -84,7 +84,7 @@ class ChannelPlant:
 
 
 class PlantBackend:
-    """A card's backend (:class:`piezo_daq.emulator.device.Backend`): a :class:`ChannelPlant` per AO channel.
+    """A card's backend (:class:`piezo_daq.emulator.spec.Backend`): a :class:`ChannelPlant` per AO channel.
 
     Parameters
     ----------

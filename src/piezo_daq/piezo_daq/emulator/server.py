@@ -59,16 +59,10 @@ from piezo_daq.emulator.attributes import (
     summarize,
     term_cfg,
 )
-from piezo_daq.emulator.device import (
-    Backend,
-    DeviceModel,
-    DeviceSpec,
-    _Channel,
-    _pick_ai_range,
-    _Task,
-    norm_name,
-)
+from piezo_daq.emulator.device import DeviceModel
 from piezo_daq.emulator.errors import ClientGone, DaqmxStatus, error_string
+from piezo_daq.emulator.spec import Backend, DeviceSpec
+from piezo_daq.emulator.tasks import Channel, Task, norm_name, pick_ai_range
 
 __all__ = ["CONTROL_SERVICE", "IMPLEMENTED_RPCS", "DaqmxEmulator", "RpcRecord", "control"]
 
@@ -113,7 +107,7 @@ class _Servicer(pb_grpc.NiDAQmxServicer):
     def __init__(self, model: DeviceModel):
         self.model = model
 
-    def _task(self, request) -> _Task:
+    def _task(self, request) -> Task:
         return self.model.task(request.task.name)
 
     # -- sessions -------------------------------------------------------------------------
@@ -136,7 +130,7 @@ class _Servicer(pb_grpc.NiDAQmxServicer):
         return pb.ClearTaskResponse(status=0)
 
     # -- channels ---------------------------------------------------------------------------
-    def _add_channels(self, task: _Task, kind: str, physical: str, assign: str, lo: float, hi: float, units: int,
+    def _add_channels(self, task: Task, kind: str, physical: str, assign: str, lo: float, hi: float, units: int,
                       custom_scale: str, term: int | None) -> None:
         self.model.check_not_running(task)
         if task.kind is not None and task.kind != kind:
@@ -164,7 +158,7 @@ class _Servicer(pb_grpc.NiDAQmxServicer):
         new = []
         for (dev, idx, phys), vname in zip(resolved, names, strict=True):
             if kind == "ai":
-                _pick_ai_range(dev.spec, lo, hi)
+                pick_ai_range(dev.spec, lo, hi)
                 cfg = term_cfg(dev.spec, term)
             else:
                 r = dev.spec.ao_range
@@ -176,7 +170,7 @@ class _Servicer(pb_grpc.NiDAQmxServicer):
             if any(norm_name(c.name) == norm_name(vname) for c in task.channels + new):
                 raise DaqmxStatus(DAQmxErrors.INVALID_ATTRIBUTE_VALUE, f"Duplicate channel name {vname!r}.",
                                   task_name=task.name)
-            new.append(_Channel(vname, phys, dev, kind, idx, lo, hi, VoltageUnits.VOLTS.value, cfg))
+            new.append(Channel(vname, phys, dev, kind, idx, lo, hi, VoltageUnits.VOLTS.value, cfg))
         task.channels.extend(new)
         set_rate(self.model, task, task.rate)
 
@@ -336,7 +330,7 @@ _VTYPES = ("Int32Array", "UInt32Array", "DoubleArray", "Int32", "UInt32", "UInt6
 
 
 def _is_chan_target(target) -> bool:
-    return isinstance(target, tuple) and len(target) == 2 and isinstance(target[0], _Task)
+    return isinstance(target, tuple) and len(target) == 2 and isinstance(target[0], Task)
 
 
 def _call_get(attr: Attr, model, target):
@@ -345,7 +339,7 @@ def _call_get(attr: Attr, model, target):
 
 def _call_set(attr: Attr, model, target, value):
     task = target[0] if _is_chan_target(target) else target
-    if isinstance(task, _Task) and task.running and not attr.running_ok:
+    if isinstance(task, Task) and task.running and not attr.running_ok:
         raise DaqmxStatus(DAQmxErrors.CAN_NOT_PERFORM_OP_WHILE_TASK_RUNNING, task_name=task.name)
     if _is_chan_target(target):
         return attr.set(model, target[0], target[1], value)

@@ -1,0 +1,201 @@
+"""The emulator's AI path: starting an acquisition, the backend's AI samples into the buffer, buffered reads.
+
+Mixed into :class:`~piezo_daq.emulator.device.DeviceModel` (its lock, clock and ``advance`` are
+used here); pure (numpy and nidaqmx's constants).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+
+import numpy as np
+from nidaqmx.constants import OverwriteMode, TriggerType
+from nidaqmx.error_codes import DAQmxErrors
+
+from piezo_daq.emulator.errors import ClientGone, DaqmxStatus
+from piezo_daq.emulator.tasks import Device, Task, norm_name, quantize_rows
+
+__all__ = ["AIPath"]
+
+
+class AIPath:
+    """DAQmx's AI semantics over a :class:`DeviceModel`'s devices and tasks (module notes)."""
+
+    def _acquire_own(self, dev: Device, ai: Task, n: int) -> None:
+        if n > 0:
+            self._deliver_ai(ai, self._observe(dev, n))
+
+    def _observe(self, dev: Device, n: int) -> np.ndarray:
+        observe = getattr(dev.backend, "observe", None)
+        if observe is not None:
+            return self._checked(dev, observe(dev.held_ao.copy(), n), n)
+        return self._backend(dev, np.repeat(dev.held_ao[:, None], n, axis=1))
+
+    def _checked(self, dev: Device, out, n: int) -> np.ndarray:
+        out = np.asarray(out, dtype=np.float64)
+        if out.shape != (dev.spec.n_ai, n):
+            raise RuntimeError(f"backend of {dev.spec.name} returned shape {out.shape}, expected {(dev.spec.n_ai, n)}")
+        return out
+
+    def _backend(self, dev: Device, dev_ao: np.ndarray) -> np.ndarray:
+        return self._checked(dev, dev.backend.process(dev_ao), dev_ao.shape[1])
+
+    def _deliver_ai(self, ai: Task, dev_ai: np.ndarray) -> None:
+        if ai.acq_stopped or ai.ai_buf is None:
+            return
+        data = dev_ai[[ch.index for ch in ai.channels]]  # fancy index: a copy
+        if not ai.continuous:
+            data = data[:, :max(0, ai.samps_per_chan - ai.acquired)]
+        quantize_rows(data, ai.channels)
+        cap = ai.ai_buf.shape[1]
+        m = data.shape[1]
+        if ai.overwrite == OverwriteMode.DO_NOT_OVERWRITE_UNREAD_SAMPLES.value:
+            free = cap - (ai.acquired - ai.read_pos)
+            if m > free:
+                data, m = data[:, :free], free
+                ai.acq_stopped = True
+                ai.error = DaqmxStatus(DAQmxErrors.SAMPLES_NO_LONGER_AVAILABLE, f"Buffer size (per channel): {cap}",
+                                       task_name=ai.name)
+        if m > cap:  # overwrite mode: only the newest cap samples survive
+            data = data[:, -cap:]
+            ai.acquired += m - cap
+            m = cap
+        start = ai.acquired % cap
+        first = min(m, cap - start)
+        ai.ai_buf[:, start:start + first] = data[:, :first]
+        if m > first:
+            ai.ai_buf[:, :m - first] = data[:, first:]
+        ai.acquired += m
+        if not ai.continuous and ai.acquired >= ai.samps_per_chan:
+            ai.acq_stopped = True
+            ai.done = True
+
+    def _samples_wait(self, ai: Task, need: int) -> float:
+        """Wall seconds until ``need`` more AI samples can exist (inf: not by the clock alone)."""
+        if self.clock.paced:
+            return math.inf  # only a write (which notifies) makes new samples
+        if ai.ai_clock == "own":
+            return self.clock.wall_until(ai.own_t0 + (ai.acquired + need) / ai.actual_rate)
+        eng = ai.devices[0].ao_engine
+        if eng is None or not eng.active or ai.first_tick is None:
+            return math.inf
+        # The generation may underflow before; waking up early is harmless.
+        return self.clock.wall_until(eng.t0 + (ai.first_tick + ai.acquired + need) / eng.rate)
+
+    def _start_ai(self, task: Task, dev: Device) -> None:
+        if dev.ai_task is not None and dev.ai_task is not task:
+            raise DaqmxStatus(DAQmxErrors.PAL_RESOURCE_RESERVED,
+                              f"AI timing engine of {dev.spec.name} is in use by task {dev.ai_task.name!r}.",
+                              task_name=task.name)
+        d = norm_name(dev.spec.name)
+        src = norm_name(task.clk_src)
+        if not task.hw_timed or src in ("", "onboardclock", f"{d}/ai/sampleclocktimebase"):
+            task.ai_clock = "own"
+        elif src == f"{d}/ao/sampleclock":
+            task.ai_clock = "ao"
+        else:
+            raise DaqmxStatus(DAQmxErrors.INVALID_ROUTING_SOURCE_TERMINAL_NAME_ROUTING,
+                              f"[emulator] sample clock source {task.clk_src!r} is not emulated; use '' (onboard) or "
+                              f"'/{dev.spec.name}/ao/SampleClock'.", task_name=task.name)
+        wait_ao_start = False
+        if task.trig_type == TriggerType.DIGITAL_EDGE.value:
+            if norm_name(task.trig_src) != f"{d}/ao/starttrigger":
+                raise DaqmxStatus(DAQmxErrors.INVALID_ROUTING_SOURCE_TERMINAL_NAME_ROUTING,
+                                  f"[emulator] start trigger source {task.trig_src!r} is not emulated; use "
+                                  f"'/{dev.spec.name}/ao/StartTrigger'.", task_name=task.name)
+            wait_ao_start = True
+        elif task.trig_type != TriggerType.NONE.value:
+            raise DaqmxStatus(DAQmxErrors.ATTRIBUTE_NOT_SUPPORTED_IN_TASK_CONTEXT,
+                              f"[emulator] start trigger type {task.trig_type} is not emulated.", task_name=task.name)
+        n = len(task.channels)
+        max_rate = dev.spec.ai_max_single_chan_rate if n == 1 else dev.spec.ai_max_multi_chan_rate / n
+        eng = dev.ao_engine
+        eff_rate = eng.rate if (task.ai_clock == "ao" and eng is not None) else task.rate
+        if task.hw_timed and eff_rate > max_rate * (1 + 1e-9):
+            raise DaqmxStatus(DAQmxErrors.INVALID_ATTRIBUTE_VALUE,
+                              f"Property: SampClk.Rate\nRequested Value: {eff_rate}\n"
+                              f"Maximum Value: {max_rate} ({n} channels)", task_name=task.name)
+        if task.hw_timed and task.ai_clock == "own" and eng is not None and eng.active:
+            raise DaqmxStatus(DAQmxErrors.ATTRIBUTE_NOT_SUPPORTED_IN_TASK_CONTEXT,
+                              "[emulator] an AI task on its own clock while a hardware-timed AO task runs is not "
+                              f"emulated; clock AI from '/{dev.spec.name}/ao/SampleClock'.", task_name=task.name)
+        if task.hw_timed and task.ai_clock == "own" and wait_ao_start:
+            raise DaqmxStatus(DAQmxErrors.ATTRIBUTE_NOT_SUPPORTED_IN_TASK_CONTEXT,
+                              "[emulator] AI on its own clock triggered by the AO start trigger is not emulated.",
+                              task_name=task.name)
+        task.ai_buf = np.zeros((n, task.ai_capacity()))
+        task.acquired = 0
+        task.read_pos = 0
+        task.acq_stopped = False
+        task.first_tick = None
+        if task.hw_timed and task.ai_clock == "own":
+            task.own_t0 = self.clock.now()
+        elif task.ai_clock == "ao" and not wait_ao_start and eng is not None and eng.active:
+            task.first_tick = eng.generated  # the next AO sample clock edge
+        # else: armed; the next AO start sets first_tick = 0
+        dev.ai_task = task
+
+    def read(self, task: Task, n: int, timeout: float,
+             is_active: Callable[[], bool] | None = None) -> tuple[np.ndarray, int, int]:
+        """Read ``n`` samples per channel (``n < 0``: all available); returns (data, k, status).
+
+        ``status`` is 0, or -200284 (timeout) with the ``k < n`` samples there were, as NI's server
+        answers a read that timed out: a successful call whose status field carries the code.
+        """
+        if task.kind != "ai":
+            raise DaqmxStatus(DAQmxErrors.READ_NO_INPUT_CHANS_IN_TASK, samps_read=0, task_name=task.name)
+        if not task.hw_timed:  # on-demand: one conversion per request
+            k = max(1, n)
+            dev = task.devices[0]
+            chans = task.read_chans or task.channels
+            return quantize_rows(self._observe(dev, k)[[c.index for c in chans]], chans), k, 0
+        if not task.running:
+            if not task.read_auto_start:
+                raise DaqmxStatus(DAQmxErrors.CANNOT_READ_WHEN_AUTO_START_FALSE_AND_TASK_NOT_RUNNING_OR_COMMITTED,
+                                  samps_read=0, task_name=task.name)
+            self.start_task(task)
+        self.advance()
+        if n < 0:  # DAQmx_Val_Auto: all available (continuous) / all (finite)
+            n = task.ai_available() if (task.continuous or task.read_all_avail) else task.samps_per_chan - task.read_pos
+        if self.clock.paced and task.ai_clock == "own" and not task.acq_stopped and not self.clock.frozen:
+            self._acquire_own(task.devices[0], task, n - task.ai_available())
+        deadline = math.inf if timeout < 0 else time.monotonic() + timeout
+        while True:
+            if task.error is not None:  # e.g. -200279: reported at once, the task is dead
+                raise task.error.with_counts(samps_read=0)
+            avail = task.ai_available()
+            if task.overwrite == OverwriteMode.OVERWRITE_UNREAD_SAMPLES.value and avail > task.ai_buf.shape[1]:
+                raise DaqmxStatus(DAQmxErrors.SAMPLES_NO_LONGER_AVAILABLE, samps_read=0, task_name=task.name)
+            if avail >= n or (not task.continuous and task.acq_stopped):
+                break
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                break
+            if is_active is not None and not is_active():
+                raise ClientGone("client cancelled")
+            wait = self._samples_wait(task, n - avail)
+            self.cond.wait(min(wait + 1e-4, remaining, 0.1))
+            self.advance()
+        k = min(n, task.ai_available())
+        cap = task.ai_buf.shape[1]
+        idx = (task.read_pos + np.arange(k)) % cap
+        data = task.ai_buf[:, idx]
+        if task.read_chans is not None:
+            data = data[[task.channels.index(c) for c in task.read_chans]]
+        task.read_pos += k
+        status = 0 if k == n else DAQmxErrors.SAMPLES_NOT_YET_AVAILABLE.value
+        return data, k, status
+
+    def force_overflow(self, device: str = "Dev1") -> None:
+        """End the running acquisition of ``device`` now with an input overflow (-200279), as a reader too slow."""
+        with self.cond:
+            self.advance()
+            ai = self.device(device).ai_task
+            if ai is None or not ai.running:
+                raise RuntimeError(f"no AI acquisition running on {device}")
+            ai.acq_stopped = True
+            ai.error = DaqmxStatus(DAQmxErrors.SAMPLES_NO_LONGER_AVAILABLE, "Forced (fault injection).",
+                                   task_name=ai.name)
+            self.cond.notify_all()
