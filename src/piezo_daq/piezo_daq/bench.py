@@ -31,7 +31,7 @@ from piezo_daq.driver_core import DriverCore
 from piezo_daq.emulator.process import EmulatorProcess
 from piezo_daq.parameters import driver_settings
 
-__all__ = ["stream_trial", "sustained_rate"]
+__all__ = ["stream_trial", "sustained_rate", "trial_passed"]
 
 
 def _cpu_s() -> float:
@@ -121,10 +121,18 @@ def stream_trial(rate_hz: float, duration_s: float, block_size: int = 1024, pref
               "driver_cpu_pct": round(100 * cpu / wall, 1), "emulator_cpu_pct": round(100 * emu_cpu / wall, 1),
               "others_cpu_pct": round(100 * (busy - cpu - emu_cpu) / wall, 1), "wall_s": round(wall, 2),
               "fault_detail": next((d for k, d, level in details if level >= 2), "")}
-    # Held after the feed ended (the run is over, the card keeps running) is expected; before, it is a miss.
-    result["ok"] = (not faults and fed[0] == n_blocks and result["blocks_measured"] >= n_blocks
-                    and result["held_blocks"] == 0)
+    result["ok"] = trial_passed(result, n_blocks)
     return result
+
+
+def trial_passed(result: dict, n_blocks: int) -> bool:
+    """A trial passes with no fault, all ``n_blocks`` fed and measured, and none held before the feed ended.
+
+    Held after the feed ended (the run is over, the card keeps running) is expected and not counted in
+    ``held_blocks``; before, it is a miss.
+    """
+    return (not result["faults"] and result["blocks_fed"] == n_blocks and result["blocks_measured"] >= n_blocks
+            and result["held_blocks"] == 0)
 
 
 def sustained_rate(start_hz: float = 63_000.0, block_size: int = 1024, trial_s: float = 10.0, confirm_s: float = 60.0,

@@ -72,7 +72,17 @@ def test_the_tasks_are_the_drivers_and_a_stale_server_task_is_cleared(emu):
     assert emu.model.sessions == {}
 
 
-def test_stream_through_the_device_and_read_timeouts_name_the_stopped_output(emu):
+@pytest.fixture
+def paced_emu():
+    # The sample clock runs on data: a 16 ms prefill cannot run dry while a loaded host schedules the test.
+    e = DaqmxEmulator([pcie_6361()], clock="paced")
+    e.start()
+    yield e
+    e.stop()
+
+
+def test_stream_through_the_device_and_read_timeouts_name_the_stopped_output(paced_emu):
+    emu = paced_emu
     s = settings(grpc_address=emu.address, block_size=512, prefill_blocks=2)
     dev = DaqmxDevice(s, "t")
     dev.open()
@@ -81,7 +91,7 @@ def test_stream_through_the_device_and_read_timeouts_name_the_stopped_output(emu
     dev.start(np.full((1, 1024), code))
     dev.write(np.full((1, 512), -code))
     assert dev.read(out, 512) == 512 and out[0, 0] == 0.0 and np.all(out[0, 1:] == code)
-    assert dev.generated() >= 512
+    assert dev.generated() == 1536  # the paced clock generates what is written at once
     emu.force_underflow()
     with pytest.raises(Exception) as err:  # the read waits for samples that never come: why?
         dev.read(out, 512)
@@ -112,12 +122,17 @@ def test_nidaqmx_errors_map_to_the_drivers_faults():
         "connection_lost"
 
 
-def test_the_bench_trial_streams_without_underflow_at_a_low_rate():
-    from piezo_daq.bench import stream_trial
+def test_a_bench_trial_passes_only_with_every_block_fed_measured_never_held_and_no_fault():
+    """The benchmark's verdict on a trial (the timing itself is ``make bench``'s, not a unit test's)."""
+    from piezo_daq.bench import trial_passed
 
-    res = stream_trial(20_000.0, 1.0, block_size=1024)
-    assert res["ok"], res
-    assert res["blocks_measured"] >= res["blocks_fed"] and not res["faults"]
+    good = {"blocks_fed": 20, "blocks_measured": 20, "held_blocks": 0, "faults": []}
+    assert trial_passed(good, n_blocks=20)
+    assert trial_passed({**good, "blocks_measured": 21}, n_blocks=20)  # the stop's ramp is measured too
+    assert not trial_passed({**good, "blocks_fed": 19}, n_blocks=20)
+    assert not trial_passed({**good, "blocks_measured": 19}, n_blocks=20)
+    assert not trial_passed({**good, "held_blocks": 1}, n_blocks=20)
+    assert not trial_passed({**good, "faults": ["ao_underflow"]}, n_blocks=20)
 
 
 def test_driver_and_emulator_equal_the_simulators_chain_bit_for_bit():
@@ -127,8 +142,8 @@ def test_driver_and_emulator_equal_the_simulators_chain_bit_for_bit():
 
     from piezo_daq.driver_core import DriverCore
     from piezo_daq.emulator.cli import build_emulator
-    from piezo_daq.emulator.device import quantize
     from piezo_daq.emulator.plant import channel_parameters
+    from piezo_daq.emulator.tasks import quantize
     from piezo_model.builders.amplifier import amplifier_from_params
     from piezo_model.builders.plant import plant_from_params
 
