@@ -15,9 +15,10 @@ It is also a virtual DAQ for users without hardware.
 - :mod:`~piezo_daq.emulator.process`: start it in this process or in its own (:class:`EmulatorProcess`).
 """
 
+from piezo_daq.emulator.control_service import control
 from piezo_daq.emulator.device import DeviceModel
 from piezo_daq.emulator.process import EmulatorProcess, start_emulator
-from piezo_daq.emulator.server import DaqmxEmulator, control
+from piezo_daq.emulator.server import DaqmxEmulator
 from piezo_daq.emulator.spec import DeviceSpec, LoopbackBackend, pcie_6361
 
 __all__ = ["DaqmxEmulator", "DeviceModel", "DeviceSpec", "EmulatorProcess", "LoopbackBackend", "control",

@@ -17,7 +17,8 @@ import threading
 from pathlib import Path
 
 from piezo_daq.emulator.cli import build_emulator
-from piezo_daq.emulator.server import DaqmxEmulator, control
+from piezo_daq.emulator.control_service import control
+from piezo_daq.emulator.server import DaqmxEmulator
 
 __all__ = ["EmulatorProcess", "emulator_command", "start_emulator"]
 

@@ -1,0 +1,267 @@
+"""The ``nidaqmx_grpc.NiDAQmx`` service's RPCs over the device model: sessions, channels, timing, streams.
+
+:class:`NiDaqmxServicer` implements the part of the service (the stubs ship inside the ``nidaqmx``
+package) that the driver and common streaming AO/AI use of ``nidaqmx`` need: system and device
+discovery, channels, sample-clock timing, the AO start trigger, start/stop/clear, buffered writes and
+reads and ``GetErrorString``. The attribute RPCs and UNIMPLEMENTED for the rest are added to it by
+:mod:`piezo_daq.emulator.attribute_rpcs`; :mod:`piezo_daq.emulator.server` serves it.
+"""
+
+from __future__ import annotations
+
+import grpc
+import numpy as np
+import session_pb2
+from nidaqmx._stubs import nidaqmx_pb2 as pb
+from nidaqmx._stubs import nidaqmx_pb2_grpc as pb_grpc
+from nidaqmx.constants import (
+    AcquisitionType,
+    Edge,
+    FillMode,
+    SampleTimingType,
+    TaskMode,
+    TerminalConfiguration,
+    TriggerType,
+    VoltageUnits,
+)
+from nidaqmx.error_codes import DAQmxErrors
+from nidaqmx.utils import unflatten_channel_string
+
+from piezo_daq.emulator.attributes import (
+    set_rate,
+    term_cfg,
+)
+from piezo_daq.emulator.device import DeviceModel
+from piezo_daq.emulator.errors import DaqmxStatus, error_string
+from piezo_daq.emulator.tasks import Channel, Task, norm_name, pick_ai_range
+
+__all__ = ["SERVICE", "SERVICE_FULL_NAME", "GrpcAbort", "NiDaqmxServicer", "oneof"]
+
+
+SERVICE = pb.DESCRIPTOR.services_by_name["NiDAQmx"]
+SERVICE_FULL_NAME = SERVICE.full_name  # "nidaqmx_grpc.NiDAQmx"
+
+
+class GrpcAbort(Exception):
+    """A non-DAQmx gRPC failure (session errors, UNIMPLEMENTED ...)."""
+
+    def __init__(self, code: grpc.StatusCode, details: str):
+        super().__init__(details)
+        self.code = code
+        self.details = details
+
+
+def oneof(request, group: str, default=None):
+    which = request.WhichOneof(group)
+    return getattr(request, which) if which else default
+
+
+class NiDaqmxServicer(pb_grpc.NiDAQmxServicer):
+    """The emulated RPCs. Every handler runs under the model's lock (the interceptor takes it)."""
+
+    def __init__(self, model: DeviceModel):
+        self.model = model
+
+    def _task(self, request) -> Task:
+        return self.model.task(request.task.name)
+
+    # -- sessions -------------------------------------------------------------------------
+    def CreateTask(self, request, context):  # noqa: N802 - gRPC method names
+        model = self.model
+        name = request.session_name
+        behavior = request.initialization_behavior
+        existing = model.sessions.get(name) if name else None
+        if behavior == session_pb2.SESSION_INITIALIZATION_BEHAVIOR_INITIALIZE_NEW and existing is not None:
+            raise GrpcAbort(grpc.StatusCode.ALREADY_EXISTS, f"Cannot initialize '{name}' when a session already "
+                             "exists.")
+        if behavior == session_pb2.SESSION_INITIALIZATION_BEHAVIOR_ATTACH_TO_EXISTING and existing is None:
+            raise GrpcAbort(grpc.StatusCode.FAILED_PRECONDITION,
+                             f"Cannot attach to '{name}' because a session has not been initialized.")
+        session, created = model.create_task(name)
+        return pb.CreateTaskResponse(status=0, task=session_pb2.Session(name=session), new_session_initialized=created)
+
+    def ClearTask(self, request, context):  # noqa: N802
+        self.model.clear_task(self._task(request))
+        return pb.ClearTaskResponse(status=0)
+
+    # -- channels ---------------------------------------------------------------------------
+    def _add_channels(self, task: Task, kind: str, physical: str, assign: str, lo: float, hi: float, units: int,
+                      custom_scale: str, term: int | None) -> None:
+        self.model.check_not_running(task)
+        if task.kind is not None and task.kind != kind:
+            raise DaqmxStatus(DAQmxErrors.MULTI_CHAN_TYPES_IN_TASK, task_name=task.name)
+        if custom_scale:
+            raise DaqmxStatus(DAQmxErrors.ATTRIBUTE_NOT_SUPPORTED_IN_TASK_CONTEXT,
+                              "[emulator] custom scales are not emulated.", task_name=task.name)
+        if units not in (VoltageUnits.VOLTS.value, 0):
+            raise DaqmxStatus(DAQmxErrors.INVALID_ATTRIBUTE_VALUE, f"Property: Units\nRequested Value: {units}",
+                              task_name=task.name)
+        if lo >= hi:
+            raise DaqmxStatus(DAQmxErrors.INVALID_ATTRIBUTE_VALUE, f"Minimum {lo} is not below maximum {hi}.",
+                              task_name=task.name)
+        resolved = self.model.resolve_physical(physical, kind)
+        names = [p for _, _, p in resolved]
+        if assign:
+            assigned = unflatten_channel_string(assign)
+            if len(assigned) == len(resolved):
+                names = assigned
+            elif len(assigned) == 1:
+                names = [f"{assign}{i}" for i in range(len(resolved))] if len(resolved) > 1 else [assign]
+            else:
+                raise DaqmxStatus(DAQmxErrors.INVALID_ATTRIBUTE_VALUE, f"Name to assign: {assign!r}",
+                                  task_name=task.name)
+        new = []
+        for (dev, idx, phys), vname in zip(resolved, names, strict=True):
+            if kind == "ai":
+                pick_ai_range(dev.spec, lo, hi)
+                cfg = term_cfg(dev.spec, term)
+            else:
+                r = dev.spec.ao_range
+                if lo < r[0] - 1e-12 or hi > r[1] + 1e-12:
+                    raise DaqmxStatus(DAQmxErrors.INVALID_ATTRIBUTE_VALUE,
+                                      f"Property: AO.Min/AO.Max\nRequested Value: {lo} .. {hi}\nDevice range: {r}\n"
+                                      f"Channel Name: {vname}", task_name=task.name)
+                cfg = TerminalConfiguration.RSE.value
+            if any(norm_name(c.name) == norm_name(vname) for c in task.channels + new):
+                raise DaqmxStatus(DAQmxErrors.INVALID_ATTRIBUTE_VALUE, f"Duplicate channel name {vname!r}.",
+                                  task_name=task.name)
+            new.append(Channel(vname, phys, dev, kind, idx, lo, hi, VoltageUnits.VOLTS.value, cfg))
+        task.channels.extend(new)
+        set_rate(self.model, task, task.rate)
+
+    def CreateAOVoltageChan(self, request, context):  # noqa: N802
+        self._add_channels(self._task(request), "ao", request.physical_channel, request.name_to_assign_to_channel,
+                           request.min_val, request.max_val, oneof(request, "units_enum", VoltageUnits.VOLTS.value),
+                           request.custom_scale_name, None)
+        return pb.CreateAOVoltageChanResponse(status=0)
+
+    def CreateAIVoltageChan(self, request, context):  # noqa: N802
+        self._add_channels(self._task(request), "ai", request.physical_channel, request.name_to_assign_to_channel,
+                           request.min_val, request.max_val, oneof(request, "units_enum", VoltageUnits.VOLTS.value),
+                           request.custom_scale_name,
+                           oneof(request, "terminal_config_enum", TerminalConfiguration.DEFAULT.value))
+        return pb.CreateAIVoltageChanResponse(status=0)
+
+    # -- timing / triggers -------------------------------------------------------------------
+    def CfgSampClkTiming(self, request, context):  # noqa: N802
+        task = self._task(request)
+        self.model.check_not_running(task)
+        mode = oneof(request, "sample_mode_enum", AcquisitionType.FINITE.value)
+        if mode not in (AcquisitionType.FINITE.value, AcquisitionType.CONTINUOUS.value):
+            raise DaqmxStatus(DAQmxErrors.INVALID_ATTRIBUTE_VALUE, f"[emulator] sample mode {mode} is not emulated.",
+                              task_name=task.name)
+        if request.rate <= 0:
+            raise DaqmxStatus(DAQmxErrors.INVALID_ATTRIBUTE_VALUE,
+                              f"Property: SampClk.Rate\nRequested Value: {request.rate}", task_name=task.name)
+        task.timing_type = SampleTimingType.SAMPLE_CLOCK.value
+        task.clk_src = request.source
+        task.active_edge = oneof(request, "active_edge_enum", Edge.RISING.value)
+        task.sample_mode = mode
+        task.samps_per_chan = int(request.samps_per_chan)
+        set_rate(self.model, task, request.rate)
+        return pb.CfgSampClkTimingResponse(status=0)
+
+    def CfgDigEdgeStartTrig(self, request, context):  # noqa: N802
+        task = self._task(request)
+        self.model.check_not_running(task)
+        task.trig_type = TriggerType.DIGITAL_EDGE.value
+        task.trig_src = request.trigger_source
+        task.trig_edge = oneof(request, "trigger_edge_enum", Edge.RISING.value)
+        return pb.CfgDigEdgeStartTrigResponse(status=0)
+
+    def DisableStartTrig(self, request, context):  # noqa: N802
+        task = self._task(request)
+        self.model.check_not_running(task)
+        task.trig_type = TriggerType.NONE.value
+        return pb.DisableStartTrigResponse(status=0)
+
+    # -- control ------------------------------------------------------------------------------
+    def StartTask(self, request, context):  # noqa: N802
+        self.model.start_task(self._task(request))
+        return pb.StartTaskResponse(status=0)
+
+    def StopTask(self, request, context):  # noqa: N802
+        self.model.stop_task(self._task(request))
+        return pb.StopTaskResponse(status=0)
+
+    def TaskControl(self, request, context):  # noqa: N802
+        task = self._task(request)
+        action = oneof(request, "action_enum", TaskMode.TASK_VERIFY.value)
+        if action == TaskMode.TASK_START.value:
+            self.model.start_task(task)
+        elif action in (TaskMode.TASK_STOP.value, TaskMode.TASK_ABORT.value, TaskMode.TASK_UNRESERVE.value):
+            self.model.stop_task(task)
+        # VERIFY / COMMIT / RESERVE: accepted; resources are checked at start
+        return pb.TaskControlResponse(status=0)
+
+    def IsTaskDone(self, request, context):  # noqa: N802
+        task = self._task(request)
+        self.model.advance()
+        if task.error is not None:
+            raise task.error
+        return pb.IsTaskDoneResponse(status=0, is_task_done=(not task.running) or task.done)
+
+    def WaitUntilTaskDone(self, request, context):  # noqa: N802
+        self.model.wait_until_done(self._task(request), request.time_to_wait, context.is_active)
+        return pb.WaitUntilTaskDoneResponse(status=0)
+
+    # -- data ------------------------------------------------------------------------------------
+    def WriteAnalogF64(self, request, context):  # noqa: N802
+        task = self._task(request)
+        if task.kind != "ao":
+            raise DaqmxStatus(DAQmxErrors.WRITE_NO_OUTPUT_CHANS_IN_TASK, samps_written=0, task_name=task.name)
+        nch = len(task.channels)
+        n = request.num_samps_per_chan
+        flat = np.array(request.write_array, dtype=np.float64)
+        if n < 0 or flat.size < n * nch:
+            raise DaqmxStatus(DAQmxErrors.WRITE_NUM_CHANS_MISMATCH,
+                              f"Samples per channel: {n}\nChannels: {nch}\nValues received: {flat.size}",
+                              samps_written=0, task_name=task.name)
+        flat = flat[:n * nch]
+        layout = oneof(request, "data_layout_enum", FillMode.GROUP_BY_CHANNEL.value)
+        data = flat.reshape(nch, n) if layout == FillMode.GROUP_BY_CHANNEL.value else flat.reshape(n, nch).T.copy()
+        written = self.model.write(task, data, request.auto_start, request.timeout, context.is_active)
+        context.set_trailing_metadata((("ni-samps-per-chan-written", str(written)),))
+        return pb.WriteAnalogF64Response(status=0, samps_per_chan_written=written)
+
+    def ReadAnalogF64(self, request, context):  # noqa: N802
+        task = self._task(request)
+        nch = max(1, len(task.read_chans or task.channels))
+        n = request.num_samps_per_chan
+        if n >= 0 and request.array_size_in_samps < n * nch:
+            raise DaqmxStatus(DAQmxErrors.READ_BUFFER_TOO_SMALL,
+                              f"Required buffer size: {n * nch}\nBuffer size: {request.array_size_in_samps}",
+                              samps_read=0, task_name=task.name)
+        data, k, status = self.model.read(task, n, request.timeout, context.is_active)
+        size = max(request.array_size_in_samps, k * nch)
+        out = np.zeros(size)
+        layout = oneof(request, "fill_mode_enum", FillMode.GROUP_BY_CHANNEL.value)
+        if layout == FillMode.GROUP_BY_CHANNEL.value:
+            stride = max(k, size // nch)
+            for i in range(nch):
+                out[i * stride:i * stride + k] = data[i]
+        else:
+            out[:k * nch] = data.T.ravel()
+        context.set_trailing_metadata((("ni-samps-per-chan-read", str(k)),))
+        return pb.ReadAnalogF64Response(status=status, read_array=out.tolist(), samps_per_chan_read=k)
+
+    def ReadAnalogScalarF64(self, request, context):  # noqa: N802
+        task = self._task(request)
+        if len(task.read_chans or task.channels) != 1:
+            raise DaqmxStatus(DAQmxErrors.READ_BUFFER_TOO_SMALL, "Scalar read needs exactly one channel.",
+                              task_name=task.name)
+        data, _, status = self.model.read(task, 1, request.timeout, context.is_active)
+        if status:
+            raise DaqmxStatus(status, task_name=task.name)
+        return pb.ReadAnalogScalarF64Response(status=0, value=float(data[0, 0]))
+
+    def WriteAnalogScalarF64(self, request, context):  # noqa: N802
+        task = self._task(request)
+        if task.kind != "ao" or len(task.channels) != 1:
+            raise DaqmxStatus(DAQmxErrors.WRITE_NUM_CHANS_MISMATCH, task_name=task.name)
+        self.model.write(task, np.array([[request.value]]), request.auto_start, request.timeout, context.is_active)
+        return pb.WriteAnalogScalarF64Response(status=0)
+
+    # -- errors ----------------------------------------------------------------------------------
+    def GetErrorString(self, request, context):  # noqa: N802
+        return pb.GetErrorStringResponse(status=0, error_string=error_string(request.error_code))
