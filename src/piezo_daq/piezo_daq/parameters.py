@@ -20,7 +20,8 @@ from piezo_model.defaults import BLOCK_SIZE, SAMPLE_RATE_HZ
 from piezo_model.limits import DriveLimits
 from piezo_model.parameters import AMPLIFIER, ParameterSpec, register, validate_all
 
-__all__ = ["DAQ_DRIVER", "TERMINAL_CONFIGS", "DriverSettings", "driver_settings", "expand_channels"]
+__all__ = ["AMPLIFIER_SHARED", "DAQ_DRIVER", "TERMINAL_CONFIGS", "DriverSettings", "amplifier_mismatches",
+           "driver_settings", "expand_channels"]
 
 TERMINAL_CONFIGS = ("DEFAULT", "RSE", "NRSE", "DIFF", "PSEUDO_DIFF")
 _AMP = {s.name: s for s in AMPLIFIER}
@@ -72,6 +73,38 @@ DAQ_DRIVER = (
 )
 
 register("daq_driver", DAQ_DRIVER)
+
+#: The amplifier's parameters the driver's table repeats (its ``drive_limits`` come from them). With an
+#: emulated card the emulator simulates the ``amplifier`` section: the two must agree.
+AMPLIFIER_SHARED = ("drive_mode", "model_file", "output_voltage_limit_v", "output_current_limit_a",
+                    "load_capacitance_f")
+
+
+def amplifier_mismatches(driver: dict, amplifier: dict) -> list[str]:
+    """Where the driver's amplifier (what it publishes) and an ``amplifier`` section (what is simulated) differ.
+
+    Parameters
+    ----------
+    driver : dict
+        ``daq_driver`` parameter values.
+    amplifier : dict
+        ``amplifier`` parameter values.
+
+    Returns
+    -------
+    list of str
+        One reason per differing quantity, naming both values; empty when they agree. A non-zero
+        ``amplifier_gain`` of the driver is compared with the gain of the amplifier's model file.
+
+    """
+    reasons = [f"{name}: daq_driver has {driver[name]!r}, amplifier has {amplifier[name]!r}"
+               for name in AMPLIFIER_SHARED if driver[name] != amplifier[name]]
+    if driver["amplifier_gain"] > 0 and not reasons:
+        model_gain = drive_limits_from_params(amplifier).gain
+        if driver["amplifier_gain"] != model_gain:
+            reasons.append(f"amplifier_gain: daq_driver has {driver['amplifier_gain']!r}, the amplifier's model "
+                           f"file has {model_gain!r}")
+    return reasons
 
 _NAMESPACE = re.compile(r"^/?[A-Za-z][A-Za-z0-9_]*(/[A-Za-z][A-Za-z0-9_]*)*$")
 _ADDRESS = re.compile(r"^(\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9_.\-]+):(\d{1,5})$")

@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 
 import pytest
-from piezo_daq.parameters import DAQ_DRIVER, driver_settings, expand_channels
+from piezo_daq.parameters import DAQ_DRIVER, amplifier_mismatches, driver_settings, expand_channels
 from piezo_model.parameters import defaults, node_table, resolve
 
 
@@ -98,3 +98,15 @@ def test_params_files_resolve_for_the_driver_as_ros_does(tmp_path):
     s = driver_settings(v)
     assert s.sample_rate_hz == 50000.0 and s.axes == ("/piezo_x", "/piezo_y")
     assert s.grpc_address == "127.0.0.1:31763"
+
+
+def test_the_drivers_amplifier_and_the_simulated_one_must_agree_and_a_difference_names_both_values():
+    amp = defaults("amplifier")
+    assert amplifier_mismatches(values(), amp) == []  # the shared entries have the same defaults
+    slow = values(output_current_limit_a=0.02, load_capacitance_f=30e-9)
+    assert amplifier_mismatches(slow, amp) == ["output_current_limit_a: daq_driver has 0.02, amplifier has 0.1",
+                                               "load_capacitance_f: daq_driver has 3e-08, amplifier has 1.5e-08"]
+    # Table 1's amplifier gain is 20 V/V: the same given explicitly agrees, another does not.
+    assert amplifier_mismatches(values(amplifier_gain=20.0), amp) == []
+    assert amplifier_mismatches(values(amplifier_gain=25.0), amp) == [
+        "amplifier_gain: daq_driver has 25.0, the amplifier's model file has 20.0"]

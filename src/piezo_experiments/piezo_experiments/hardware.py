@@ -5,9 +5,14 @@ With ``--hardware daq`` the graph runs ``piezo_daq``'s ``daq_driver`` in place o
 ``daq_emulator`` or an NI gRPC Device Server), a ``daq_emulator`` that this module starts for the run
 and stops after it: the same ``amplifier`` and ``tube_sim`` sections of the parameter files (and the
 run's overrides of them) configure the emulated amplifier and tube, so the numbers match ``--hardware
-sim`` with the same seeds. Experiments are batch runs: the emulator's clock is paced by the data
-(``--clock paced``, never an underflow whatever the host's load) and the driver waits for every block
-(``realtime: false``). A card given by address runs on its own clock: the driver stays real time.
+sim`` with the same seeds. One quantity has one source: the emulated sensor takes the driver's
+``sensor_gain_um_per_v`` and ``sensor_offset_um`` (so the driver's scaling gives the true position
+back), and the driver's amplifier values (its published ``drive_limits``) must equal the ``amplifier``
+section the emulator simulates: a run where they differ is refused, naming both values.
+
+Experiments are batch runs: the emulator's clock is paced by the data (``--clock paced``, never an
+underflow whatever the host's load) and the driver waits for every block (``realtime: false``). A
+card given by address runs on its own clock: the driver stays real time.
 """
 
 from __future__ import annotations
@@ -18,8 +23,9 @@ from collections.abc import Iterator
 from pathlib import Path
 
 from piezo_bringup.hosts import command_prefix
+from piezo_bringup.launcher import GraphError
 from piezo_daq.emulator.process import EmulatorProcess
-from piezo_daq.parameters import DAQ_DRIVER  # noqa: F401 - registers the driver's table for resolve()
+from piezo_daq.parameters import amplifier_mismatches  # importing it registers the driver's table for resolve()
 
 from piezo_experiments.common import node_params
 
@@ -56,11 +62,18 @@ def hardware_side(hardware: str, drive_mode: str, params_files, overrides: dict,
         yield {}
         return
     files = [Path(p) for p in params_files]
-    address = node_params("daq_driver", files, overrides.get("daq_driver"), namespace)["grpc_address"].strip()
-    if address:
+    driver = node_params("daq_driver", files, overrides.get("daq_driver"), namespace)
+    if driver["grpc_address"].strip():
         yield {}
         return
-    args = ["--namespace", namespace, "--drive-mode", drive_mode, "--clock", "paced"]
+    amplifier = node_params("amplifier", files, overrides.get("amplifier"), namespace)
+    mismatches = amplifier_mismatches(dict(driver, drive_mode=drive_mode), dict(amplifier, drive_mode=drive_mode))
+    if mismatches:
+        raise GraphError("--hardware daq: the driver would publish drive limits of another amplifier than the "
+                         f"emulated one ({'; '.join(mismatches)}): give both sections the same values")
+    args = ["--namespace", namespace, "--drive-mode", drive_mode, "--clock", "paced",
+            "--sensor-gain-um-per-v", repr(float(driver["sensor_gain_um_per_v"])),
+            "--sensor-offset-um", repr(float(driver["sensor_offset_um"]))]
     for f in files:
         args += ["--params-file", str(f)]
     for node in ("amplifier", "tube_sim"):
