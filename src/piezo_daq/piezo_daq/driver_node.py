@@ -39,17 +39,13 @@ from piezo_waveform.ros_glue import (
     waveform_msg,
     waveform_qos,
 )
-from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.duration import Duration
 from rclpy.lifecycle import LifecycleState, TransitionCallbackReturn
-from rclpy.parameter import Parameter
 
 from piezo_daq.daqmx_io import ConfigureError, DaqmxDevice, preload
 from piezo_daq.driver_core import DriverCore
 from piezo_daq.parameters import DAQ_DRIVER, driver_settings
 from piezo_msgs.msg import DriveLimits, Waveform
-
-_AXES = next(s for s in DAQ_DRIVER if s.name == "axes")
 
 
 class DaqDriver(ManagedWaveformNode):
@@ -58,12 +54,7 @@ class DaqDriver(ManagedWaveformNode):
     def __init__(self):
         super().__init__("daq_driver")
         preload()  # before run_node's gc.freeze() (see there); a missing nidaqmx is reported at configure
-        # `axes` defaults to [], which rclpy would take for a byte array: declared with its type.
-        self.params = ParameterHandler(self, [s for s in DAQ_DRIVER if s.name != "axes"], self._validate)
-        axes = self.declare_parameter("axes", Parameter.Type.STRING_ARRAY,
-                                      ParameterDescriptor(description=_AXES.description)).value
-        self.params.values["axes"] = list(axes or [])
-        self.add_post_set_parameters_callback(self._axes_set)
+        self.params = ParameterHandler(self, DAQ_DRIVER, self._validate)
         self.diag = DiagnosticsReporter(self, "daq_driver")
         self.settings = None
         self.device: DaqmxDevice | None = None
@@ -93,11 +84,6 @@ class DaqDriver(ManagedWaveformNode):
             return (f"driver parameters change only while unconfigured (now {self.lifecycle_state}: deactivate and "
                     "clean up first), as the tasks are made at configure")
         return None
-
-    def _axes_set(self, params) -> None:
-        # ParameterHandler stores what was set; None (no value) means the default, [].
-        if self.params.values.get("axes") is None:
-            self.params.values["axes"] = []
 
     def _topic(self, axis: int, name: str) -> str:
         ns = self.settings.axes[axis]

@@ -27,6 +27,7 @@ from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
+from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 
@@ -132,8 +133,15 @@ def declare_parameters(node, table, read_at_start_only: bool = True) -> dict:
     is refused with that reason rather than stored and ignored. Nodes whose parameters may change
     while they run use :class:`ParameterHandler` instead.
     """
-    values = {spec.name: node.declare_parameter(spec.name, spec.default, parameter_descriptor(spec)).value
-              for spec in table}
+    values = {}
+    for spec in table:
+        if isinstance(spec.default, list) and not spec.default:
+            # rclpy would take [] for a byte array: declare the type; unset, the value is the default []
+            value = node.declare_parameter(spec.name, Parameter.Type.STRING_ARRAY,
+                                           parameter_descriptor(spec)).value
+            values[spec.name] = [] if value is None else list(value)
+        else:
+            values[spec.name] = node.declare_parameter(spec.name, spec.default, parameter_descriptor(spec)).value
     if not read_at_start_only:
         return values
     names = sorted(values)
