@@ -72,6 +72,11 @@ def errors(diags) -> list[str]:
             if "daq_driver" in s.name and s.level >= DiagnosticStatus.ERROR]
 
 
+def reported(diags, *parts: str) -> bool:
+    """Some error status of the driver names every one of ``parts``."""
+    return any(all(p in m for p in parts) for m in errors(diags))
+
+
 def test_configure_activate_stream_deactivate_ramps_to_zero(test_node, tmp_path):
     diags, measured, limits = collect(test_node)
     with emulator(log_path=tmp_path / "emu.log") as emu, driver(emu.address, log_path=tmp_path / "drv.log") as proc:
@@ -83,8 +88,9 @@ def test_configure_activate_stream_deactivate_ramps_to_zero(test_node, tmp_path)
         assert test_node.spin_until(lambda: len(measured) >= 40, 20.0)
         assert lc.transition(FQN, DEACTIVATE, 10.0)   # while the input still comes: the output is not at 0
         n_at_stop = feeder.sent
-        test_node.spin_for(0.5)
-        held = emu.state()["held_output_v"]
+        # The ramp is out when the card holds 0 V and the driver's diagnostics say it wrote 0 V last.
+        assert test_node.spin_until(lambda: emu.state()["held_output_v"] == [0.0, 0.0]
+                                    and float(value(diags, "last_written_v") or "nan") == 0.0, 20.0)
         assert proc.poll() is None
     assert proc.returncode == 0
     lim = limits[-1]
@@ -95,8 +101,6 @@ def test_configure_activate_stream_deactivate_ramps_to_zero(test_node, tmp_path)
     assert all(b.sample_rate == FS and b.quantity == "position" and b.unit == "um" for b in measured)
     # The ramp was measured and published after the last input block written, and the output is at 0.
     assert firsts[-1] < n_at_stop * BLOCK + 16 * BLOCK
-    assert held == [0.0, 0.0]
-    assert float(value(diags, "last_written_v")) == 0.0
     # The plant answers the input: measured[n] follows input[n - 1] through the amplifier and tube.
     idx, pos = measured_samples(measured)
     u = sine()(idx - 1)
@@ -148,18 +152,17 @@ def test_injected_underflow_ramps_to_zero_goes_inactive_and_restarts(test_node, 
         assert test_node.spin_until(lambda: len(measured) >= 30, 20.0)
         emu.control("force_underflow")
         assert wait_state(test_node, FQN, "inactive", 10.0)
-        test_node.spin_for(0.3)
-        held = emu.state()["held_output_v"]
+        assert test_node.spin_until(lambda: emu.state()["held_output_v"] == [0.0, 0.0]
+                                    and "ao_underflow" in (value(diags, "fault") or ""), 20.0)
         before = list(measured)
         assert lc.transition(FQN, ACTIVATE, 10.0)  # a fault is not the end: activate starts again
         assert test_node.spin_until(lambda: len(measured) >= len(before) + 3, 20.0)
         lc.deactivate(FQN, 10.0)
         assert proc.poll() is None
-    assert held == [0.0, 0.0]
     contiguous(before, diags)  # up to the fault: no hole (the partial last block, if any, is in)
-    assert counter(diags, "ao_underflow") >= 1
+    assert counter(diags, "ao_underflow") == 1  # one injected, one reported
     assert any("ao_underflow" in m and "ramped" in m for m in errors(diags))
-    assert value(diags, "fault") is not None
+    assert value(diags, "fault").startswith("ao_underflow: output ramped from ")
 
 
 def test_input_overflow_ramps_to_zero_and_goes_inactive(test_node, tmp_path):
@@ -171,12 +174,10 @@ def test_input_overflow_ramps_to_zero_and_goes_inactive(test_node, tmp_path):
         assert test_node.spin_until(lambda: len(measured) >= 20, 20.0)
         emu.control("force_overflow")
         assert wait_state(test_node, FQN, "inactive", 10.0)
-        test_node.spin_for(0.3)
-        held = emu.state()["held_output_v"]
+        assert test_node.spin_until(lambda: emu.state()["held_output_v"] == [0.0, 0.0]
+                                    and reported(diags, "ai_overflow", "-200279"), 20.0)
         assert proc.poll() is None
-    assert held == [0.0, 0.0]
     contiguous(measured, diags)
-    assert any("ai_overflow" in m and "-200279" in m for m in errors(diags))
 
 
 def test_unknown_device_channel_or_server_refuses_configure_with_the_reason(test_node, tmp_path):
@@ -186,13 +187,11 @@ def test_unknown_device_channel_or_server_refuses_configure_with_the_reason(test
         lc = test_node.lifecycle()
         assert not lc.transition(FQN, CONFIGURE, 20.0)
         assert state(test_node, FQN) == "unconfigured"
-        test_node.spin_for(0.3)
-        assert any("'Dev9' not found" in m and "Dev1 (PCIe-6361)" in m for m in errors(diags))
+        assert test_node.spin_until(lambda: reported(diags, "'Dev9' not found", "Dev1 (PCIe-6361)"), 10.0)
 
         assert all(r.successful for r in set_parameters(test_node, FQN, device="Dev1", ao_channel="ao7"))
         assert not lc.transition(FQN, CONFIGURE, 20.0)
-        test_node.spin_for(0.3)
-        assert any("'Dev1/ao7' does not exist" in m and "Dev1/ao0, Dev1/ao1" in m for m in errors(diags))
+        assert test_node.spin_until(lambda: reported(diags, "'Dev1/ao7' does not exist", "Dev1/ao0, Dev1/ao1"), 10.0)
 
         dead = emu.port + 1 if emu.port < 65535 else emu.port - 1
         assert all(r.successful for r in set_parameters(test_node, FQN, ao_channel="ao0",
@@ -200,13 +199,12 @@ def test_unknown_device_channel_or_server_refuses_configure_with_the_reason(test
         t0 = time.monotonic()
         assert not lc.transition(FQN, CONFIGURE, 20.0)
         assert time.monotonic() - t0 < 10.0
-        test_node.spin_for(0.3)
-        assert any(f"cannot reach an NI gRPC Device Server at 127.0.0.1:{dead}" in m for m in errors(diags))
+        unreachable = f"cannot reach an NI gRPC Device Server at 127.0.0.1:{dead}"
+        assert test_node.spin_until(lambda: reported(diags, unreachable), 10.0)
 
         assert all(r.successful for r in set_parameters(test_node, FQN, grpc_address=""))
         assert not lc.transition(FQN, CONFIGURE, 20.0)
-        test_node.spin_for(0.3)
-        assert any("NI-DAQmx is not installed" in m and "grpc_address" in m for m in errors(diags))
+        assert test_node.spin_until(lambda: reported(diags, "NI-DAQmx is not installed", "grpc_address"), 10.0)
 
         assert all(r.successful for r in set_parameters(test_node, FQN, grpc_address=emu.address))
         assert lc.transition(FQN, CONFIGURE, 20.0)
@@ -290,3 +288,28 @@ def test_two_axes_share_the_clock_with_aligned_indices_and_no_cross_talk(test_no
         # Each axis reads exactly its own output one tick later: aligned, and nothing of the other axis.
         assert loopback_error([b for b in got[ax] if b.first_sample < 56 * BLOCK], sent) <= 1e-12, ax
     assert counter(diags, "piezo_y_input_late") > 0 and counter(diags, "piezo_y_gap") == 1
+
+
+def test_the_drivers_table_declares_every_parameter_axes_as_a_string_array():
+    """``axes`` (default []) is declared from the table like the rest: rclpy would take [] for a byte array."""
+    import rclpy
+    from piezo_daq.parameters import DAQ_DRIVER
+    from piezo_waveform.ros_glue import ParameterHandler
+    from rcl_interfaces.msg import ParameterType
+    from rclpy.parameter import Parameter
+
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    try:
+        node = rclpy.create_node("daq_driver_table", context=context)
+        handler = ParameterHandler(node, DAQ_DRIVER, lambda changes: None)
+        assert handler.values["axes"] == []  # unset: the table's default
+        assert all(node.has_parameter(p.name) for p in DAQ_DRIVER)
+        described = node.describe_parameter("axes")
+        assert described.type == ParameterType.PARAMETER_STRING_ARRAY
+        assert described.description == next(p.description for p in DAQ_DRIVER if p.name == "axes")
+        assert node.set_parameters([Parameter("axes", value=["/piezo_x", "/piezo_y"])])[0].successful
+        assert handler.values["axes"] == ["/piezo_x", "/piezo_y"]
+        node.destroy_node()
+    finally:
+        rclpy.shutdown(context=context)
