@@ -8,6 +8,7 @@ default, description, range, choices, dynamic) are read here, so this module nee
 from __future__ import annotations
 
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
+from rclpy.parameter import Parameter
 
 __all__ = ["ParameterHandler", "declare_parameters", "outside_choices", "parameter_descriptor"]
 
@@ -37,6 +38,14 @@ def outside_choices(table, values) -> list[str]:
             for name, value in values.items() if name in choices and value not in choices[name]]
 
 
+def _declare(node, spec):
+    if isinstance(spec.default, list) and not spec.default:
+        # rclpy would take [] for a byte array: declare the type; unset, the value is the default []
+        value = node.declare_parameter(spec.name, Parameter.Type.STRING_ARRAY, parameter_descriptor(spec)).value
+        return [] if value is None else list(value)
+    return node.declare_parameter(spec.name, spec.default, parameter_descriptor(spec)).value
+
+
 def declare_parameters(node, table, read_at_start_only: bool = True) -> dict:
     """Declare a node's parameters up front from its table; return their values.
 
@@ -62,8 +71,7 @@ def declare_parameters(node, table, read_at_start_only: bool = True) -> dict:
     # Registered before the declarations: rclpy runs it on each declared value, so a bad value
     # from -p or a params file ends the start-up.
     node.add_on_set_parameters_callback(refuse_outside_choices)
-    values = {spec.name: node.declare_parameter(spec.name, spec.default, parameter_descriptor(spec)).value
-              for spec in table}
+    values = {spec.name: _declare(node, spec) for spec in table}
     if read_at_start_only:
         names = sorted(values)
 
