@@ -38,8 +38,8 @@ enforces or a set of choices that the declaration enforces (`piezo_waveform.ros_
 start-up (params file or `-p`) and at run time (`ros2 param set`), refusing with the reason, which
 names the range or the valid choices (`storage must be one of ['mcap', 'sqlite3'], got 'bogus'`); a
 node started with such a value exits with status 2, managed nodes too. "at run time" yes: the
-value may change while the node runs (applied at the next block boundary); no: a change while it runs is refused with the reason (managed nodes take any change
-while unconfigured).
+value may change while the node runs (applied at the next block boundary); no: a change while it
+runs is refused with the reason (managed nodes take any change while unconfigured).
 """
 
 
