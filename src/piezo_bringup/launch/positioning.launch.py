@@ -51,7 +51,7 @@ from piezo_bringup.graph import (
     write_params_file,
 )
 from piezo_bringup.hosts import PROFILE_ENVS, with_profile
-from piezo_bringup.launcher import remove_stale_temp_dirs
+from piezo_bringup.processes import remove_stale_temp_dirs
 from piezo_waveform.claim import held_claims
 from piezo_waveform.ros_glue import NAMESPACE_CHECKED_ENV, find_running
 
@@ -188,8 +188,12 @@ def _setup(context):
     hardware = LaunchConfiguration("hardware").perform(context)
     realtime = LaunchConfiguration("realtime").perform(context).lower() in TRUE
     record = LaunchConfiguration("record").perform(context).lower() in TRUE
+    # The shipped defaults, then the user's file (its node-specific sections win over both).
+    files = [shipped] + ([user_file] if user_file and os.path.abspath(user_file) != shipped else [])
+    # The counts follow the values these files set (a recorder's topics), and their sections are
+    # checked: a misspelled node or parameter ends the launch with the valid names.
     specs = positioning_graph(drive_mode, feedforward_mode, with_recorder=record, hardware=hardware,
-                              realtime=realtime)
+                              realtime=realtime, params_files=files, namespace=namespace)
     only = [n.strip() for n in LaunchConfiguration("nodes").perform(context).split(",") if n.strip()]
     if only:
         # The waits (readers per topic) stay those of the whole graph: the other host's nodes count.
@@ -207,14 +211,13 @@ def _setup(context):
     profile = {k: v for k, v in with_profile(dict(os.environ)).items() if k in PROFILE_ENVS}
     actions = []
     for spec in specs:
-        # The shipped defaults, then the user's file (its node-specific sections win over both).
-        files = [shipped] + ([user_file] if user_file and os.path.abspath(user_file) != shipped else [])
+        node_files = list(files)
         if spec.parameters:
             # Node-qualified, after the user's file: the graph's own values (counts, modes) win over
             # wildcard and /**/name sections, as a launch argument should.
-            files.append(str(write_params_file(os.path.join(own, f"{spec.name}.yaml"), namespace, [spec])))
+            node_files.append(str(write_params_file(os.path.join(own, f"{spec.name}.yaml"), namespace, [spec])))
         kwargs = dict(package=spec.package, executable=spec.executable, name=spec.name, namespace=namespace,
-                      parameters=files, output="screen",
+                      parameters=node_files, output="screen",
                       # Checked just now: the nodes skip their own second of DDS discovery (each still
                       # claims its name on this machine).
                       additional_env={NAMESPACE_CHECKED_ENV: "1", **profile})

@@ -20,23 +20,26 @@ below follow from which nodes run.
 from __future__ import annotations
 
 import dataclasses
+import difflib
 from pathlib import Path
 
 import yaml
+from piezo_daq.parameters import DAQ_DRIVER  # noqa: F401 - registers daq_driver's table: overrides of it are checked
 from piezo_model.drives import DRIVE_MODES, model_for_drive
 from piezo_model.inverse import MODES as FIR_MODES
-from piezo_model.parameters import node_table, validate
+from piezo_model.parameters import NODE_PARAMETERS, node_table, resolve, spec, validate
 
 __all__ = [
     "DEFAULT_NAMESPACE", "DRIVE_MODES", "FEEDFORWARD_MODES", "GRAPH_NODE_NAMES", "HARDWARE", "NodeSpec",
-    "RECORDER_DEFAULT_TOPICS", "default_params_file", "positioning_graph", "write_params_file",
+    "RECORDER_DEFAULT_TOPICS", "check_overrides", "check_params_files", "default_params_file", "positioning_graph",
+    "reader_counts", "write_params_file",
 ]
 
 FEEDFORWARD_MODES = FIR_MODES + ("iterative",)
 HARDWARE = ("sim", "external", "daq")
 DEFAULT_NAMESPACE = "/piezo"
-# The recorder's default topics (its `topics` parameter).
-RECORDER_DEFAULT_TOPICS = ("desired_position", "amplifier_input", "drive", "measured_position", "tracking")
+#: The recorder's default topics: its `topics` parameter's default, from its table.
+RECORDER_DEFAULT_TOPICS = tuple(spec("recorder", "topics").default)
 #: Names a running graph holds in its namespace (a second graph there is refused).
 GRAPH_NODE_NAMES = ("trajectory_generator", "feedforward", "amplifier", "tube_sim", "tracking_monitor", "recorder",
                     "daq_driver")
@@ -79,15 +82,43 @@ def default_params_file() -> Path:
     return Path(get_package_share_directory("piezo_bringup")) / "config" / "params.yaml"
 
 
-def _check_overrides(overrides: dict) -> None:
+# ROS parameters every rclpy node declares (not in the tables); a params file may set them.
+ROS_BUILTIN_PARAMETERS = ("use_sim_time", "qos_overrides", "start_type_description_service")
+
+
+def _table_name(node: str) -> str:
+    """The parameter table of a node name: relays (``relay``, ``relay_2``) share one."""
+    return "relay" if node.startswith("relay") else node
+
+
+def _unknown(what: str, name: str, valid) -> str:
+    """Why ``name`` is refused, with the closest valid name and all of them."""
+    valid = sorted(valid)
+    close = difflib.get_close_matches(name, valid, n=1)
+    hint = f" (did you mean {close[0]!r}?)" if close else ""
+    return f"unknown {what} {name!r}{hint}; valid: {', '.join(valid)}"
+
+
+def check_overrides(overrides: dict) -> None:
+    """Refuse overrides of unknown nodes or parameters and bad values, with every reason at once.
+
+    Raises
+    ------
+    ValueError
+        Naming each unknown node or parameter with the valid ones, and each bad value.
+
+    """
     reasons = []
     for node, params in overrides.items():
-        table_name = "relay" if node.startswith("relay") else node
-        try:
-            node_table(table_name)
-        except ValueError:
-            continue  # a node of another package (a DAQ driver) checks its own
+        table_name = _table_name(node)
+        if table_name not in NODE_PARAMETERS:
+            reasons.append(_unknown("node", node, NODE_PARAMETERS))
+            continue
+        names = [s.name for s in node_table(table_name)]
         for name, value in params.items():
+            if name not in names:
+                reasons.append(f"{node}: " + _unknown("parameter", name, names))
+                continue
             why = validate(table_name, name, value)
             if why:
                 reasons.append(f"{node}.{why}" if why.startswith(name) else f"{node}: {why}")
@@ -95,10 +126,110 @@ def _check_overrides(overrides: dict) -> None:
         raise ValueError("; ".join(reasons))
 
 
+def check_params_files(params_files) -> None:
+    """Refuse params-file sections of unknown nodes and parameters that no node declares.
+
+    A node-specific section (``/**/tube_sim``, ``/piezo/tube_sim``) may hold only that node's
+    parameters; a wildcard section (``/**``, ``/piezo/*``) only parameters some node declares.
+    ROS's own (``use_sim_time``, ...) are accepted everywhere.
+
+    Raises
+    ------
+    ValueError
+        Naming the file, the section and each unknown name with the valid ones.
+
+    """
+    every = {s.name for table in NODE_PARAMETERS.values() for s in table} | set(ROS_BUILTIN_PARAMETERS)
+    reasons = []
+    for path in params_files:
+        data = yaml.safe_load(Path(path).read_text()) or {}
+        if not isinstance(data, dict):
+            raise ValueError(f"parameter file {path}: expected a mapping of node sections")
+        for key, section in data.items():
+            node = str(key).rstrip("/").rsplit("/", 1)[-1]
+            body = (section or {}).get("ros__parameters", {}) or {}
+            if "*" in node:
+                valid = every
+            elif _table_name(node) in NODE_PARAMETERS:
+                valid = {s.name for s in node_table(_table_name(node))} | set(ROS_BUILTIN_PARAMETERS)
+            else:
+                reasons.append(f"{path}: section {key!r}: " + _unknown("node", node, NODE_PARAMETERS))
+                continue
+            for name in body:
+                if name not in valid:
+                    reasons.append(f"{path}: section {key!r}: " + _unknown("parameter", name, valid - set(
+                        ROS_BUILTIN_PARAMETERS)))
+    if reasons:
+        raise ValueError("; ".join(reasons))
+
+
+def _check_choices(drive_mode: str, feedforward_mode: str, hardware: str) -> None:
+    if drive_mode not in DRIVE_MODES:
+        raise ValueError(f"drive_mode must be one of {DRIVE_MODES}, got {drive_mode!r}")
+    if feedforward_mode not in FEEDFORWARD_MODES:
+        raise ValueError(f"feedforward_mode must be one of {FEEDFORWARD_MODES}, got {feedforward_mode!r}")
+    if hardware not in HARDWARE:
+        raise ValueError(f"hardware must be one of {HARDWARE}, got {hardware!r}")
+
+
+def _relative_topics(topics, namespace: str) -> set[str]:
+    """Topic names relative to the namespace (absolute ones elsewhere are no reader of the graph)."""
+    ns = "/" + namespace.strip("/") if namespace.strip("/") else ""
+    out = set()
+    for t in topics:
+        if not t.startswith("/"):
+            out.add(t)
+        elif t.startswith(ns + "/"):
+            out.add(t[len(ns) + 1:])
+    return out
+
+
+def reader_counts(in_force, with_monitor: bool, with_recorder: bool, feedforward_mode: str, namespace: str,
+                  extra_subscribers: dict) -> dict:
+    """How many readers each producer of the graph waits for, from the parameters in force.
+
+    Parameters
+    ----------
+    in_force : callable
+        ``in_force(node)`` gives the node's parameters as it will resolve them (files, then overrides).
+    with_monitor, with_recorder : bool
+        Whether the tracking monitor / the recorder run.
+    feedforward_mode : str
+        ``iterative`` adds the learner's measured_position subscription.
+    namespace : str
+        The graph's namespace (the recorder's absolute topic names are resolved against it).
+    extra_subscribers : dict
+        ``{topic: n}`` readers outside the graph (a test probe).
+
+    Returns
+    -------
+    dict
+        ``wait_for_subscribers`` of the generator, feedforward, amplifier and of the hardware side
+        (``measured``).
+
+    """
+    recorded = _relative_topics(in_force("recorder")["topics"], namespace) if with_recorder else set()
+
+    def readers(topic: str) -> int:
+        return (1 if topic in recorded else 0) + extra_subscribers.get(topic, 0)
+
+    mon = 1 if with_monitor else 0
+    gen = in_force("trajectory_generator")
+    # The generator's own measured_position subscription (batch-mode flow control).
+    flow_control = 0 if gen["realtime"] or gen["max_blocks_ahead"] == 0 else 1
+    learning = 1 if feedforward_mode == "iterative" else 0
+    return {
+        "trajectory_generator": 1 + mon + readers("desired_position"),
+        "feedforward": 1 + readers("amplifier_input"),
+        "amplifier": 1 + readers("drive"),
+        "measured": mon + flow_control + learning + readers("measured_position"),
+    }
+
+
 def positioning_graph(drive_mode: str = "voltage", feedforward_mode: str = "dc_gain", overrides: dict | None = None,
                       with_monitor: bool = True, with_recorder: bool = False, recorder_parameters: dict | None = None,
                       extra_subscribers: dict | None = None, hardware: str = "sim",
-                      realtime: bool = False) -> list[NodeSpec]:
+                      realtime: bool = False, params_files=(), namespace: str = DEFAULT_NAMESPACE) -> list[NodeSpec]:
     """The graph's nodes with the parameters the choices imply.
 
     Parameters
@@ -108,12 +239,12 @@ def positioning_graph(drive_mode: str = "voltage", feedforward_mode: str = "dc_g
     feedforward_mode : {'dc_gain', 'exact_inverse', 'optimal_inverse', 'iterative'}
         Feedforward mode.
     overrides : dict, optional
-        ``{node_name: {param: value}}`` on top of the params file; checked against the nodes'
-        parameter tables (ValueError with every reason).
+        ``{node_name: {param: value}}`` on top of the params files; checked against the nodes'
+        parameter tables (ValueError naming each unknown node or parameter, and each bad value).
     with_monitor, with_recorder : bool
         Include the tracking monitor / the rosbag2 recorder.
     recorder_parameters : dict, optional
-        The recorder's parameters (``output``, ``topics``, ``storage``).
+        The recorder's parameters (``output``, ``topics``, ``storage``); ``overrides['recorder']`` wins.
     extra_subscribers : dict, optional
         ``{topic: n}`` subscriptions outside the graph (a test probe) that the producers should
         wait for before their first block.
@@ -121,34 +252,34 @@ def positioning_graph(drive_mode: str = "voltage", feedforward_mode: str = "dc_g
         Who stands on the hardware side (module notes).
     realtime : bool
         Pace the generator and the hardware side by the wall clock.
+    params_files : list of path
+        The parameter files every node gets, in order: the counts follow the values in force
+        (a recorder's ``topics`` set there), and their sections are checked like the overrides.
+    namespace : str
+        The graph's namespace (which sections of the files apply).
 
     """
-    if drive_mode not in DRIVE_MODES:
-        raise ValueError(f"drive_mode must be one of {DRIVE_MODES}, got {drive_mode!r}")
-    if feedforward_mode not in FEEDFORWARD_MODES:
-        raise ValueError(f"feedforward_mode must be one of {FEEDFORWARD_MODES}, got {feedforward_mode!r}")
-    if hardware not in HARDWARE:
-        raise ValueError(f"hardware must be one of {HARDWARE}, got {hardware!r}")
+    _check_choices(drive_mode, feedforward_mode, hardware)
     overrides = {k: dict(v) for k, v in (overrides or {}).items()}
-    _check_overrides(overrides)
-    extra = extra_subscribers or {}
-    recorded = set((recorder_parameters or {}).get("topics", RECORDER_DEFAULT_TOPICS)) if with_recorder else set()
+    if recorder_parameters:
+        overrides["recorder"] = {**recorder_parameters, **overrides.get("recorder", {})}
+    check_overrides(overrides)
+    check_params_files(params_files)
+    overrides["trajectory_generator"] = {"realtime": realtime, **overrides.get("trajectory_generator", {})}
+    realtime = bool(overrides["trajectory_generator"]["realtime"])
 
-    def rec(topic: str) -> int:
-        return 1 if topic in recorded else 0
+    def in_force(node: str) -> dict:
+        return resolve(node, namespace, params_files, overrides=overrides.get(node, {}))
 
-    mon = 1 if with_monitor else 0
-    gen = {"realtime": realtime, **overrides.get("trajectory_generator", {})}
-    realtime = bool(gen["realtime"])
-    # The generator's own measured_position subscription (batch-mode flow control).
-    flow_control = 0 if realtime or gen.get("max_blocks_ahead", 1) == 0 else 1
-    learning = 1 if feedforward_mode == "iterative" else 0
-    waits = {
-        "trajectory_generator": 1 + mon + rec("desired_position") + extra.get("desired_position", 0),
-        "feedforward": 1 + rec("amplifier_input") + extra.get("amplifier_input", 0),
-        "amplifier": 1 + rec("drive") + extra.get("drive", 0),
-        "measured": mon + rec("measured_position") + flow_control + learning + extra.get("measured_position", 0),
-    }
+    waits = reader_counts(in_force, with_monitor, with_recorder, feedforward_mode, namespace,
+                          extra_subscribers or {})
+    return _node_specs(drive_mode, feedforward_mode, overrides, waits, with_monitor, with_recorder, hardware,
+                       realtime)
+
+
+def _node_specs(drive_mode: str, feedforward_mode: str, overrides: dict, waits: dict, with_monitor: bool,
+                with_recorder: bool, hardware: str, realtime: bool) -> list[NodeSpec]:
+    """The specs in start order, each with the graph's values and then the overrides."""
     # The generator starts its clock only when the hardware side subscribes (it does when active);
     # other readers of its input (recorder, probe) must not count for it.
     chain_up = [f"amplifier_input:{waits['feedforward']}"]
@@ -179,11 +310,11 @@ def positioning_graph(drive_mode: str = "voltage", feedforward_mode: str = "dc_g
     if with_monitor:
         specs.append(NodeSpec("piezo_bringup", "tracking_monitor", "tracking_monitor", params("tracking_monitor", {})))
     if with_recorder:
-        specs.append(NodeSpec("piezo_bringup", "recorder", "recorder", params("recorder", recorder_parameters or {})))
+        specs.append(NodeSpec("piezo_bringup", "recorder", "recorder", params("recorder", {})))
     # Last, so that everything downstream is up when the first block leaves.
     # In real time the stream starts on the wall clock, so a restarted generator continues ahead of
     # where it stopped (downstream sees a gap, not a rewind).
-    gen_base = {"wait_for_topics": chain_up, "realtime": realtime, **({"start_sample": -1} if realtime else {})}
+    gen_base = {"wait_for_topics": chain_up, **({"start_sample": -1} if realtime else {})}
     specs.append(NodeSpec("piezo_feedforward", "trajectory_generator", "trajectory_generator",
                           params("trajectory_generator", gen_base, waits["trajectory_generator"])))
     return specs

@@ -18,9 +18,12 @@ from piezo_waveform.ros_glue import NAMESPACE_CHECKED_ENV
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.signals import SignalHandlerOptions
 
+from piezo_bringup.errors import GraphError
 from piezo_bringup.graph import NodeSpec
 from piezo_bringup.hosts import PROFILE_ENVS
-from piezo_bringup.launcher import GraphError, GraphProcesses, LifecycleClient, check_not_running, localhost_environment
+from piezo_bringup.launcher import check_not_running
+from piezo_bringup.lifecycle_client import LifecycleClient
+from piezo_bringup.processes import GraphProcesses, localhost_environment
 
 __all__ = ["GraphSession", "experiment_domain_id", "run_until"]
 
@@ -127,7 +130,7 @@ def run_until(session: GraphSession, specs: list[NodeSpec], params_files, done: 
     grace_s : float
         Spinning after ``done()``, so that the recorder takes the same blocks off the wire.
     procs_factory : callable
-        Builds the processes (:class:`~piezo_bringup.launcher.GraphProcesses`; benchmarks wrap it).
+        Builds the processes (:class:`~piezo_bringup.processes.GraphProcesses`; benchmarks wrap it).
 
     Raises
     ------

@@ -17,7 +17,9 @@ import ament_index_python.packages as ament_packages
 import pytest
 import yaml
 
-LAUNCH_FILE = Path(__file__).resolve().parents[1] / "launch" / "positioning.launch.py"
+SHARE = Path(__file__).resolve().parents[1]
+LAUNCH_FILE = SHARE / "launch" / "positioning.launch.py"
+SHIPPED = str(SHARE / "config" / "params.yaml")
 
 
 class _Recorder:
@@ -66,8 +68,8 @@ def _stub_modules(monkeypatch):
         "launch_ros.actions": types.SimpleNamespace(LifecycleNode=LifecycleNode, Node=Node),
         "launch_ros.ros_adapters": types.SimpleNamespace(get_ros_node=lambda context: None),
     }
-    # The real ament index, with the share directory a real install would have.
-    monkeypatch.setattr(ament_packages, "get_package_share_directory", lambda p: f"/share/{p}")
+    # The share directory a real install would have (the source package's: its config/params.yaml).
+    monkeypatch.setattr(ament_packages, "get_package_share_directory", lambda p: str(SHARE))
     for name, mod in mods.items():
         monkeypatch.setitem(sys.modules, name, mod)
     return created, LifecycleNode
@@ -81,8 +83,11 @@ def _load(monkeypatch):
     return module, created, lifecycle_cls
 
 
-def _run_setup(monkeypatch, **args):
+def _run_setup(monkeypatch, tmp_path, user_params: str = "", **args):
+    """Run the launch file's set-up with these arguments; ``user_params`` is the user's params file's text."""
     module, created, lifecycle_cls = _load(monkeypatch)
+    user_file = tmp_path / "p.yaml"
+    user_file.write_text(user_params or "/**:\n  ros__parameters:\n    block_size: 1024\n")
     checked = []
     monkeypatch.setattr(module, "_refuse_if_running", lambda context, ns, names: checked.append((ns, names)))
     description = module.generate_launch_description()
@@ -91,7 +96,7 @@ def _run_setup(monkeypatch, **args):
             "nodes"} <= declared
     setup = description.args[0][-1].kwargs["function"]
     created["functions"].clear()
-    context = {"namespace": "/piezo_y", "params_file": "/tmp/p.yaml", "drive_mode": "voltage",
+    context = {"namespace": "/piezo_y", "params_file": str(user_file), "drive_mode": "voltage",
                "feedforward_mode": "dc_gain", "hardware": "sim", "realtime": "true", "record": "false", "nodes": "",
                **args}
     created["actions"] = setup(context)
@@ -104,14 +109,14 @@ def _own(node) -> dict:
     """The parameters the launch file wrote for a node (its node-qualified file after the user's)."""
     files = node.kwargs["parameters"]
     # The shipped defaults, the user's file, the graph's own node-qualified values: in that order.
-    assert files[:2] == ["/share/piezo_bringup/config/params.yaml", "/tmp/p.yaml"] and len(files) == 3
+    assert files[0] == SHIPPED and Path(files[1]).name == "p.yaml" and len(files) == 3
     data = yaml.safe_load(Path(files[2]).read_text())
     return data[f"/piezo_y/{node.kwargs['name']}"]["ros__parameters"]
 
 
 @pytest.mark.parametrize("drive_mode,ff_mode", [("voltage", "dc_gain"), ("charge_dc_accurate", "optimal_inverse")])
-def test_launch_file_starts_the_graph(monkeypatch, drive_mode, ff_mode):
-    created, lifecycle_cls = _run_setup(monkeypatch, drive_mode=drive_mode, feedforward_mode=ff_mode)
+def test_launch_file_starts_the_graph(monkeypatch, tmp_path, drive_mode, ff_mode):
+    created, lifecycle_cls = _run_setup(monkeypatch, tmp_path, drive_mode=drive_mode, feedforward_mode=ff_mode)
     nodes = {n.kwargs["executable"]: n for n in created["nodes"]}
     assert set(nodes) == {"trajectory_generator", "feedforward", "amplifier", "tube_sim", "tracking_monitor"}
     assert {e for e, n in nodes.items() if isinstance(n, lifecycle_cls)} == {"amplifier", "tube_sim"}
@@ -140,8 +145,8 @@ def test_launch_file_starts_the_graph(monkeypatch, drive_mode, ff_mode):
     assert on_exit(event, running) is None
 
 
-def test_launch_file_external_hardware_leaves_the_emulators_out(monkeypatch):
-    created, _ = _run_setup(monkeypatch, hardware="external", realtime="false")
+def test_launch_file_external_hardware_leaves_the_emulators_out(monkeypatch, tmp_path):
+    created, _ = _run_setup(monkeypatch, tmp_path, hardware="external", realtime="false")
     nodes = {n.kwargs["executable"]: n for n in created["nodes"]}
     assert set(nodes) == {"trajectory_generator", "feedforward", "tracking_monitor"}
     gen = _own(nodes["trajectory_generator"])
@@ -149,14 +154,14 @@ def test_launch_file_external_hardware_leaves_the_emulators_out(monkeypatch):
     assert [f for f in created["functions"] if f.kwargs["function"].__name__ == "_start_bring_up"] == []
 
 
-def test_launch_file_starts_only_the_nodes_asked_for_with_the_whole_graphs_counts(monkeypatch):
+def test_launch_file_starts_only_the_nodes_asked_for_with_the_whole_graphs_counts(monkeypatch, tmp_path):
     # Host B of two: the hardware side only; its waits count the readers on the other host too.
-    created, _ = _run_setup(monkeypatch, nodes="amplifier,tube_sim", record="true")
+    created, _ = _run_setup(monkeypatch, tmp_path, nodes="amplifier,tube_sim", record="true")
     nodes = {n.kwargs["executable"]: n for n in created["nodes"]}
     assert set(nodes) == {"amplifier", "tube_sim"}
     assert _own(nodes["amplifier"])["wait_for_subscribers"] == 2   # tube_sim here, the recorder on host A
     with pytest.raises(RuntimeError, match="'tube_simm'"):
-        _run_setup(monkeypatch, nodes="tube_simm")
+        _run_setup(monkeypatch, tmp_path, nodes="tube_simm")
     # Every node still gets the shipped Fast DDS profile (unless the environment names one).
     env = nodes["tube_sim"].kwargs["additional_env"]
     assert env["FASTRTPS_DEFAULT_PROFILES_FILE"].endswith("fastdds_hosts.xml")
@@ -178,3 +183,24 @@ def test_launch_refuses_over_a_graph_this_machine_runs(monkeypatch):
         claim.release()
     monkeypatch.setattr(module, "find_running", lambda *a, **k: [])
     module._refuse_if_running({}, "/piezo_launch_test", ["tube_sim", "amplifier"])   # free now: no error
+
+
+def test_launch_file_counts_follow_the_users_params_file(monkeypatch, tmp_path):
+    # A recorder limited to measured_position: nobody waits for it on amplifier_input or drive.
+    only_measured = "/**/recorder:\n  ros__parameters:\n    topics: [measured_position]\n"
+    created, _ = _run_setup(monkeypatch, tmp_path, user_params=only_measured, record="true", realtime="false")
+    nodes = {n.kwargs["executable"]: n for n in created["nodes"]}
+    assert _own(nodes["amplifier"])["wait_for_subscribers"] == 1
+    assert _own(nodes["feedforward"])["wait_for_subscribers"] == 1
+    assert _own(nodes["tube_sim"])["wait_for_subscribers"] == 3   # monitor, flow control, recorder
+    assert _own(nodes["trajectory_generator"])["wait_for_topics"] == ["amplifier_input:1", "drive:1"]
+
+
+@pytest.mark.parametrize("text,named", [
+    ("/**/tube_simm:\n  ros__parameters:\n    seed: 3\n", "unknown node 'tube_simm' (did you mean 'tube_sim'?)"),
+    ("/**/daq_driver:\n  ros__parameters:\n    bogus_param: 1\n", "unknown parameter 'bogus_param'"),
+])
+def test_launch_file_refuses_unknown_names_in_the_users_params_file(monkeypatch, tmp_path, text, named):
+    with pytest.raises(ValueError, match="valid: ") as err:
+        _run_setup(monkeypatch, tmp_path, user_params=text)
+    assert named in str(err.value)

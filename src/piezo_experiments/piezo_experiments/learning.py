@@ -192,10 +192,12 @@ def run_ilc(drive: str, frequency_hz: float, iterations: int = 15, params_files=
         subs = [(Waveform, f"{namespace}/measured_position", on_measured, waveform_qos()),
                 (LearningState, f"{namespace}/learning_state", on_learning, 10)]
         with hardware_side(hardware, DRIVE[drive], params_files, overrides, namespace, out / "logs" / label) as hw:
+            files = [default_params_file(), *params_files]
             specs = positioning_graph(DRIVE[drive], "iterative", merge(overrides, hw), with_recorder=True,
                                       hardware=hardware, recorder_parameters={"output": str(bag_dir), "topics": topics},
-                                      extra_subscribers={"measured_position": 1})
-            wall = run_until(session, specs, [default_params_file(), *params_files], done, timeout_s,
+                                      extra_subscribers={"measured_position": 1}, params_files=files,
+                                      namespace=namespace)
+            wall = run_until(session, specs, files, done, timeout_s,
                              namespace=namespace, log_dir=out / "logs" / label, subscriptions=subs,
                              progress=lambda: f"iteration {state['iteration']}, measured up to "
                                               f"{state['measured_end']}")

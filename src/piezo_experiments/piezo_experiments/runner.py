@@ -119,7 +119,8 @@ def run_experiment(cfg: RunConfig, session: GraphSession, namespace: str = "/pie
     with hardware_side(cfg.hardware, drive, cfg.params_files, overrides, namespace, log_dir) as hw:
         specs = positioning_graph(drive, ff, merge(overrides, hw), with_recorder=True, hardware=cfg.hardware,
                                   recorder_parameters={"output": str(bag_dir), "topics": topics},
-                                  extra_subscribers={"measured_position": 1})
+                                  extra_subscribers={"measured_position": 1}, params_files=params_files,
+                                  namespace=namespace)
         wall_s = run_until(session, specs, params_files, lambda: state["end"] >= needed_end, cfg.timeout_s,
                            namespace=namespace, log_dir=log_dir,
                            subscriptions=[(Waveform, f"{namespace}/measured_position", on_measured, waveform_qos())],

@@ -26,8 +26,8 @@ from piezo_model.drives import DRIVE_MODES
 from piezo_model.inverse import MODES as FIR_MODES
 
 __all__ = [
-    "NODE_PARAMETERS", "ParameterSpec", "TRAJECTORY_KINDS", "defaults", "node_table", "resolve", "spec",
-    "validate", "validate_all",
+    "NODE_PARAMETERS", "ParameterSpec", "TRAJECTORY_KINDS", "defaults", "node_table", "parse_overrides", "resolve",
+    "spec", "validate", "validate_all",
 ]
 
 UINT62 = 2**62
@@ -356,6 +356,37 @@ def validate_all(table: Iterable[ParameterSpec] | str, values: Mapping) -> list[
         if why:
             reasons.append(why)
     return reasons
+
+
+def parse_overrides(items: Iterable[str] | None, nodes: Iterable[str] | None = None) -> dict:
+    """``node.param:=value`` strings (a command line's ``-p``) to ``{node: {param: value}}``.
+
+    Values are parsed as YAML, as ``ros2 param`` does (``1.0e-4`` a double, ``[a, b]`` a list).
+
+    Parameters
+    ----------
+    items : iterable of str, optional
+        The ``-p`` arguments, in order (a later one wins).
+    nodes : iterable of str, optional
+        The only node names accepted (a tool that configures only some nodes).
+
+    Raises
+    ------
+    ValueError
+        An item without ``node.param:=``, or of a node outside ``nodes``.
+
+    """
+    allowed = None if nodes is None else tuple(nodes)
+    expected = ("NODE.PARAM:=VALUE" if allowed is None
+                else " or ".join(f"{n}.PARAM:=VALUE" for n in allowed))
+    out: dict = {}
+    for item in items or ():
+        key, sep, value = item.partition(":=")
+        node, dot, name = key.partition(".")
+        if not sep or not dot or not node or not name or (allowed is not None and node not in allowed):
+            raise ValueError(f"bad override {item!r}: expected {expected}")
+        out.setdefault(node, {})[name] = yaml.safe_load(value)
+    return out
 
 
 # ------------------------------------------------------------------------ parameter files

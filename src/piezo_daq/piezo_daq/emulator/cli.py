@@ -31,25 +31,17 @@ import sys
 import threading
 from collections.abc import Sequence
 
-import yaml
-
 from piezo_daq.emulator.device import CLOCKS, LoopbackBackend, pcie_6361
 from piezo_daq.emulator.plant import PlantBackend, channel_parameters
 from piezo_daq.emulator.server import DaqmxEmulator
+from piezo_model import parameters
 
 __all__ = ["build_emulator", "main", "parse_overrides"]
 
 
 def parse_overrides(items: Sequence[str]) -> dict:
-    """``node.param:=value`` strings to ``{node: {param: value}}`` (values parsed as YAML, as ros2 param does)."""
-    out: dict = {}
-    for item in items or ():
-        key, sep, value = item.partition(":=")
-        node, dot, name = key.partition(".")
-        if not sep or not dot or node not in ("amplifier", "tube_sim") or not name:
-            raise ValueError(f"bad override {item!r}: expected amplifier.PARAM:=VALUE or tube_sim.PARAM:=VALUE")
-        out.setdefault(node, {})[name] = yaml.safe_load(value)
-    return out
+    """``-p`` items of the emulated ``amplifier`` and ``tube_sim`` to ``{node: {param: value}}``."""
+    return parameters.parse_overrides(items, nodes=("amplifier", "tube_sim"))
 
 
 def build_emulator(params_files: Sequence[str] = (), namespace: str = "/piezo", axes: Sequence[str] = (),

@@ -163,7 +163,7 @@ class Bench:
         overrides, preview, lead = self._common(fs, block, realtime, duration_s)
         extra = {t: 1 for t in probe_topics}   # the producers wait for the probe's readers too
         return positioning_graph("voltage", "optimal_inverse", overrides, extra_subscribers=extra,
-                                 realtime=realtime), preview, lead
+                                 realtime=realtime, params_files=self.params_files, namespace=NAMESPACE), preview, lead
 
     def relay_specs(self, fs, block):
         overrides, _, lead = self._common(fs, block, True)
