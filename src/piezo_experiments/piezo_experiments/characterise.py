@@ -70,8 +70,7 @@ from pathlib import Path
 import matplotlib
 import numpy as np
 import scipy.signal
-from piezo_bringup.analysis import AnalysisError
-from piezo_bringup.bagio import load_waveforms
+from piezo_bringup.analysis import complete_windows, load_run
 from piezo_bringup.graph_run import GraphSession
 from piezo_bringup.tracking import branch_crossings, crossing_fit_half_width
 from piezo_feedforward.trajectories import Chirp
@@ -143,23 +142,6 @@ def design_excitation(drive: str, params_files, period_samples: int, f_min_hz: f
             "drive_unit": amp.output_unit}
 
 
-def _window(s, start, stop):
-    return s.samples[start - s.first_sample: stop - s.first_sample]
-
-
-def loaded(bag, topics):
-    """``{topic: WaveformSeries}`` of the named topics of a bag (by their last name component)."""
-    series = load_waveforms(bag)
-    out = {}
-    for t in topics:
-        for name, s in series.items():
-            if name.rsplit("/", 1)[-1] == t:
-                out[t] = s
-        if t not in out and t != "drive":
-            raise AnalysisError(f"bag {bag} has no {t} topic (recorded: {sorted(series)})")
-    return out
-
-
 # --------------------------------------------------------------------------------------- frf
 def cmd_frf(args) -> int:
     t_start = time.monotonic()
@@ -181,11 +163,11 @@ def cmd_frf(args) -> int:
                     timeout_s=max(120.0, 30.0 * (args.periods + 2) * p / fs))
     with GraphSession(args.domain_id, args.namespace) as session:
         run = run_experiment(cfg, session, namespace=args.namespace, log_dir=out / "logs")
-    s = loaded(run["bag"], ["desired_position", "amplifier_input", "drive", "measured_position"])
+    s = load_run(run["bag"], ["desired_position", "amplifier_input", "drive", "measured_position"])
     start = s["desired_position"].first_sample + cfg.discard_periods * p
     stop = start + args.periods * p
-    u, y = (_window(s[t], start, stop) for t in ("amplifier_input", "measured_position"))
-    d = _window(s["drive"], start, stop) if "drive" in s else None
+    w = complete_windows(s, start, stop)   # LostSamples (how many, where) if the run lost any
+    u, y, d = w["amplifier_input"], w["measured_position"], w.get("drive")
     est = frfmod.periodic_frf(u, y, p, exc["bins"], fs)
     model = model_for(args.drive)
     amp_part, tube_part = model.split()
@@ -298,11 +280,12 @@ def cmd_hysteresis(args) -> int:
                     bag_dir=out / f"bag_hysteresis_{args.drive}_{args.freq:g}Hz")
     with GraphSession(args.domain_id, args.namespace) as session:
         run = run_experiment(cfg, session, namespace=args.namespace, log_dir=out / "logs")
-    s = loaded(run["bag"], ["desired_position", "measured_position"])
+    s = load_run(run["bag"], ["desired_position", "measured_position"])
     period = int(round(s["desired_position"].sample_rate / args.freq))
     start = s["desired_position"].first_sample + cfg.discard_periods * period
     stop = start + args.periods * period
-    yd, y = _window(s["desired_position"], start, stop), _window(s["measured_position"], start, stop)
+    w = complete_windows(s, start, stop)
+    yd, y = w["desired_position"], w["measured_position"]
     rising, falling = branch_crossings(yd, y, 0.0, crossing_fit_half_width(period))
     stem = f"hysteresis_{args.drive}_{args.freq:g}Hz"
     csv_path = out / f"{stem}.csv"

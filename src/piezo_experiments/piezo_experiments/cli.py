@@ -28,7 +28,7 @@ import os
 import signal
 import sys
 
-from piezo_bringup.analysis import AnalysisError
+from piezo_bringup.analysis import AnalysisError, LostSamples
 from piezo_bringup.bagio import BagError
 from piezo_bringup.hosts import RIG_ENV, run_split
 from piezo_bringup.launcher import EXIT_ALREADY_RUNNING, GraphError, GraphRunning
@@ -68,6 +68,9 @@ def main(argv=None) -> int:
         print(f"piezo-experiment: refused: {exc}", file=sys.stderr)
         return EXIT_ALREADY_RUNNING
     except GraphError as exc:
+        print(f"piezo-experiment: {exc}", file=sys.stderr)
+        return 1
+    except LostSamples as exc:
         print(f"piezo-experiment: {exc}", file=sys.stderr)
         return 1
     except (AnalysisError, BagError) as exc:

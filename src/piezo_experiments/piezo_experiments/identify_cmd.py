@@ -27,6 +27,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from piezo_bringup.analysis import complete_windows, load_run
 from piezo_bringup.graph_run import GraphSession
 
 from piezo_experiments import characterise as ec
@@ -65,11 +66,12 @@ def cmd_identify(args) -> int:
     session = GraphSession(args.domain_id, args.namespace)
     try:
         run = run_experiment(cfg, session, namespace=args.namespace, log_dir=work / "logs")
-        s = ec.loaded(run["bag"], ["desired_position", "amplifier_input", "drive", "measured_position"])
+        s = load_run(run["bag"], ["desired_position", "amplifier_input", "drive", "measured_position"])
         start = s["desired_position"].first_sample + cfg.discard_periods * p
         stop = start + args.periods * p
-        u, y = (ec._window(s[t], start, stop) for t in ("amplifier_input", "measured_position"))
-        d = ec._window(s["drive"], start, stop) if "drive" in s else np.full(len(u), np.nan)
+        w = complete_windows(s, start, stop)   # LostSamples (how many, where) if the run lost any
+        u, y = w["amplifier_input"], w["measured_position"]
+        d = w.get("drive", np.full(len(u), np.nan))
         est = frfmod.periodic_frf(u, y, p, exc["bins"], fs)
         reference = ec.model_for(args.drive)
         fit, h_c, _ = fit_measured(est, reference, fs, args.zeros, args.poles)

@@ -26,7 +26,7 @@ from pathlib import Path
 
 import matplotlib
 import numpy as np
-from piezo_bringup.bagio import load_waveforms
+from piezo_bringup.analysis import AnalysisError, complete_windows, load_run
 from piezo_bringup.graph import default_params_file, positioning_graph
 from piezo_bringup.graph_run import GraphSession, run_until
 from piezo_feedforward.learning import period_statistics
@@ -64,21 +64,16 @@ def noise_floor_percent(params_files, range_um: float = RANGE_UM) -> float:
 def analyse_ilc_bag(bag_dir, period_samples: int, settle_samples: int, final_periods: int,
                     range_um: float = RANGE_UM) -> dict:
     """Per-table error statistics of an ILC run, from the bag alone (see module notes)."""
-    series = load_waveforms(bag_dir)
-
-    def get(topic):
-        for name, s in series.items():
-            if name.rsplit("/", 1)[-1] == topic:
-                return s
-        raise RuntimeError(f"bag {bag_dir} has no {topic}")
-
-    yd_s, u_s, y_s = get("desired_position"), get("amplifier_input"), get("measured_position")
+    series = load_run(bag_dir, ["desired_position", "amplifier_input", "measured_position"], optional=())
+    yd_s, u_s, y_s = series["desired_position"], series["amplifier_input"], series["measured_position"]
     p = int(period_samples)
     first = max(u_s.first_sample, y_s.first_sample, yd_s.first_sample)
     k0 = -(-first // p)
     k1 = min(u_s.end_sample, y_s.end_sample, yd_s.end_sample) // p
     if k1 - k0 < 2:
-        raise RuntimeError(f"bag {bag_dir}: fewer than 2 whole periods recorded")
+        raise AnalysisError(f"bag {bag_dir}: fewer than 2 whole periods recorded")
+    # A lost block would split a table's run of identical periods: say what was lost instead.
+    complete_windows(series, k0 * p, k1 * p)
 
     def period(s, k):
         return s.samples[k * p - s.first_sample: (k + 1) * p - s.first_sample]
@@ -105,7 +100,7 @@ def analyse_ilc_bag(bag_dir, period_samples: int, settle_samples: int, final_per
         st = period_statistics(yd_ref, y, range_um)
         iterations.append({"iteration": i, "table_first_sample": int(ka * p), "periods": len(ks), **st})
     if not iterations:
-        raise RuntimeError(f"bag {bag_dir}: no table was measured over 2 settled periods")
+        raise AnalysisError(f"bag {bag_dir}: no table was measured over 2 settled periods")
     # When learning stops, the best table is sent again: the last table may repeat an earlier one.
     replay_of = None
     last_u = period(u_s, tables[-1][1])
