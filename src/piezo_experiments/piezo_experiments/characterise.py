@@ -80,7 +80,7 @@ from piezo_model.lti import load_model
 
 from piezo_experiments import frf as frfmod
 from piezo_experiments import paper
-from piezo_experiments.common import DRIVE, DRIVE_CHOICES, add_common, node_params, params_path, print_json
+from piezo_experiments.common import DRIVE, DRIVE_CHOICES, add_common, node_params, print_json, run_params
 from piezo_experiments.runner import RunConfig, run_experiment
 
 matplotlib.use("Agg")
@@ -147,7 +147,7 @@ def cmd_frf(args) -> int:
     t_start = time.monotonic()
     out = Path(args.out).resolve()
     out.mkdir(parents=True, exist_ok=True)
-    params = params_path(args.params)
+    params = run_params(args)
     fs = float(node_params("trajectory_generator", params)["sample_rate_hz"])
     p = int(round(args.period_s * fs))
     exc = design_excitation(args.drive, params, p, args.f_min, args.f_max, args.lines, args.excitation, args.seed,
@@ -276,7 +276,7 @@ def cmd_hysteresis(args) -> int:
     out = Path(args.out).resolve()
     out.mkdir(parents=True, exist_ok=True)
     cfg = RunConfig(drive=args.drive, feedforward="dc", frequency_hz=args.freq, periods=args.periods,
-                    params_files=params_path(args.params), hardware=args.hardware,
+                    params_files=run_params(args), hardware=args.hardware,
                     bag_dir=out / f"bag_hysteresis_{args.drive}_{args.freq:g}Hz")
     with GraphSession(args.domain_id, args.namespace) as session:
         run = run_experiment(cfg, session, namespace=args.namespace, log_dir=out / "logs")

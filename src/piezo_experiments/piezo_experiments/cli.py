@@ -16,9 +16,10 @@ and computes its numbers from the bag. The last line printed is one JSON object.
 ``--drive charge`` means the DC-accurate grounded-load charge amplifier (Fig. 1(b)), as in the
 paper's experiments; ``--drive charge_classic`` selects the Fig. 1(a) amplifier. ``--hosts split``
 runs any of them across two hosts made on this machine (:mod:`piezo_bringup.hosts`: the hardware
-side on host B, the rest and the experiment itself on host A; needs root). Exit status: 0,
-1 if a run failed or measured nothing usable, 3 if a graph already runs in the namespace, 130 on
-Ctrl-C (the runs finished so far are kept).
+side on host B, the rest and the experiment itself on host A; needs root). ``-p NODE.PARAM:=VALUE``
+sets a node's parameter on top of ``--params``. Exit status: 0, 1 if a run failed, lost samples or
+measured nothing usable, 2 for a bad ``-p`` (an unknown node or parameter), 3 if a graph already
+runs in the namespace, 130 on Ctrl-C (the runs finished so far are kept).
 """
 
 from __future__ import annotations

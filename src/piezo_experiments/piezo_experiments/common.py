@@ -3,15 +3,25 @@
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import math
+import sys
+import tempfile
 from pathlib import Path
 
-from piezo_bringup.graph import DEFAULT_NAMESPACE, HARDWARE, default_params_file
-from piezo_model.parameters import resolve
+from piezo_bringup.graph import (
+    DEFAULT_NAMESPACE,
+    HARDWARE,
+    NodeSpec,
+    check_overrides,
+    default_params_file,
+    write_params_file,
+)
+from piezo_model.parameters import parse_overrides, resolve
 
-__all__ = ["DRIVE", "FEEDFORWARD", "RECORDED", "add_common", "finite_or_fail", "node_params", "params_path",
-           "print_json"]
+__all__ = ["DRIVE", "FEEDFORWARD", "RECORDED", "add_common", "finite_or_fail", "node_params", "overrides_file",
+           "params_path", "print_json", "run_params"]
 
 # Command-line names of the methods -> node parameter values.
 FEEDFORWARD = {"dc": "dc_gain", "exact": "exact_inverse", "optimal": "optimal_inverse", "iterative": "iterative",
@@ -38,6 +48,38 @@ def params_path(name: str | None) -> list[Path]:
     raise SystemExit(f"params file {name!r} not found (nor in {shipped.parent})")
 
 
+def overrides_file(items, namespace: str = DEFAULT_NAMESPACE) -> Path:
+    """The ``-p node.param:=value`` items as a node-qualified parameter file, checked first.
+
+    The file is named by its content (same ``-p``, same path: ``--resume`` compares paths). Bad
+    items, unknown nodes or parameters end the program with status 2 and the valid names.
+    """
+    try:
+        overrides = parse_overrides(items)
+        check_overrides(overrides)
+    except ValueError as exc:
+        print(f"piezo-experiment: -p: {exc}", file=sys.stderr, flush=True)
+        raise SystemExit(2) from None
+    specs = [NodeSpec("", "", node, values) for node, values in sorted(overrides.items())]
+    text = json.dumps([namespace, sorted((s.name, sorted(s.parameters.items())) for s in specs)], default=str)
+    folder = Path(tempfile.gettempdir()) / "piezo_experiment_params"
+    folder.mkdir(exist_ok=True)
+    return write_params_file(folder / f"{hashlib.sha1(text.encode()).hexdigest()[:16]}.yaml", namespace, specs)
+
+
+def run_params(args: argparse.Namespace, default: str | None = None) -> list[Path]:
+    """The run's parameter files after the shipped params.yaml: ``--params`` (or ``default``), then the ``-p`` values.
+
+    The ``-p`` values are node-qualified, so they win over ``--params``; what an experiment sets
+    itself (its trajectory, duration) wins over both.
+    """
+    files = params_path(args.params or default)
+    items = getattr(args, "param", None)
+    if items:
+        files.append(overrides_file(items, getattr(args, "namespace", DEFAULT_NAMESPACE)))
+    return files
+
+
 def node_params(node: str, params_files, overrides: dict | None = None, namespace: str = DEFAULT_NAMESPACE) -> dict:
     """A node's parameters as the graph of an experiment gives them: shipped params.yaml, then ``params_files``."""
     return resolve(node, namespace, [default_params_file(), *params_files], overrides=overrides or {})
@@ -45,6 +87,8 @@ def node_params(node: str, params_files, overrides: dict | None = None, namespac
 
 def add_common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--params", help="ROS 2 parameters YAML applied to the nodes (e.g. config/paper.yaml)")
+    p.add_argument("-p", "--param", action="append", metavar="NODE.PARAM:=VALUE",
+                   help="set a node's parameter, on top of --params (repeatable; unknown names are refused)")
     p.add_argument("--out", default="out", help="output directory")
     p.add_argument("--domain-id", type=int, default=None, help="ROS_DOMAIN_ID for the run's graph")
     p.add_argument("--namespace", default=DEFAULT_NAMESPACE, help="namespace of the graph")

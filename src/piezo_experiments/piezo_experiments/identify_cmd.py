@@ -32,7 +32,7 @@ from piezo_bringup.graph_run import GraphSession
 
 from piezo_experiments import characterise as ec
 from piezo_experiments import frf as frfmod
-from piezo_experiments.common import DRIVE, DRIVE_CHOICES, add_common, node_params, params_path, print_json
+from piezo_experiments.common import DRIVE, DRIVE_CHOICES, add_common, node_params, print_json, run_params
 from piezo_experiments.identify import fit_error, fit_measured, match_roots, model_from_fit, root_table
 from piezo_experiments.runner import RunConfig, run_experiment
 
@@ -46,7 +46,7 @@ def cmd_identify(args) -> int:
         raise SystemExit("--out must name a .yaml model file")
     work = out_yaml.resolve().parent / (out_yaml.stem + "_work")
     work.mkdir(parents=True, exist_ok=True)
-    params = params_path(args.params)
+    params = run_params(args)
     fs = float(node_params("trajectory_generator", params)["sample_rate_hz"])
     p = int(round(args.period_s * fs))
     exc = ec.design_excitation(args.drive, params, p, args.f_min, args.f_max, args.lines, args.excitation, args.seed,

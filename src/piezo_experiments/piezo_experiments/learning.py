@@ -39,8 +39,8 @@ from piezo_experiments.common import (
     add_common,
     finite_or_fail,
     node_params,
-    params_path,
     print_json,
+    run_params,
 )
 from piezo_experiments.hardware import hardware_side
 from piezo_experiments.records import config_fingerprint
@@ -235,7 +235,7 @@ def cmd_ilc(args) -> int:
     ff = {}
     if args.learning_gain is not None:
         ff["ilc_learning_gain"] = args.learning_gain
-    r = run_ilc(args.drive, args.freq, args.iterations, params_path(args.params or "paper.yaml"), out,
+    r = run_ilc(args.drive, args.freq, args.iterations, run_params(args, "paper.yaml"), out,
                 domain_id=args.domain_id, final_periods=args.final_periods, blocks_ahead=args.blocks_ahead,
                 feedforward=ff, namespace=args.namespace, hardware=args.hardware)
     print(f"{args.drive} drive, iterative feedforward, {args.freq:g} Hz ({r['iterations']} updates; final table = "

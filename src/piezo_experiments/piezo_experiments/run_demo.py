@@ -8,7 +8,7 @@ from pathlib import Path
 from piezo_bringup.graph_run import GraphSession
 
 from piezo_experiments import figures, paper
-from piezo_experiments.common import DRIVE_CHOICES, add_common, finite_or_fail, params_path, print_json
+from piezo_experiments.common import DRIVE_CHOICES, add_common, finite_or_fail, print_json, run_params
 from piezo_experiments.runner import RunConfig, run_experiment
 
 __all__ = ["cmd_demo", "cmd_run", "register"]
@@ -18,7 +18,7 @@ def cmd_run(args) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     cfg = RunConfig(drive=args.drive, feedforward=args.feedforward, frequency_hz=args.freq, periods=args.periods,
-                    params_files=params_path(args.params), hardware=args.hardware,
+                    params_files=run_params(args), hardware=args.hardware,
                     bag_dir=Path(args.bag) if args.bag
                     else out / f"bag_{args.drive}_{args.feedforward}_{args.freq:g}Hz")
     with GraphSession(args.domain_id, args.namespace) as session:
@@ -38,7 +38,7 @@ def cmd_run(args) -> int:
 def cmd_demo(args) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    params = params_path(args.params or "paper.yaml")
+    params = run_params(args, "paper.yaml")
     results = {}
     with GraphSession(args.domain_id, args.namespace) as session:
         for key, (drive, ff) in paper.METHODS.items():

@@ -25,7 +25,7 @@ import time
 from pathlib import Path
 
 from piezo_experiments import characterise, figures, learning, paper
-from piezo_experiments.common import add_common, params_path, print_json
+from piezo_experiments.common import add_common, print_json, run_params
 from piezo_experiments.records import config_fingerprint, load_json
 from piezo_experiments.table3.fidelity import evaluate_fidelity, format_fidelity
 from piezo_experiments.table3.sweep import RESULTS_FILE, summarise, sweep
@@ -54,7 +54,7 @@ def cmd_table3(args) -> int:
     out = Path(args.out)
     freqs = _freqs(args)
     methods = tuple(args.methods) if args.methods else tuple(paper.METHODS)
-    params = params_path(args.params or "paper.yaml")
+    params = run_params(args, "paper.yaml")
     t0 = time.monotonic()
     interrupted = False
     try:
@@ -186,7 +186,7 @@ def _frf_namespace(args, drive: str, out: Path, params: list):
 def cmd_report(args) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    params = params_path(args.params or "paper.yaml")
+    params = run_params(args, "paper.yaml")
     freqs = paper.FREQUENCIES_HZ
     t0 = time.monotonic()
     try:
