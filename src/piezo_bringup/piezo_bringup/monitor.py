@@ -19,7 +19,9 @@ import math
 
 from piezo_waveform import WARN, BlockIntake, BlockSequencer
 
-from piezo_bringup.tracking import TrackingAligner, TrackingStats, crossing_fit_half_width
+from piezo_bringup.aligner import TrackingAligner
+from piezo_bringup.crossings import crossing_fit_half_width
+from piezo_bringup.tracking import TrackingStats
 
 __all__ = ["MonitorCore"]
 

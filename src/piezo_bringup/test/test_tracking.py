@@ -4,7 +4,8 @@ import math
 
 import numpy as np
 import pytest
-from piezo_bringup.tracking import TrackingAligner, hysteresis_width, tracking_stats, tracking_windows
+from piezo_bringup.aligner import TrackingAligner
+from piezo_bringup.tracking import hysteresis_width, tracking_stats, tracking_windows
 
 P = 1000  # samples per period
 A = 2.0  # um amplitude: +/-2 um = 4 um range
