@@ -144,9 +144,29 @@ def design_excitation(drive: str, params_files, period_samples: int, f_min_hz: f
 
 # --------------------------------------------------------------------------------------- frf
 def cmd_frf(args) -> int:
+    """Set up the excitation, run it through the graph, estimate the FRF, compare it with the model, report."""
     t_start = time.monotonic()
     out = Path(args.out).resolve()
     out.mkdir(parents=True, exist_ok=True)
+    params, fs, p, exc, cfg = _frf_set_up(args, out)
+    with GraphSession(args.domain_id, args.namespace) as session:
+        run = run_experiment(cfg, session, namespace=args.namespace, log_dir=out / "logs")
+    s = load_run(run["bag"], ["desired_position", "amplifier_input", "drive", "measured_position"])
+    start = s["desired_position"].first_sample + cfg.discard_periods * p
+    stop = start + args.periods * p
+    w = complete_windows(s, start, stop)   # LostSamples (how many, where) if the run lost any
+    u, y, d = w["amplifier_input"], w["measured_position"], w.get("drive")
+    est = frfmod.periodic_frf(u, y, p, exc["bins"], fs)
+    model = model_for(args.drive)
+    cmp = _frf_compare(est, model, fs, args)
+    result = _frf_report(args, out, est, model, cmp, u, y, d, exc, fs, p, params, cfg, run, t_start)
+    (out / f"{_frf_stem(args)}.json").write_text(json.dumps(result, indent=2))
+    print_json(result)
+    return 0
+
+
+def _frf_set_up(args, out: Path):
+    """The excitation (saved as the generator's waveform file) and the run's configuration."""
     params = run_params(args)
     fs = float(node_params("trajectory_generator", params)["sample_rate_hz"])
     p = int(round(args.period_s * fs))
@@ -161,24 +181,32 @@ def cmd_frf(args) -> int:
                     overrides={"tube_sim": {"hysteresis_enabled": bool(args.hysteresis)}},
                     params_files=params, bag_dir=out / f"bag_frf_{args.drive}", hardware=args.hardware,
                     timeout_s=max(120.0, 30.0 * (args.periods + 2) * p / fs))
-    with GraphSession(args.domain_id, args.namespace) as session:
-        run = run_experiment(cfg, session, namespace=args.namespace, log_dir=out / "logs")
-    s = load_run(run["bag"], ["desired_position", "amplifier_input", "drive", "measured_position"])
-    start = s["desired_position"].first_sample + cfg.discard_periods * p
-    stop = start + args.periods * p
-    w = complete_windows(s, start, stop)   # LostSamples (how many, where) if the run lost any
-    u, y, d = w["amplifier_input"], w["measured_position"], w.get("drive")
-    est = frfmod.periodic_frf(u, y, p, exc["bins"], fs)
-    model = model_for(args.drive)
+    return params, fs, p, exc, cfg
+
+
+def _frf_compare(est, model, fs: float, args) -> dict:
+    """The measured FRF against the ZOH model, the continuous model and ZOH(amplifier) x ZOH(tube)."""
     amp_part, tube_part = model.split()
     h_zoh = model.zoh_frequency_response(est.f_hz, fs)
     h_cont = model.frequency_response(est.f_hz)
     h_split = amp_part.zoh_frequency_response(est.f_hz, fs) * tube_part.zoh_frequency_response(est.f_hz, fs)
     band = (args.f_min, args.f_max)
-    c_zoh = frfmod.compare(est.f_hz, est.h, h_zoh, *band)
-    c_cont = frfmod.compare(est.f_hz, est.h, h_cont, *band)
-    c_split = frfmod.compare(est.f_hz, est.h, h_split, *band)
-    up_to = frfmod.passing_band(est.f_hz, est.h, h_zoh, MAG_BOUND_DB, PHASE_BOUND_DEG)
+    return {"h_zoh": h_zoh, "h_cont": h_cont,
+            "zoh": frfmod.compare(est.f_hz, est.h, h_zoh, *band),
+            "cont": frfmod.compare(est.f_hz, est.h, h_cont, *band),
+            "split": frfmod.compare(est.f_hz, est.h, h_split, *band),
+            "up_to": frfmod.passing_band(est.f_hz, est.h, h_zoh, MAG_BOUND_DB, PHASE_BOUND_DEG)}
+
+
+def _frf_stem(args) -> str:
+    return (f"frf_{args.drive}" + ("_hysteresis" if args.hysteresis else "")
+            + ("_chirp" if args.excitation == "chirp" else ""))
+
+
+def _frf_report(args, out: Path, est, model, cmp: dict, u, y, d, exc: dict, fs: float, p: int, params, cfg,
+                run: dict, t_start: float) -> dict:
+    """Print the comparison, write the CSV and the Bode plot; the result dict."""
+    c_zoh, c_cont, c_split, up_to = cmp["zoh"], cmp["cont"], cmp["split"], cmp["up_to"]
     peak_u = float(np.max(np.abs(u)))
     peak_d = float(np.max(np.abs(d))) if d is not None else None
     slew = float(np.max(np.abs(np.diff(d))) * fs) if d is not None else None
@@ -192,25 +220,12 @@ def cmd_frf(args) -> int:
     print(f"vs continuous model: {c_cont['max_mag_error_db']:.3f} dB, {c_cont['max_phase_error_deg']:.2f} deg; "
           f"vs ZOH(amplifier) x ZOH(tube): {c_split['max_mag_error_db']:.3f} dB, "
           f"{c_split['max_phase_error_deg']:.2f} deg; min coherence {np.min(est.coherence):.5f}", flush=True)
-
-    stem = (f"frf_{args.drive}" + ("_hysteresis" if args.hysteresis else "")
-            + ("_chirp" if args.excitation == "chirp" else ""))
+    stem = _frf_stem(args)
     csv_path = out / f"{stem}.csv"
-    with csv_path.open("w", newline="") as fh:
-        w = csv.writer(fh)
-        w.writerow(["f_hz", "measured_mag_db", "measured_phase_deg", "model_mag_db", "model_phase_deg", "coherence",
-                    "model_continuous_mag_db", "model_continuous_phase_deg", "measured_std_db", "u_amplitude_v",
-                    "y_amplitude_um"])
-        for i, f in enumerate(est.f_hz):
-            w.writerow([f"{f:.6g}", f"{est.magnitude_db[i]:.6f}", f"{est.phase_deg[i]:.4f}",
-                        f"{20 * np.log10(abs(h_zoh[i])):.6f}", f"{np.degrees(np.angle(h_zoh[i])):.4f}",
-                        f"{est.coherence[i]:.8f}", f"{20 * np.log10(abs(h_cont[i])):.6f}",
-                        f"{np.degrees(np.angle(h_cont[i])):.4f}",
-                        f"{20 * np.log10(1 + abs(est.h_std[i]) / abs(est.h[i])):.6f}",
-                        f"{est.u_amplitude[i]:.6g}", f"{est.y_amplitude[i]:.6g}"])
+    _write_frf_csv(csv_path, est, cmp["h_zoh"], cmp["h_cont"])
     png_path = out / f"{stem}.png"
     _bode_png(png_path, est, model, fs, args)
-    result = {
+    return {
         "drive": args.drive, "drive_mode": DRIVE[args.drive], "model": model.name, "reference": "zoh",
         "excitation": args.excitation, "hysteresis_enabled": bool(args.hysteresis),
         "max_mag_error_db": c_zoh["max_mag_error_db"], "max_phase_error_deg": c_zoh["max_phase_error_deg"],
@@ -234,9 +249,22 @@ def cmd_frf(args) -> int:
         "wall_time_s": run["wall_time_s"], "total_time_s": round(time.monotonic() - t_start, 3),
         "csv": str(csv_path), "png": str(png_path), "bag": run["bag"],
     }
-    (out / f"{stem}.json").write_text(json.dumps(result, indent=2))
-    print_json(result)
-    return 0
+
+
+def _write_frf_csv(csv_path: Path, est, h_zoh, h_cont) -> None:
+    """One row per line: measured and model magnitude and phase, coherence, amplitudes."""
+    with csv_path.open("w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(["f_hz", "measured_mag_db", "measured_phase_deg", "model_mag_db", "model_phase_deg", "coherence",
+                    "model_continuous_mag_db", "model_continuous_phase_deg", "measured_std_db", "u_amplitude_v",
+                    "y_amplitude_um"])
+        for i, f in enumerate(est.f_hz):
+            w.writerow([f"{f:.6g}", f"{est.magnitude_db[i]:.6f}", f"{est.phase_deg[i]:.4f}",
+                        f"{20 * np.log10(abs(h_zoh[i])):.6f}", f"{np.degrees(np.angle(h_zoh[i])):.4f}",
+                        f"{est.coherence[i]:.8f}", f"{20 * np.log10(abs(h_cont[i])):.6f}",
+                        f"{np.degrees(np.angle(h_cont[i])):.4f}",
+                        f"{20 * np.log10(1 + abs(est.h_std[i]) / abs(est.h[i])):.6f}",
+                        f"{est.u_amplitude[i]:.6g}", f"{est.y_amplitude[i]:.6g}"])
 
 
 def _bode_png(path: Path, est, model, fs: float, args) -> None:

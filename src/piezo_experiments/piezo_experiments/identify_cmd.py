@@ -40,7 +40,27 @@ __all__ = ["cmd_identify", "register"]
 
 
 def cmd_identify(args) -> int:
+    """Set up the excitation, run it through the graph, fit the model, compare it with the truth, report."""
     t0 = time.monotonic()
+    setup = _set_up(args)
+    session = GraphSession(args.domain_id, args.namespace)
+    try:
+        run = run_experiment(setup["cfg"], session, namespace=args.namespace, log_dir=setup["work"] / "logs")
+        model, est, u, d = _fit(args, setup, run)
+        result = _report_fit(args, setup, model, est, u, d, run)
+        if args.truth_resonance_shift is not None or args.truth_damping_scale is not None:
+            result["truth"], truth_file = _against_truth(args, setup, model)
+            if args.validate_freqs:
+                result["validation"] = _validate(args, session, setup["params"], setup["tube"], model,
+                                                 setup["out_yaml"], truth_file, setup["work"])
+    finally:
+        session.close()
+    _write_result(result, setup, t0)
+    return 0
+
+
+def _set_up(args) -> dict:
+    """Paths, the excitation (saved as the generator's waveform file) and the run's configuration."""
     out_yaml = Path(args.out)
     if out_yaml.suffix not in (".yaml", ".yml"):
         raise SystemExit("--out must name a .yaml model file")
@@ -63,77 +83,86 @@ def cmd_identify(args) -> int:
                     trajectory={"trajectory": "file", "waveform_file": str(wave)}, overrides={"tube_sim": tube},
                     params_files=params, bag_dir=work / f"bag_identify_{args.drive}", hardware=args.hardware,
                     timeout_s=max(120.0, 30.0 * (args.periods + 2) * p / fs))
-    session = GraphSession(args.domain_id, args.namespace)
-    try:
-        run = run_experiment(cfg, session, namespace=args.namespace, log_dir=work / "logs")
-        s = load_run(run["bag"], ["desired_position", "amplifier_input", "drive", "measured_position"])
-        start = s["desired_position"].first_sample + cfg.discard_periods * p
-        stop = start + args.periods * p
-        w = complete_windows(s, start, stop)   # LostSamples (how many, where) if the run lost any
-        u, y = w["amplifier_input"], w["measured_position"]
-        d = w.get("drive", np.full(len(u), np.nan))
-        est = frfmod.periodic_frf(u, y, p, exc["bins"], fs)
-        reference = ec.model_for(args.drive)
-        fit, h_c, _ = fit_measured(est, reference, fs, args.zeros, args.poles)
-        model = model_from_fit(fit, reference, out_yaml.stem)
-        model.save(out_yaml)
-        # Fit error against the measurement itself (sampled model vs sampled data).
-        err_meas = fit_error(est.f_hz, est.h, model.zoh_frequency_response(est.f_hz, fs))
-        print(f"recorded: peak input {np.max(np.abs(u)):.3f} V, peak drive {np.nanmax(np.abs(d)):.4g} "
-              f"{exc['drive_unit']}, min coherence {np.min(est.coherence):.5f}", flush=True)
-        print(root_table(model, f"Identified model ({args.drive} drive, {args.zeros} zeros, {args.poles} poles), "
-                                f"eq. 9:"))
-        print(f"fit error (ZOH of the fit vs the measured FRF, {est.f_hz[0]:g}-{est.f_hz[-1]:g} Hz): max "
-              f"{err_meas['max_mag_error_db']:.3f} dB, {err_meas['max_phase_error_deg']:.3f} deg (rms "
-              f"{err_meas['rms_mag_error_db']:.3f} dB, {err_meas['rms_phase_error_deg']:.3f} deg)")
-        result = {"drive": args.drive, "drive_mode": DRIVE[args.drive], "n_zeros": args.zeros, "n_poles": args.poles,
-                  "gain": model.gain, "zeros_rad_s": [[z.real, z.imag] for z in model.zeros],
-                  "poles_rad_s": [[q.real, q.imag] for q in model.poles], **err_meas,
-                  "min_coherence": float(np.min(est.coherence)), "lines": len(est.f_hz),
-                  "peak_input_v": float(np.max(np.abs(u))),
-                  "peak_drive": float(np.nanmax(np.abs(d))) if np.any(np.isfinite(d)) else None,
-                  "bag": run["bag"]}
-        truth = None
-        if args.truth_resonance_shift is not None or args.truth_damping_scale is not None:
-            tube_params = node_params("tube_sim", params, tube)
-            shift = float(tube_params["truth_resonance_shift"])
-            damp = float(tube_params["truth_damping_scale"])
-            gerr = float(tube_params["truth_gain_error"])
-            truth = reference.perturbed(resonance_shift=shift, damping_scale=damp, gain_error=gerr)
-            truth = dataclasses.replace(truth, name=f"truth_{args.drive}")
-            truth_file = work / f"truth_{args.drive}.yaml"
-            truth.save(truth_file)
-            rows = [dict(kind="zero", **r) for r in match_roots(model.zeros, truth.zeros)] + \
-                   [dict(kind="pole", **r) for r in match_roots(model.poles, truth.poles)]
-            print(f"against the truth (resonance shift {shift:+g}, damping x{damp:g}):")
-            print(f"  {'':5} {'truth Hz':>10} {'ident. Hz':>10} {'err %':>7} {'truth zeta':>11} {'ident. zeta':>11} "
-                  f"{'err %':>7}")
-            for r in rows:
-                print(f"  {r['kind']:5} {r['truth_hz']:10.2f} {r['identified_hz']:10.2f} "
-                      f"{100 * r['frequency_error']:7.3f} {r['truth_zeta']:11.5f} {r['identified_zeta']:11.5f} "
-                      f"{100 * r['damping_error']:7.2f}")
-            result["truth"] = {"resonance_shift": shift, "damping_scale": damp, "model_file": str(truth_file),
-                               "roots": rows,
-                               "max_frequency_error": max(abs(r["frequency_error"]) for r in rows),
-                               "max_damping_error": max(abs(r["damping_error"]) for r in rows),
-                               "within_2pct_frequency_20pct_damping": all(
-                                   abs(r["frequency_error"]) <= 0.02 and abs(r["damping_error"]) <= 0.2 for r in rows)}
-            if args.validate_freqs:
-                result["validation"] = _validate(args, session, params, tube, model, out_yaml, truth_file, work)
-    finally:
-        session.close()
-    result["model_file"] = str(out_yaml)
+    return {"out_yaml": out_yaml, "work": work, "params": params, "fs": fs, "p": p, "exc": exc, "tube": tube,
+            "cfg": cfg}
+
+
+def _fit(args, setup: dict, run: dict):
+    """The measured FRF of the run's window and the rational model fitted to it (saved as the model YAML)."""
+    p, fs, cfg = setup["p"], setup["fs"], setup["cfg"]
+    s = load_run(run["bag"], ["desired_position", "amplifier_input", "drive", "measured_position"])
+    start = s["desired_position"].first_sample + cfg.discard_periods * p
+    stop = start + args.periods * p
+    w = complete_windows(s, start, stop)   # LostSamples (how many, where) if the run lost any
+    u, y = w["amplifier_input"], w["measured_position"]
+    d = w.get("drive", np.full(len(u), np.nan))
+    est = frfmod.periodic_frf(u, y, p, setup["exc"]["bins"], fs)
+    reference = ec.model_for(args.drive)
+    fit, _, _ = fit_measured(est, reference, fs, args.zeros, args.poles)
+    model = model_from_fit(fit, reference, setup["out_yaml"].stem)
+    model.save(setup["out_yaml"])
+    return model, est, u, d
+
+
+def _report_fit(args, setup: dict, model, est, u, d, run: dict) -> dict:
+    """Print the identified model and its fit error; the result's keys so far."""
+    # Fit error against the measurement itself (sampled model vs sampled data).
+    err_meas = fit_error(est.f_hz, est.h, model.zoh_frequency_response(est.f_hz, setup["fs"]))
+    print(f"recorded: peak input {np.max(np.abs(u)):.3f} V, peak drive {np.nanmax(np.abs(d)):.4g} "
+          f"{setup['exc']['drive_unit']}, min coherence {np.min(est.coherence):.5f}", flush=True)
+    print(root_table(model, f"Identified model ({args.drive} drive, {args.zeros} zeros, {args.poles} poles), "
+                            f"eq. 9:"))
+    print(f"fit error (ZOH of the fit vs the measured FRF, {est.f_hz[0]:g}-{est.f_hz[-1]:g} Hz): max "
+          f"{err_meas['max_mag_error_db']:.3f} dB, {err_meas['max_phase_error_deg']:.3f} deg (rms "
+          f"{err_meas['rms_mag_error_db']:.3f} dB, {err_meas['rms_phase_error_deg']:.3f} deg)")
+    return {"drive": args.drive, "drive_mode": DRIVE[args.drive], "n_zeros": args.zeros, "n_poles": args.poles,
+            "gain": model.gain, "zeros_rad_s": [[z.real, z.imag] for z in model.zeros],
+            "poles_rad_s": [[q.real, q.imag] for q in model.poles], **err_meas,
+            "min_coherence": float(np.min(est.coherence)), "lines": len(est.f_hz),
+            "peak_input_v": float(np.max(np.abs(u))),
+            "peak_drive": float(np.nanmax(np.abs(d))) if np.any(np.isfinite(d)) else None,
+            "bag": run["bag"]}
+
+
+def _against_truth(args, setup: dict, model) -> tuple[dict, Path]:
+    """The identified poles and zeros against the simulator's truth (printed); the truth's model file."""
+    tube_params = node_params("tube_sim", setup["params"], setup["tube"])
+    shift = float(tube_params["truth_resonance_shift"])
+    damp = float(tube_params["truth_damping_scale"])
+    gerr = float(tube_params["truth_gain_error"])
+    truth = ec.model_for(args.drive).perturbed(resonance_shift=shift, damping_scale=damp, gain_error=gerr)
+    truth = dataclasses.replace(truth, name=f"truth_{args.drive}")
+    truth_file = setup["work"] / f"truth_{args.drive}.yaml"
+    truth.save(truth_file)
+    rows = [dict(kind="zero", **r) for r in match_roots(model.zeros, truth.zeros)] + \
+           [dict(kind="pole", **r) for r in match_roots(model.poles, truth.poles)]
+    print(f"against the truth (resonance shift {shift:+g}, damping x{damp:g}):")
+    print(f"  {'':5} {'truth Hz':>10} {'ident. Hz':>10} {'err %':>7} {'truth zeta':>11} {'ident. zeta':>11} "
+          f"{'err %':>7}")
+    for r in rows:
+        print(f"  {r['kind']:5} {r['truth_hz']:10.2f} {r['identified_hz']:10.2f} "
+              f"{100 * r['frequency_error']:7.3f} {r['truth_zeta']:11.5f} {r['identified_zeta']:11.5f} "
+              f"{100 * r['damping_error']:7.2f}")
+    return {"resonance_shift": shift, "damping_scale": damp, "model_file": str(truth_file),
+            "roots": rows,
+            "max_frequency_error": max(abs(r["frequency_error"]) for r in rows),
+            "max_damping_error": max(abs(r["damping_error"]) for r in rows),
+            "within_2pct_frequency_20pct_damping": all(
+                abs(r["frequency_error"]) <= 0.02 and abs(r["damping_error"]) <= 0.2 for r in rows)}, truth_file
+
+
+def _write_result(result: dict, setup: dict, t0: float) -> None:
+    """identify.json in the work directory, and the JSON line (the three headline keys last)."""
+    result["model_file"] = str(setup["out_yaml"])
     result["total_time_s"] = round(time.monotonic() - t0, 1)
-    (work / "identify.json").write_text(json.dumps(result, indent=2))
+    (setup["work"] / "identify.json").write_text(json.dumps(result, indent=2))
     tail = {"max_mag_error_db": result["max_mag_error_db"], "max_phase_error_deg": result["max_phase_error_deg"],
-            "model_file": str(out_yaml)}
+            "model_file": str(setup["out_yaml"])}
     full = dict(result)
-    full.update(tail)   # the three keys the issue asks for, last
     for k in tail:
         full.pop(k)
-    full.update(tail)
+    full.update(tail)   # the three keys the issue asks for, last
     print_json(full)
-    return 0
 
 
 def _validate(args, session, params, tube, model, out_yaml, truth_file, work) -> list[dict]:

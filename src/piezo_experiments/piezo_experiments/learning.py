@@ -124,6 +124,48 @@ def analyse_ilc_bag(bag_dir, period_samples: int, settle_samples: int, final_per
             "gaps": {"amplifier_input": len(u_s.gaps), "measured_position": len(y_s.gaps)}}
 
 
+def _ilc_overrides(frequency_hz: float, iterations: int, table_file: Path, blocks_ahead: int,
+                   feedforward: dict | None) -> dict:
+    """``{node: params}`` of an ILC run on top of the params files."""
+    # The period comes from the generator's trajectory topic, the limits from the amplifier's drive_limits.
+    ff = {"ilc_max_iterations": int(iterations), "wave_table_file": str(table_file.resolve())}
+    ff.update(feedforward or {})
+    return {
+        "trajectory_generator": {"frequency_hz": float(frequency_hz), "duration_s": 0.0, "start_sample": 0,
+                                 "max_blocks_ahead": int(blocks_ahead)},
+        "tracking_monitor": {"range_um": RANGE_UM},
+        "feedforward": ff,
+    }
+
+
+def _ilc_result(a: dict, drive: str, frequency_hz: float, p: int, iterations: int, floor: float, table_file: Path,
+                bag_dir: Path, wall: float) -> dict:
+    """The JSON dict of one ILC run from its bag's analysis (:func:`analyse_ilc_bag`) and the noise floor [%]."""
+    fin = a["final"]
+    return {
+        "drive": drive, "drive_mode": DRIVE[drive], "frequency_hz": float(frequency_hz), "period_samples": p,
+        "iterations": a["updates"], "max_iterations": int(iterations), "final_table_is_iteration": (
+            a["final_replay_of"] if a["final_replay_of"] is not None else a["tables"] - 1),
+        "rms_per_iteration": [{k: (round(v, 5) if isinstance(v, float) else v) for k, v in it.items()
+                               if k in ("iteration", "raw_rms_percent", "repeatable_rms_percent",
+                                        "repeatable_debiased_percent", "periods", "replay_of")}
+                              for it in a["iterations"]],
+        "initial_raw_rms_percent": a["iterations"][0]["raw_rms_percent"],
+        "initial_repeatable_rms_percent": a["iterations"][0]["repeatable_rms_percent"],
+        "final_raw_rms_percent": fin["raw_rms_percent"],
+        "final_repeatable_rms_percent": fin["repeatable_rms_percent"],
+        "final_repeatable_debiased_percent": fin["repeatable_debiased_percent"],
+        "final_noise_rms_percent": fin["noise_rms_percent"],
+        "final_periods": fin["periods"],
+        "noise_floor_percent": floor,
+        "raw_to_floor": fin["raw_rms_percent"] / floor if floor else None,
+        "repeatable_to_floor": fin["repeatable_rms_percent"] / floor if floor else None,
+        "peak_input_v": a["peak_input_v"], "gaps": a["gaps"],
+        "wave_table_file": str(table_file) if table_file.exists() else None,
+        "bag": str(bag_dir), "wall_time_s": round(wall, 2),
+    }
+
+
 def run_ilc(drive: str, frequency_hz: float, iterations: int = 15, params_files=(), out: Path = Path("out"),
             session=None, domain_id=None, final_periods: int | None = None, blocks_ahead: int = 16,
             feedforward: dict | None = None, namespace: str = "/piezo", timeout_s: float | None = None,
@@ -150,18 +192,10 @@ def run_ilc(drive: str, frequency_hz: float, iterations: int = 15, params_files=
     table_file = out / f"wave_table_{label}.npy"
     if table_file.exists():
         table_file.unlink()   # learn from the optimal inverse, not from an older run
-    # The period comes from the generator's trajectory topic, the limits from the amplifier's drive_limits.
-    ff = {"ilc_max_iterations": int(iterations), "wave_table_file": str(table_file.resolve())}
-    ff.update(feedforward or {})
-    ff_params = node_params("feedforward", params_files, ff)
+    overrides = _ilc_overrides(frequency_hz, iterations, table_file, blocks_ahead, feedforward)
+    ff_params = node_params("feedforward", params_files, overrides["feedforward"])
     settle_samples = int(round(float(ff_params["ilc_settle_s"]) * fs))
     fade = min(int(ff_params["crossfade_samples"]), p)
-    overrides = {
-        "trajectory_generator": {"frequency_hz": float(frequency_hz), "duration_s": 0.0, "start_sample": 0,
-                                 "max_blocks_ahead": int(blocks_ahead)},
-        "tracking_monitor": {"range_um": RANGE_UM},
-        "feedforward": ff,
-    }
     topics = [t for t in RECORDED if t != "drive" or hardware == "sim"] + ["learning_state"]
     state = {"stopped": False, "table_start": 0, "measured_end": 0, "iteration": -1}
 
@@ -200,30 +234,8 @@ def run_ilc(drive: str, frequency_hz: float, iterations: int = 15, params_files=
         if own:
             session.close()
     a = analyse_ilc_bag(bag_dir, p, settle_samples, final_periods, RANGE_UM)
-    floor = noise_floor_percent(params_files)
-    fin = a["final"]
-    result = {
-        "drive": drive, "drive_mode": DRIVE[drive], "frequency_hz": float(frequency_hz), "period_samples": p,
-        "iterations": a["updates"], "max_iterations": int(iterations), "final_table_is_iteration": (
-            a["final_replay_of"] if a["final_replay_of"] is not None else a["tables"] - 1),
-        "rms_per_iteration": [{k: (round(v, 5) if isinstance(v, float) else v) for k, v in it.items()
-                               if k in ("iteration", "raw_rms_percent", "repeatable_rms_percent",
-                                        "repeatable_debiased_percent", "periods", "replay_of")}
-                              for it in a["iterations"]],
-        "initial_raw_rms_percent": a["iterations"][0]["raw_rms_percent"],
-        "initial_repeatable_rms_percent": a["iterations"][0]["repeatable_rms_percent"],
-        "final_raw_rms_percent": fin["raw_rms_percent"],
-        "final_repeatable_rms_percent": fin["repeatable_rms_percent"],
-        "final_repeatable_debiased_percent": fin["repeatable_debiased_percent"],
-        "final_noise_rms_percent": fin["noise_rms_percent"],
-        "final_periods": fin["periods"],
-        "noise_floor_percent": floor,
-        "raw_to_floor": fin["raw_rms_percent"] / floor if floor else None,
-        "repeatable_to_floor": fin["repeatable_rms_percent"] / floor if floor else None,
-        "peak_input_v": a["peak_input_v"], "gaps": a["gaps"],
-        "wave_table_file": str(table_file) if table_file.exists() else None,
-        "bag": str(bag_dir), "wall_time_s": round(wall, 2),
-    }
+    result = _ilc_result(a, drive, frequency_hz, p, iterations, noise_floor_percent(params_files), table_file,
+                         bag_dir, wall)
     if not keep_bag:
         shutil.rmtree(bag_dir, ignore_errors=True)
         result["bag"] = None

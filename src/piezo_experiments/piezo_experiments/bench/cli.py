@@ -106,6 +106,7 @@ def _trial_dict(r: TrialResult) -> dict:
 
 
 def run(args) -> dict:
+    """Every trial the arguments ask for, in order; the results (also written to OUT/bench.json)."""
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     blocks = [int(b) for b in args.blocks.split(",") if b.strip()]
@@ -117,82 +118,13 @@ def run(args) -> dict:
         bench.log(f"core: {results['core']}")
         if not args.skip_streaming:
             for block in blocks:
-                searches = {"graph": RateSearch(args.graph_start, args.factor, args.tolerance, args.max_trials),
-                            "relay": RateSearch(args.relay_start, args.factor, args.tolerance, args.max_trials)}
-                best_trial: dict = {"graph": None, "relay": None}
-                # Interleaved: one graph trial, one relay trial, ... (same background load for both).
-                while not all(s.done for s in searches.values()):
-                    for kind, s in searches.items():
-                        rate = s.next_rate()
-                        if rate is None:
-                            continue
-                        r = bench.streaming_trial(kind, rate, block, args.trial_s)
-                        s.report(rate, r.ok)
-                        results["trials"].append(_trial_dict(r))
-                        if r.ok and (best_trial[kind] is None or rate >= best_trial[kind].rate):
-                            best_trial[kind] = r
-                        bench.log(f"{kind} block {block} at {rate:,.0f} S/s: {'PASS' if r.ok else 'FAIL'} "
-                                  f"({r.reason}; cpu {r.cpu_percent})")
-                entry = {}
-                for kind in ("graph", "relay"):
-                    entry[kind] = {"search_rate_sps": searches[kind].best, "confirmed": None,
-                                   "trials": searches[kind].trials}
-                if not args.quick:
-                    for kind in ("graph", "relay"):
-                        rate = searches[kind].best
-                        for _attempt in range(3):
-                            if rate is None:
-                                break
-                            r = bench.streaming_trial(kind, rate, block, args.confirm_s)
-                            results["trials"].append(_trial_dict(r))
-                            bench.log(f"confirm {kind} block {block} at {rate:,.0f} S/s for {args.confirm_s:.0f} s: "
-                                      f"{'PASS' if r.ok else 'FAIL'} ({r.reason})")
-                            if r.ok:
-                                best_trial[kind] = r
-                                entry[kind]["confirmed"] = True
-                                break
-                            entry[kind]["confirmed"] = False
-                            rate = nice_rate(rate / (1 + args.tolerance))
-                        entry[kind]["rate_sps"] = rate if entry[kind]["confirmed"] else None
-                else:
-                    for kind in ("graph", "relay"):
-                        entry[kind]["rate_sps"] = searches[kind].best
-                for kind in ("graph", "relay"):
-                    bt = best_trial[kind]
-                    entry[kind]["latency"] = bt.latency if bt else {}
-                    entry[kind]["cpu_percent"] = bt.cpu_percent if bt else {}
-                    entry[kind]["latency_at_sps"] = bt.rate if bt else None
-                g, rl = entry["graph"]["rate_sps"], entry["relay"]["rate_sps"]
-                entry["ratio"] = (g / rl) if g and rl else None
+                entry = _streaming_block(bench, args, block, results)
                 results["streaming"][str(block)] = entry
                 _write(out, results)
         if not args.skip_split:
             _split_trials(bench, args, results)
             _write(out, results)
-        if args.latency_rate > 0:
-            # Latency at a fixed rate (the target), not at the edge of saturation where queues are deep.
-            bench.log(f"latency: graph and relay chain at {args.latency_rate:,.0f} S/s, 1024 blocks, "
-                      f"{args.latency_s:.0f} s each")
-            # The relay chain at the same rate, right after: the transport's and scheduler's own
-            # per-hop latency under the same load, the floor under the graph's.
-            for kind, key in (("graph", "latency_trial"), ("relay", "latency_trial_relay")):
-                r = bench.streaming_trial(kind, args.latency_rate, 1024, args.latency_s, args.latency_warmup_s)
-                results[key] = _trial_dict(r)
-                bench.log(f"latency ({kind}): {'PASS' if r.ok else 'FAIL'} ({r.reason})")
-        if args.soak:
-            bench.log(f"soak: graph at {args.soak_rate:,.0f} S/s, 1024 blocks, {args.soak_s:.0f} s")
-            r = bench.streaming_trial("soak", args.soak_rate, 1024, args.soak_s)
-            results["soak"] = _trial_dict(r)
-            bench.log(f"soak: {'PASS' if r.ok else 'FAIL'} ({r.reason})")
-        if args.stall_s > 0:
-            results["stall_trials"] = []
-            for node in [n for n in args.stall_nodes.split(",") if n.strip()]:
-                bench.log(f"stall: SIGSTOP {node} for {args.stall_s:g} s at {args.stall_rate:,.0f} S/s")
-                r = bench.streaming_trial("stall", args.stall_rate, 1024, max(20.0, 4 * args.stall_s), stall=(node,
-                                                                                                          args.stall_s))
-                results["stall_trials"].append(_trial_dict(r))
-                bench.log(f"stall {node}: {r.stall}")
-                _write(out, results)
+        _fixed_rate_trials(bench, args, results, out)
         if not args.skip_daq:
             bench.log("daq driver: highest rate with 0 underflows (driver I/O path + daq_emulator over gRPC)")
             results["daq_driver"] = sustained_rate(block_size=1024, trial_s=args.trial_s, confirm_s=args.confirm_s,
@@ -201,23 +133,108 @@ def run(args) -> dict:
             bench.log(f"daq driver: {d['highest_sustained_hz']} S/s sustained; at 63 kS/s: "
                       f"{(d.get('at_confirm_hz') or {}).get('ok')}")
             _write(out, results)
-        if not args.skip_batch:
-            # Batch has no latency budget, so its block size is free: per-message rclpy overhead
-            # (~0.4 ms per node and block) dominates at 1024 samples, a quarter of it at 4096.
-            results["batch_trials"] = []
-            for block in [int(b) for b in args.batch_blocks.split(",") if b.strip()]:
-                bench.log(f"batch: {args.batch_s:.0f} s of signal at {args.batch_rate:,.0f} S/s, blocks of {block}")
-                r = bench.batch_trial(args.batch_rate, block, args.batch_s)
-                results["batch_trials"].append(_trial_dict(r))
-                bench.log(f"batch: real-time factor {r.realtime_factor} ({r.reason}; cpu {r.cpu_percent})")
-            passing = [b for b in results["batch_trials"] if b["ok"]]
-            results["batch"] = max(passing, key=lambda b: b["realtime_factor"]) if passing else \
-                (results["batch_trials"] or [None])[0]
+        _batch_trials(bench, args, results)
     finally:
         bench.close()
     results["summary"] = headline(results)
     _write(out, results)
     return results
+
+
+def _streaming_block(bench: Bench, args, block: int, results: dict) -> dict:
+    """Highest rate of the graph and of the relay chain at one block size: search, then confirm."""
+    searches = {"graph": RateSearch(args.graph_start, args.factor, args.tolerance, args.max_trials),
+                "relay": RateSearch(args.relay_start, args.factor, args.tolerance, args.max_trials)}
+    best_trial: dict = {"graph": None, "relay": None}
+    # Interleaved: one graph trial, one relay trial, ... (same background load for both).
+    while not all(s.done for s in searches.values()):
+        for kind, s in searches.items():
+            rate = s.next_rate()
+            if rate is None:
+                continue
+            r = bench.streaming_trial(kind, rate, block, args.trial_s)
+            s.report(rate, r.ok)
+            results["trials"].append(_trial_dict(r))
+            if r.ok and (best_trial[kind] is None or rate >= best_trial[kind].rate):
+                best_trial[kind] = r
+            bench.log(f"{kind} block {block} at {rate:,.0f} S/s: {'PASS' if r.ok else 'FAIL'} "
+                      f"({r.reason}; cpu {r.cpu_percent})")
+    entry = {}
+    for kind in ("graph", "relay"):
+        entry[kind] = {"search_rate_sps": searches[kind].best, "confirmed": None,
+                       "trials": searches[kind].trials}
+    if not args.quick:
+        for kind in ("graph", "relay"):
+            rate = searches[kind].best
+            for _attempt in range(3):
+                if rate is None:
+                    break
+                r = bench.streaming_trial(kind, rate, block, args.confirm_s)
+                results["trials"].append(_trial_dict(r))
+                bench.log(f"confirm {kind} block {block} at {rate:,.0f} S/s for {args.confirm_s:.0f} s: "
+                          f"{'PASS' if r.ok else 'FAIL'} ({r.reason})")
+                if r.ok:
+                    best_trial[kind] = r
+                    entry[kind]["confirmed"] = True
+                    break
+                entry[kind]["confirmed"] = False
+                rate = nice_rate(rate / (1 + args.tolerance))
+            entry[kind]["rate_sps"] = rate if entry[kind]["confirmed"] else None
+    else:
+        for kind in ("graph", "relay"):
+            entry[kind]["rate_sps"] = searches[kind].best
+    for kind in ("graph", "relay"):
+        bt = best_trial[kind]
+        entry[kind]["latency"] = bt.latency if bt else {}
+        entry[kind]["cpu_percent"] = bt.cpu_percent if bt else {}
+        entry[kind]["latency_at_sps"] = bt.rate if bt else None
+    g, rl = entry["graph"]["rate_sps"], entry["relay"]["rate_sps"]
+    entry["ratio"] = (g / rl) if g and rl else None
+    return entry
+
+
+def _fixed_rate_trials(bench: Bench, args, results: dict, out: Path) -> None:
+    """Latency at the target rate (graph, then the relay chain), the soak and the stall trials."""
+    if args.latency_rate > 0:
+        # Latency at a fixed rate (the target), not at the edge of saturation where queues are deep.
+        bench.log(f"latency: graph and relay chain at {args.latency_rate:,.0f} S/s, 1024 blocks, "
+                  f"{args.latency_s:.0f} s each")
+        # The relay chain at the same rate, right after: the transport's and scheduler's own
+        # per-hop latency under the same load, the floor under the graph's.
+        for kind, key in (("graph", "latency_trial"), ("relay", "latency_trial_relay")):
+            r = bench.streaming_trial(kind, args.latency_rate, 1024, args.latency_s, args.latency_warmup_s)
+            results[key] = _trial_dict(r)
+            bench.log(f"latency ({kind}): {'PASS' if r.ok else 'FAIL'} ({r.reason})")
+    if args.soak:
+        bench.log(f"soak: graph at {args.soak_rate:,.0f} S/s, 1024 blocks, {args.soak_s:.0f} s")
+        r = bench.streaming_trial("soak", args.soak_rate, 1024, args.soak_s)
+        results["soak"] = _trial_dict(r)
+        bench.log(f"soak: {'PASS' if r.ok else 'FAIL'} ({r.reason})")
+    if args.stall_s > 0:
+        results["stall_trials"] = []
+        for node in [n for n in args.stall_nodes.split(",") if n.strip()]:
+            bench.log(f"stall: SIGSTOP {node} for {args.stall_s:g} s at {args.stall_rate:,.0f} S/s")
+            r = bench.streaming_trial("stall", args.stall_rate, 1024, max(20.0, 4 * args.stall_s), stall=(node,
+                                                                                                      args.stall_s))
+            results["stall_trials"].append(_trial_dict(r))
+            bench.log(f"stall {node}: {r.stall}")
+            _write(out, results)
+
+
+def _batch_trials(bench: Bench, args, results: dict) -> None:
+    """Batch real-time factor per block size; the best passing one is the headline."""
+    if not args.skip_batch:
+        # Batch has no latency budget, so its block size is free: per-message rclpy overhead
+        # (~0.4 ms per node and block) dominates at 1024 samples, a quarter of it at 4096.
+        results["batch_trials"] = []
+        for block in [int(b) for b in args.batch_blocks.split(",") if b.strip()]:
+            bench.log(f"batch: {args.batch_s:.0f} s of signal at {args.batch_rate:,.0f} S/s, blocks of {block}")
+            r = bench.batch_trial(args.batch_rate, block, args.batch_s)
+            results["batch_trials"].append(_trial_dict(r))
+            bench.log(f"batch: real-time factor {r.realtime_factor} ({r.reason}; cpu {r.cpu_percent})")
+        passing = [b for b in results["batch_trials"] if b["ok"]]
+        results["batch"] = max(passing, key=lambda b: b["realtime_factor"]) if passing else \
+            (results["batch_trials"] or [None])[0]
 
 
 def _split_trials(bench: Bench, args, results: dict) -> None:

@@ -90,43 +90,8 @@ def _okay(v) -> str:
     return {True: "ok", False: "failed", None: "not measured"}[v]
 
 
-def render(results: dict) -> str:
-    lines = ["## Benchmarks (`make bench`)", ""]
-    rows = []
-    for block, e in results.get("streaming", {}).items():
-        g, rl = e["graph"], e["relay"]
-        rows.append([int(block), g.get("rate_sps"), rl.get("rate_sps"), e.get("ratio"),
-                     {True: "60 s ok", False: "failed", None: "search only"}[g.get("confirmed")]])
-    if rows:
-        lines += ["Streaming throughput (S/s; 0 underruns and 0 lost blocks; ratio = graph / relay chain, "
-                  "measured interleaved in one run):", "",
-                  format_table(rows, ["block", "full graph", "relay chain", "ratio", "confirmation"]), ""]
-    lat_rows = []
-    for block, e in results.get("streaming", {}).items():
-        lat = e["graph"].get("latency", {})
-        for hop in ("feedforward", "amplifier", "tube_sim", "transport_measured", "e2e", "e2e_processing"):
-            if hop in lat:
-                lat_rows.append([int(block), e["graph"].get("latency_at_sps"), hop, lat[hop]["p50_ms"],
-                                 lat[hop]["p99_ms"], lat[hop]["max_ms"]])
-    for key, label in (("latency_trial", "graph"), ("latency_trial_relay", "relay chain")):
-        lt = results.get(key)
-        if lt:
-            for hop, v in lt["latency"].items():
-                if hop != "daq_fifo":
-                    lat_rows.append([f"{lt['block']} ({label}, latency trial)", lt["rate"], hop, v["p50_ms"],
-                                     v["p99_ms"], v["max_ms"]])
-    if lat_rows:
-        lines += ["Latency from header stamps (ms; feedforward and e2e exclude the preview window, tube_sim "
-                  "excludes the DAQ FIFO wait, e2e_processing excludes both):", "",
-                  format_table(lat_rows, ["block", "at S/s", "hop", "p50", "p99", "max"]), ""]
-    cpu_rows = []
-    for block, e in results.get("streaming", {}).items():
-        for kind in ("graph", "relay"):
-            for node, pct in (e[kind].get("cpu_percent") or {}).items():
-                cpu_rows.append([int(block), kind, e[kind].get("latency_at_sps"), node, pct])
-    if cpu_rows:
-        lines += ["CPU per node at the highest passing rate (% of one core):", "",
-                  format_table(cpu_rows, ["block", "chain", "S/s", "node", "cpu %"]), ""]
+def _summary_rows(results: dict) -> list[list]:
+    """The summary table: each headline figure against its target, with a verdict."""
     h = results.get("summary") or headline(results)
     t = TARGETS
 
@@ -179,5 +144,47 @@ def render(results: dict) -> str:
         s = results["soak"]
         summary.append([f"soak {s['duration_s']:.0f} s at {s['rate']:,.0f} S/s", s["reason"], "0 loss",
                         "met" if s["ok"] else "missed"])
+    return summary
+
+
+def render(results: dict) -> str:
+    """bench.md's section: streaming throughput, latency, CPU per node and the summary against the targets."""
+    lines = ["## Benchmarks (`make bench`)", ""]
+    rows = []
+    for block, e in results.get("streaming", {}).items():
+        g, rl = e["graph"], e["relay"]
+        rows.append([int(block), g.get("rate_sps"), rl.get("rate_sps"), e.get("ratio"),
+                     {True: "60 s ok", False: "failed", None: "search only"}[g.get("confirmed")]])
+    if rows:
+        lines += ["Streaming throughput (S/s; 0 underruns and 0 lost blocks; ratio = graph / relay chain, "
+                  "measured interleaved in one run):", "",
+                  format_table(rows, ["block", "full graph", "relay chain", "ratio", "confirmation"]), ""]
+    lat_rows = []
+    for block, e in results.get("streaming", {}).items():
+        lat = e["graph"].get("latency", {})
+        for hop in ("feedforward", "amplifier", "tube_sim", "transport_measured", "e2e", "e2e_processing"):
+            if hop in lat:
+                lat_rows.append([int(block), e["graph"].get("latency_at_sps"), hop, lat[hop]["p50_ms"],
+                                 lat[hop]["p99_ms"], lat[hop]["max_ms"]])
+    for key, label in (("latency_trial", "graph"), ("latency_trial_relay", "relay chain")):
+        lt = results.get(key)
+        if lt:
+            for hop, v in lt["latency"].items():
+                if hop != "daq_fifo":
+                    lat_rows.append([f"{lt['block']} ({label}, latency trial)", lt["rate"], hop, v["p50_ms"],
+                                     v["p99_ms"], v["max_ms"]])
+    if lat_rows:
+        lines += ["Latency from header stamps (ms; feedforward and e2e exclude the preview window, tube_sim "
+                  "excludes the DAQ FIFO wait, e2e_processing excludes both):", "",
+                  format_table(lat_rows, ["block", "at S/s", "hop", "p50", "p99", "max"]), ""]
+    cpu_rows = []
+    for block, e in results.get("streaming", {}).items():
+        for kind in ("graph", "relay"):
+            for node, pct in (e[kind].get("cpu_percent") or {}).items():
+                cpu_rows.append([int(block), kind, e[kind].get("latency_at_sps"), node, pct])
+    if cpu_rows:
+        lines += ["CPU per node at the highest passing rate (% of one core):", "",
+                  format_table(cpu_rows, ["block", "chain", "S/s", "node", "cpu %"]), ""]
+    summary = _summary_rows(results)
     lines += ["Summary:", "", format_table(summary, ["figure", "value", "target", "verdict"]), ""]
     return "\n".join(lines)
