@@ -14,7 +14,10 @@ Two choices shape the graph:
 
 Every producer holds its first blocks until its readers are matched (``wait_for_subscribers``), and
 the generator starts only when the hardware side itself subscribes (``wait_for_topics``): the counts
-below follow from which nodes run.
+(:func:`reader_counts`) follow from which nodes run and from the parameters in force, whichever way
+they were given (the params files, the overrides), e.g. the recorder's ``topics``. Every override
+and every params-file section is checked against the nodes' tables first: an unknown node or
+parameter is refused with the valid names (:func:`check_overrides`, :func:`check_params_files`).
 """
 
 from __future__ import annotations
