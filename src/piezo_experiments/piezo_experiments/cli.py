@@ -16,9 +16,10 @@ and computes its numbers from the bag. The last line printed is one JSON object.
 ``--drive charge`` means the DC-accurate grounded-load charge amplifier (Fig. 1(b)), as in the
 paper's experiments; ``--drive charge_classic`` selects the Fig. 1(a) amplifier. ``--hosts split``
 runs any of them across two hosts made on this machine (:mod:`piezo_bringup.hosts`: the hardware
-side on host B, the rest and the experiment itself on host A; needs root). Exit status: 0,
-1 if a run failed or measured nothing usable, 3 if a graph already runs in the namespace, 130 on
-Ctrl-C (the runs finished so far are kept).
+side on host B, the rest and the experiment itself on host A; needs root). ``-p NODE.PARAM:=VALUE``
+sets a node's parameter on top of ``--params``. Exit status: 0, 1 if a run failed, lost samples or
+measured nothing usable, 2 for a bad ``-p`` (an unknown node or parameter), 3 if a graph already
+runs in the namespace, 130 on Ctrl-C (the runs finished so far are kept).
 """
 
 from __future__ import annotations
@@ -28,7 +29,7 @@ import os
 import signal
 import sys
 
-from piezo_bringup.analysis import AnalysisError
+from piezo_bringup.analysis import AnalysisError, LostSamples
 from piezo_bringup.bagio import BagError
 from piezo_bringup.hosts import RIG_ENV, run_split
 from piezo_bringup.launcher import EXIT_ALREADY_RUNNING, GraphError, GraphRunning
@@ -68,6 +69,9 @@ def main(argv=None) -> int:
         print(f"piezo-experiment: refused: {exc}", file=sys.stderr)
         return EXIT_ALREADY_RUNNING
     except GraphError as exc:
+        print(f"piezo-experiment: {exc}", file=sys.stderr)
+        return 1
+    except LostSamples as exc:
         print(f"piezo-experiment: {exc}", file=sys.stderr)
         return 1
     except (AnalysisError, BagError) as exc:

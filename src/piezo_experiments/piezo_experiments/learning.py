@@ -26,7 +26,7 @@ from pathlib import Path
 
 import matplotlib
 import numpy as np
-from piezo_bringup.bagio import load_waveforms
+from piezo_bringup.analysis import AnalysisError, complete_windows, load_run
 from piezo_bringup.graph import default_params_file, positioning_graph
 from piezo_bringup.graph_run import GraphSession, run_until
 from piezo_feedforward.learning import period_statistics
@@ -39,8 +39,8 @@ from piezo_experiments.common import (
     add_common,
     finite_or_fail,
     node_params,
-    params_path,
     print_json,
+    run_params,
 )
 from piezo_experiments.hardware import hardware_side
 from piezo_experiments.records import config_fingerprint
@@ -64,21 +64,16 @@ def noise_floor_percent(params_files, range_um: float = RANGE_UM) -> float:
 def analyse_ilc_bag(bag_dir, period_samples: int, settle_samples: int, final_periods: int,
                     range_um: float = RANGE_UM) -> dict:
     """Per-table error statistics of an ILC run, from the bag alone (see module notes)."""
-    series = load_waveforms(bag_dir)
-
-    def get(topic):
-        for name, s in series.items():
-            if name.rsplit("/", 1)[-1] == topic:
-                return s
-        raise RuntimeError(f"bag {bag_dir} has no {topic}")
-
-    yd_s, u_s, y_s = get("desired_position"), get("amplifier_input"), get("measured_position")
+    series = load_run(bag_dir, ["desired_position", "amplifier_input", "measured_position"], optional=())
+    yd_s, u_s, y_s = series["desired_position"], series["amplifier_input"], series["measured_position"]
     p = int(period_samples)
     first = max(u_s.first_sample, y_s.first_sample, yd_s.first_sample)
     k0 = -(-first // p)
     k1 = min(u_s.end_sample, y_s.end_sample, yd_s.end_sample) // p
     if k1 - k0 < 2:
-        raise RuntimeError(f"bag {bag_dir}: fewer than 2 whole periods recorded")
+        raise AnalysisError(f"bag {bag_dir}: fewer than 2 whole periods recorded")
+    # A lost block would split a table's run of identical periods: say what was lost instead.
+    complete_windows(series, k0 * p, k1 * p)
 
     def period(s, k):
         return s.samples[k * p - s.first_sample: (k + 1) * p - s.first_sample]
@@ -105,7 +100,7 @@ def analyse_ilc_bag(bag_dir, period_samples: int, settle_samples: int, final_per
         st = period_statistics(yd_ref, y, range_um)
         iterations.append({"iteration": i, "table_first_sample": int(ka * p), "periods": len(ks), **st})
     if not iterations:
-        raise RuntimeError(f"bag {bag_dir}: no table was measured over 2 settled periods")
+        raise AnalysisError(f"bag {bag_dir}: no table was measured over 2 settled periods")
     # When learning stops, the best table is sent again: the last table may repeat an earlier one.
     replay_of = None
     last_u = period(u_s, tables[-1][1])
@@ -127,6 +122,48 @@ def analyse_ilc_bag(bag_dir, period_samples: int, settle_samples: int, final_per
             "peak_input_v": float(np.max(np.abs(u_s.samples[np.isfinite(u_s.samples)]))),
             "final_table_peak_input_v": float(np.max(np.abs(u_last))),
             "gaps": {"amplifier_input": len(u_s.gaps), "measured_position": len(y_s.gaps)}}
+
+
+def _ilc_overrides(frequency_hz: float, iterations: int, table_file: Path, blocks_ahead: int,
+                   feedforward: dict | None) -> dict:
+    """``{node: params}`` of an ILC run on top of the params files."""
+    # The period comes from the generator's trajectory topic, the limits from the amplifier's drive_limits.
+    ff = {"ilc_max_iterations": int(iterations), "wave_table_file": str(table_file.resolve())}
+    ff.update(feedforward or {})
+    return {
+        "trajectory_generator": {"frequency_hz": float(frequency_hz), "duration_s": 0.0, "start_sample": 0,
+                                 "max_blocks_ahead": int(blocks_ahead)},
+        "tracking_monitor": {"range_um": RANGE_UM},
+        "feedforward": ff,
+    }
+
+
+def _ilc_result(a: dict, drive: str, frequency_hz: float, p: int, iterations: int, floor: float, table_file: Path,
+                bag_dir: Path, wall: float) -> dict:
+    """The JSON dict of one ILC run from its bag's analysis (:func:`analyse_ilc_bag`) and the noise floor [%]."""
+    fin = a["final"]
+    return {
+        "drive": drive, "drive_mode": DRIVE[drive], "frequency_hz": float(frequency_hz), "period_samples": p,
+        "iterations": a["updates"], "max_iterations": int(iterations), "final_table_is_iteration": (
+            a["final_replay_of"] if a["final_replay_of"] is not None else a["tables"] - 1),
+        "rms_per_iteration": [{k: (round(v, 5) if isinstance(v, float) else v) for k, v in it.items()
+                               if k in ("iteration", "raw_rms_percent", "repeatable_rms_percent",
+                                        "repeatable_debiased_percent", "periods", "replay_of")}
+                              for it in a["iterations"]],
+        "initial_raw_rms_percent": a["iterations"][0]["raw_rms_percent"],
+        "initial_repeatable_rms_percent": a["iterations"][0]["repeatable_rms_percent"],
+        "final_raw_rms_percent": fin["raw_rms_percent"],
+        "final_repeatable_rms_percent": fin["repeatable_rms_percent"],
+        "final_repeatable_debiased_percent": fin["repeatable_debiased_percent"],
+        "final_noise_rms_percent": fin["noise_rms_percent"],
+        "final_periods": fin["periods"],
+        "noise_floor_percent": floor,
+        "raw_to_floor": fin["raw_rms_percent"] / floor if floor else None,
+        "repeatable_to_floor": fin["repeatable_rms_percent"] / floor if floor else None,
+        "peak_input_v": a["peak_input_v"], "gaps": a["gaps"],
+        "wave_table_file": str(table_file) if table_file.exists() else None,
+        "bag": str(bag_dir), "wall_time_s": round(wall, 2),
+    }
 
 
 def run_ilc(drive: str, frequency_hz: float, iterations: int = 15, params_files=(), out: Path = Path("out"),
@@ -155,18 +192,10 @@ def run_ilc(drive: str, frequency_hz: float, iterations: int = 15, params_files=
     table_file = out / f"wave_table_{label}.npy"
     if table_file.exists():
         table_file.unlink()   # learn from the optimal inverse, not from an older run
-    # The period comes from the generator's trajectory topic, the limits from the amplifier's drive_limits.
-    ff = {"ilc_max_iterations": int(iterations), "wave_table_file": str(table_file.resolve())}
-    ff.update(feedforward or {})
-    ff_params = node_params("feedforward", params_files, ff)
+    overrides = _ilc_overrides(frequency_hz, iterations, table_file, blocks_ahead, feedforward)
+    ff_params = node_params("feedforward", params_files, overrides["feedforward"])
     settle_samples = int(round(float(ff_params["ilc_settle_s"]) * fs))
     fade = min(int(ff_params["crossfade_samples"]), p)
-    overrides = {
-        "trajectory_generator": {"frequency_hz": float(frequency_hz), "duration_s": 0.0, "start_sample": 0,
-                                 "max_blocks_ahead": int(blocks_ahead)},
-        "tracking_monitor": {"range_um": RANGE_UM},
-        "feedforward": ff,
-    }
     topics = [t for t in RECORDED if t != "drive" or hardware == "sim"] + ["learning_state"]
     state = {"stopped": False, "table_start": 0, "measured_end": 0, "iteration": -1}
 
@@ -192,10 +221,12 @@ def run_ilc(drive: str, frequency_hz: float, iterations: int = 15, params_files=
         subs = [(Waveform, f"{namespace}/measured_position", on_measured, waveform_qos()),
                 (LearningState, f"{namespace}/learning_state", on_learning, 10)]
         with hardware_side(hardware, DRIVE[drive], params_files, overrides, namespace, out / "logs" / label) as hw:
+            files = [default_params_file(), *params_files]
             specs = positioning_graph(DRIVE[drive], "iterative", merge(overrides, hw), with_recorder=True,
                                       hardware=hardware, recorder_parameters={"output": str(bag_dir), "topics": topics},
-                                      extra_subscribers={"measured_position": 1})
-            wall = run_until(session, specs, [default_params_file(), *params_files], done, timeout_s,
+                                      extra_subscribers={"measured_position": 1}, params_files=files,
+                                      namespace=namespace)
+            wall = run_until(session, specs, files, done, timeout_s,
                              namespace=namespace, log_dir=out / "logs" / label, subscriptions=subs,
                              progress=lambda: f"iteration {state['iteration']}, measured up to "
                                               f"{state['measured_end']}")
@@ -203,30 +234,8 @@ def run_ilc(drive: str, frequency_hz: float, iterations: int = 15, params_files=
         if own:
             session.close()
     a = analyse_ilc_bag(bag_dir, p, settle_samples, final_periods, RANGE_UM)
-    floor = noise_floor_percent(params_files)
-    fin = a["final"]
-    result = {
-        "drive": drive, "drive_mode": DRIVE[drive], "frequency_hz": float(frequency_hz), "period_samples": p,
-        "iterations": a["updates"], "max_iterations": int(iterations), "final_table_is_iteration": (
-            a["final_replay_of"] if a["final_replay_of"] is not None else a["tables"] - 1),
-        "rms_per_iteration": [{k: (round(v, 5) if isinstance(v, float) else v) for k, v in it.items()
-                               if k in ("iteration", "raw_rms_percent", "repeatable_rms_percent",
-                                        "repeatable_debiased_percent", "periods", "replay_of")}
-                              for it in a["iterations"]],
-        "initial_raw_rms_percent": a["iterations"][0]["raw_rms_percent"],
-        "initial_repeatable_rms_percent": a["iterations"][0]["repeatable_rms_percent"],
-        "final_raw_rms_percent": fin["raw_rms_percent"],
-        "final_repeatable_rms_percent": fin["repeatable_rms_percent"],
-        "final_repeatable_debiased_percent": fin["repeatable_debiased_percent"],
-        "final_noise_rms_percent": fin["noise_rms_percent"],
-        "final_periods": fin["periods"],
-        "noise_floor_percent": floor,
-        "raw_to_floor": fin["raw_rms_percent"] / floor if floor else None,
-        "repeatable_to_floor": fin["repeatable_rms_percent"] / floor if floor else None,
-        "peak_input_v": a["peak_input_v"], "gaps": a["gaps"],
-        "wave_table_file": str(table_file) if table_file.exists() else None,
-        "bag": str(bag_dir), "wall_time_s": round(wall, 2),
-    }
+    result = _ilc_result(a, drive, frequency_hz, p, iterations, noise_floor_percent(params_files), table_file,
+                         bag_dir, wall)
     if not keep_bag:
         shutil.rmtree(bag_dir, ignore_errors=True)
         result["bag"] = None
@@ -238,7 +247,7 @@ def cmd_ilc(args) -> int:
     ff = {}
     if args.learning_gain is not None:
         ff["ilc_learning_gain"] = args.learning_gain
-    r = run_ilc(args.drive, args.freq, args.iterations, params_path(args.params or "paper.yaml"), out,
+    r = run_ilc(args.drive, args.freq, args.iterations, run_params(args, "paper.yaml"), out,
                 domain_id=args.domain_id, final_periods=args.final_periods, blocks_ahead=args.blocks_ahead,
                 feedforward=ff, namespace=args.namespace, hardware=args.hardware)
     print(f"{args.drive} drive, iterative feedforward, {args.freq:g} Hz ({r['iterations']} updates; final table = "
