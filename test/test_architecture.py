@@ -49,11 +49,22 @@ def readme_dependencies() -> dict[str, set[str]]:
     return out
 
 
+PYTHON_PACKAGES = ("piezo_msgs", "piezo_waveform", "piezo_model", "piezo_feedforward", "piezo_charge_amp",
+                   "piezo_plant_sim", "piezo_bringup", "piezo_experiments", "piezo_daq")
+
+
 def imported() -> dict[str, set[str]]:
-    """ROS package -> the ROS packages its Python imports (grimp, direct imports only)."""
-    python = [p for p in ("piezo_msgs", "piezo_waveform", "piezo_model", "piezo_feedforward", "piezo_charge_amp",
-                          "piezo_plant_sim", "piezo_bringup", "piezo_experiments", "piezo_daq")
-              if (ROOT / "install").exists() and _importable(p)]
+    """ROS package -> the ROS packages its Python imports (grimp, direct imports only).
+
+    Needs the built overlay (``make build``; ``make test`` builds first): without ``install/`` the
+    test is skipped with that reason, and with it every package must import, so that no check
+    below can pass on an empty graph.
+    """
+    if not (ROOT / "install").is_dir():
+        pytest.skip("not built: no install/ (run `make build`; `make test` builds first)")
+    missing = [p for p in PYTHON_PACKAGES if not _importable(p)]
+    assert not missing, f"install/ exists but {missing} do not import (source env.sh / rebuild)"
+    python = list(PYTHON_PACKAGES)
     graph = grimp.build_graph(*python)
     out: dict[str, set[str]] = {}
     for a in python:
@@ -62,6 +73,8 @@ def imported() -> dict[str, set[str]]:
             rb = PYTHON_TO_ROS.get(b, b)
             if ra != rb and graph.direct_import_exists(importer=a, imported=b, as_packages=True):
                 out.setdefault(ra, set()).add(rb)
+    # Every package but the messages imports another one (piezo_waveform -> piezo_msgs at least).
+    assert sorted(out) == sorted(set(ros_packages()) - {"piezo_msgs"}), sorted(out)
     return out
 
 

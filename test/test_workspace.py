@@ -104,7 +104,8 @@ def test_waveform_crosses_two_processes_unchanged(test_node):
         assert test_node.spin_until(lambda: len(received) >= 3, 60), len(received)
         assert proc.poll() is None
     finally:
-        assert stop_process(proc) is not None
+        code = stop_process(proc)
+    assert code == 0, f"the relay exited with {code} on SIGINT (0 is a clean stop)"
     assert [m.first_sample for m in received] == [b[0] for b in blocks]
     for msg, (_first, samples) in zip(received, blocks):
         assert np.array_equal(samples_of(msg), samples)

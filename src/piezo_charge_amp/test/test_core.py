@@ -75,7 +75,7 @@ def test_block_stream_equals_one_block():
 
 @pytest.mark.parametrize("mode", ["voltage", "charge_dc_accurate"])
 def test_ramp_to_zero_ends_at_zero_within_slew_and_follows_the_stream(mode):
-    c, _ = core(mode)
+    c, events = core(mode)
     u = np.full(2048, 10.0)  # 200 V / 200 V-equivalent
     out = stream(c, [u[:1024], u[1024:]])
     blocks = c.ramp_to_zero()
@@ -87,8 +87,13 @@ def test_ramp_to_zero_ends_at_zero_within_slew_and_follows_the_stream(mode):
     scale = 1.0 if mode == "voltage" else 15e-9
     steps = np.abs(np.diff(np.concatenate([[out[-1]], ramp])))
     assert steps.max() <= SLEW_V_PER_SAMPLE * scale * (1 + 1e-9)
-    # The stream is forgotten: the next block starts a new one.
-    assert c.process(0, np.zeros(16), FS) is not None
+    # The stream is forgotten: the next block starts a new one. Remembered, a block at sample 0
+    # would lie behind the end of the ramp (a refused duplicate, reported).
+    n_events = len(events)
+    got = c.process(0, np.zeros(16), FS)
+    assert got is not None, events[n_events:]
+    assert got[0] == 0 and len(got[1]) == 16
+    assert events[n_events:] == []
 
 
 @pytest.mark.parametrize("mode", ["voltage", "charge_dc_accurate"])

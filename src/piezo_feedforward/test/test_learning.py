@@ -130,8 +130,6 @@ def test_learned_input_never_exceeds_the_limits():
     limits = InputLimits(DriveLimits("voltage", model.amplifier_gain, input_range_v=1.2 * peak0 / 0.9), margin=0.9)
     lr = IterativeLearner(model, FS, y_d, LearningConfig(max_iterations=20, patience=20), limits=limits)
     recs = run(lr, periodic_plant(truth), 20, noise=0.01)
-    for _ in recs:
-        pass
     assert any(r["action"] == "limited" for r in recs)
     ok, pred = limits.check(lr.u, FS)
     assert ok and pred["peak_input_v"] <= 0.9 * limits.drive.input_range_v + 1e-12

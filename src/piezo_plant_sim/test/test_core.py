@@ -44,7 +44,8 @@ def test_nan_drive_held_and_reported():
 
 def test_stream_quantity_is_fixed_by_its_first_block():
     t, events = tube()
-    assert t.accept(0, np.zeros(16), FS, "voltage", "V") is not None
+    first = t.accept(0, np.zeros(16), FS, "voltage", "V")
+    assert first.verdict.kind == "first" and first.first_sample == 0 and len(first.samples) == 16
     assert t.accept(16, np.zeros(16), FS, "charge", "C") is None
     assert events[-1][0] == "bad_kind" and t.intake.expected == 16
 
