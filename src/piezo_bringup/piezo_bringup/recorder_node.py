@@ -13,7 +13,11 @@ It never locks data away:
 - a storage error (a full disk: ENOSPC) is an ERROR on ``/diagnostics``; the recorder stops
   recording, keeps what was written readable, and exits with status 4;
 - Ctrl-C (or SIGTERM) drains what is still coming, closes the bag, and prints how many messages
-  per topic were written.
+  per topic were written;
+- a block that never reached it is reported, never silently missing: each Waveform topic's
+  ``first_sample`` indices are checked as they arrive, and a hole (a recorder that fell more than
+  the QoS depth behind a fast batch graph, blocks lost on the way) is an ERROR ``samples_lost``
+  on ``/diagnostics`` naming the topic and the samples, and is counted in the closing summary.
 
 Exit status: 0 closed cleanly; 2 invalid parameters or the bag cannot be created; 4 a storage
 error stopped the recording (what was written is kept; ``--reindex`` completes the bag).
@@ -26,6 +30,7 @@ import errno
 import functools
 import importlib
 import signal
+import struct
 import sys
 import threading
 import time
@@ -36,6 +41,7 @@ from diagnostic_msgs.msg import DiagnosticArray
 from piezo_model.parameters import RECORDER
 from piezo_waveform import ERROR
 from piezo_waveform.ros_glue import DiagnosticsReporter, declare_parameters, latched_qos, subscribe_waveform
+from piezo_waveform.sequencer import MAX_SAMPLE_INDEX, BlockSequencer
 from rclpy.node import Node
 from rclpy.utilities import remove_ros_args
 
@@ -59,6 +65,24 @@ CLASSES = {"piezo_msgs/msg/Waveform": Waveform, "piezo_msgs/msg/TrackingReport":
 LATCHED = {"piezo_msgs/msg/TrajectoryInfo", "piezo_msgs/msg/DriveLimits"}
 
 
+def waveform_extent(raw) -> tuple[int, int, float]:
+    """``(first_sample, number of samples, sample_rate)`` of a serialized Waveform (little-endian CDR).
+
+    Read from the header fields without deserializing the samples: the recorder checks every block.
+    """
+    body = memoryview(raw)[4:]                      # after the encapsulation header
+    off = 8                                         # header.stamp: int32 sec, uint32 nanosec
+    off += 4 + struct.unpack_from("<I", body, off)[0]   # header.frame_id
+    off = (off + 7) & ~7
+    first, rate = struct.unpack_from("<Qd", body, off)
+    off += 16
+    for _ in range(2):                              # quantity, unit
+        off = (off + 3) & ~3
+        off += 4 + struct.unpack_from("<I", body, off)[0]
+    off = (off + 3) & ~3
+    return int(first), int(struct.unpack_from("<I", body, off)[0]), float(rate)
+
+
 def message_class(msgtype: str):
     """``pkg/msg/Name`` to the generated Python class."""
     pkg, _, name = msgtype.split("/")
@@ -77,6 +101,8 @@ class Recorder(Node):
         self.writer = BagWriter(self.path, storage=self.params["storage"])
         self.writer.open()
         self.failed: OSError | None = None
+        self.sequencers: dict[str, BlockSequencer] = {}   # per Waveform topic: holes are reported
+        self.written = 0
         self.subs = []
         for topic in self.params["topics"]:
             name = self.resolve_topic_name(topic)
@@ -88,6 +114,7 @@ class Recorder(Node):
             callback = functools.partial(self._on_raw, name)
             if msgtype == "piezo_msgs/msg/Waveform":
                 self.subs.append(subscribe_waveform(self, name, callback, self.diag, msg_type=cls, raw=True))
+                self.sequencers[name] = BlockSequencer(max_block_samples=MAX_SAMPLE_INDEX)
             else:
                 qos = latched_qos() if msgtype in LATCHED else 100
                 self.subs.append(self.create_subscription(cls, name, callback, qos, raw=True))
@@ -106,6 +133,23 @@ class Recorder(Node):
 
     def _on_raw(self, topic: str, data: bytes) -> None:
         self._guarded(self.writer.write_raw, topic, data, self.get_clock().now().nanoseconds)
+        if self.failed is not None:
+            return
+        self.written += 1
+        self.diag.set_value("messages_written", self.written)   # on disk within chunk_s
+        seq = self.sequencers.get(topic)
+        if seq is not None:
+            try:
+                verdict = seq.check(*waveform_extent(data))
+            except struct.error:
+                return
+            if verdict.kind == "gap":
+                self.diag.event("samples_lost", f"{topic}: {verdict.detail}, not in the bag "
+                                f"({seq.samples_missing} samples of this topic so far)", ERROR, verdict.missing)
+
+    def samples_lost(self) -> dict[str, int]:
+        """Samples of each Waveform topic that never reached the recorder (holes between its blocks)."""
+        return {t: s.samples_missing for t, s in self.sequencers.items() if s.samples_missing}
 
     def _storage_failed(self, exc: OSError) -> None:
         # Stop writing at once: a full disk stays full, and every further write would only cut the
@@ -197,6 +241,10 @@ def main(args=None) -> int:
                 status = EXIT_STORAGE_FAILED
             else:
                 print(f"recorder: closed {node.path} ({summary})", flush=True)
+            lost = node.samples_lost()
+            if lost:
+                print("recorder: samples that never reached the recorder, not in the bag: "
+                      + ", ".join(f"{t}: {n}" for t, n in sorted(lost.items())), file=sys.stderr, flush=True)
             node.destroy_node()
         if rclpy.ok():
             rclpy.shutdown()
