@@ -191,7 +191,19 @@ def test_monitor_resynchronises_after_a_far_ahead_measured_block(test_node, tmp_
 # ---------------------------------------------------------------------------------------------
 # 3b. Batch flow control: one measured block with a bogus index does not start a runaway.
 # ---------------------------------------------------------------------------------------------
+def generator_statuses(diags) -> list[tuple[int, int]]:
+    """(blocks_sent, measured_ignored) of every trajectory_generator status, in arrival order."""
+    out = []
+    for st in statuses(diags, "/piezo/trajectory_generator"):
+        values = {kv.key: kv.value for kv in st.values}
+        if "blocks_sent" in values:
+            out.append((int(values["blocks_sent"]), int(values.get("measured_ignored", 0))))
+    return out
+
+
 def test_generator_flow_control_ignores_a_bogus_measured_block(test_node, tmp_path):
+    # Counted by the generator itself (blocks_sent on /diagnostics, a status at least every second):
+    # "it sends no more" is two further statuses with the same count, not a quiet spell of our own.
     desired = test_node.collect(Waveform, "desired_position")
     diags = test_node.collect(DiagnosticArray, "/diagnostics", qos=100)
     measured_pub = test_node.node.create_publisher(Waveform, "measured_position", waveform_qos())
@@ -199,27 +211,39 @@ def test_generator_flow_control_ignores_a_bogus_measured_block(test_node, tmp_pa
     proc = start_executable("piezo_feedforward", "trajectory_generator", "-p", f"max_blocks_ahead:={ahead}",
                             "-p", "wait_for_subscribers:=1", "-p", "wait_for_topics:=['desired_position']",
                             log_path=tmp_path / "generator.log")
+
+    def settles_at(sent: int, ignored: int = 0) -> list[int]:
+        """Wait for a status with ``sent`` blocks (and ``ignored``), then two more; their counts."""
+        def ready():
+            st = generator_statuses(diags)
+            k = next((i for i, (b, g) in enumerate(st) if b >= sent and g >= ignored), None)
+            return k is not None and len(st) >= k + 3 and len(desired) >= sent
+        assert test_node.spin_until(ready, 60), (generator_statuses(diags)[-3:], len(desired))
+        st = generator_statuses(diags)
+        k = next(i for i, (b, g) in enumerate(st) if b >= sent and g >= ignored)
+        return [b for b, _ in st[k:]]
+
     try:
-        assert test_node.spin_until(lambda: len(desired) >= ahead, 60), len(desired)
-        test_node.spin_for(0.5)
-        assert len(desired) == ahead            # the window is full: it waits for measured blocks
+        assert settles_at(ahead) == [ahead] * len(settles_at(ahead))   # the window is full: it waits
+        assert len(desired) == ahead
         for k in range(4):                      # credit four blocks, then a bogus one far ahead
             measured_pub.publish(waveform(k * BLOCK, np.zeros(BLOCK)))
         measured_pub.publish(waveform(10**15, np.zeros(BLOCK)))
-        test_node.spin_for(2.0)
-        assert len(desired) == ahead + 4, len(desired)   # exactly the credited ones, no runaway
-        assert test_node.spin_until(lambda: count(diags, "/piezo/trajectory_generator", "measured_ignored") >= 1, 5)
+        after = settles_at(ahead + 4, ignored=1)
+        assert after == [ahead + 4] * len(after), after   # exactly the credited ones, no runaway
+        assert len(desired) == ahead + 4, len(desired)
         measured_pub.publish(waveform(4 * BLOCK, np.zeros(BLOCK)))   # the real stream goes on
-        assert test_node.spin_until(lambda: len(desired) >= ahead + 5, 10)
-        test_node.spin_for(0.5)
+        after = settles_at(ahead + 5, ignored=1)
+        assert after == [ahead + 5] * len(after), after
         assert len(desired) == ahead + 5
+        assert count(diags, "/piezo/trajectory_generator", "measured_ignored") == 1
     finally:
         stop_process(proc)
     assert [m.first_sample for m in desired] == [k * BLOCK for k in range(ahead + 5)]
 
 
 # ---------------------------------------------------------------------------------------------
-# 3c. Real time means now: after a 3 s stall the graph is back at its lead within a second.
+# 3c. Real time means now: after a 3 s stall the graph returns to its clock offset and its lead.
 # ---------------------------------------------------------------------------------------------
 def test_after_a_stall_the_real_time_graph_returns_to_its_lead(test_node, tmp_path):
     # (publish time, first_sample) of each measured block: tube_sim stamps it when its DAQ clock puts
@@ -230,6 +254,12 @@ def test_after_a_stall_the_real_time_graph_returns_to_its_lead(test_node, tmp_pa
         lambda m: arrivals.append((m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec, m.first_sample)),
         waveform_qos())
     diags = test_node.collect(DiagnosticArray, "/diagnostics", qos=1000)
+    tube = "/piezo/tube_sim"
+
+    def leads(t0, t1):   # tube_sim's measured lead of the queued stream over its clock [ms]
+        arrays = [a for a in diags if t0 <= a.header.stamp.sec + 1e-9 * a.header.stamp.nanosec <= t1]
+        return [float(kv.value) for st in statuses(arrays, tube) for kv in st.values if kv.key == "lead_ms"]
+
     overrides = {"trajectory_generator": {"duration_s": 0.0}, "tube_sim": {"hysteresis_enabled": False}}
     with graph(test_node, overrides=overrides, realtime=True, log_dir=tmp_path,
                extra_subscribers={"measured_position": 1}) as procs:
@@ -242,9 +272,21 @@ def test_after_a_stall_the_real_time_graph_returns_to_its_lead(test_node, tmp_pa
         t_stall = time.time()
         ff = procs.procs["feedforward"]
         os.killpg(ff.pid, signal.SIGSTOP)
-        test_node.spin_for(3.0)
+        test_node.spin_for(3.0)                  # the stall itself (the behaviour under test)
         os.killpg(ff.pid, signal.SIGCONT)
-        test_node.spin_for(4.0)
+        t_cont = time.time()
+
+        def recovered() -> bool:   # the last second's blocks on the old offset, the lead back
+            now = time.time()
+            recent = np.array([first / FS - t for t, first in arrivals if now - 1.0 <= t <= now])
+            lead = leads(t_cont + 1.0, now)
+            return (now > t_cont + 1.0 and len(recent) >= 30 and np.max(np.abs(recent - before)) < 3 * BLOCK / FS
+                    and bool(lead) and abs(lead[-1] - lead_before[-1]) < 3e3 * BLOCK / FS)
+
+        lead_before = leads(t_stall - 1.0, t_stall)
+        assert lead_before
+        # Waited for, with a generous deadline: how fast it got back is `make bench`'s (stall trial).
+        assert test_node.spin_until(recovered, 60, procs), (lead_before[-3:], leads(t_cont, time.time())[-3:])
         procs.check_alive()
         t_end = time.time()
     # Some seconds after the stall the DAQ clock is where it was (it never waited for the stream and
@@ -253,14 +295,9 @@ def test_after_a_stall_the_real_time_graph_returns_to_its_lead(test_node, tmp_pa
     after = np.array([first / FS - t for t, first in arrivals if t_end - 1.0 <= t <= t_end])
     assert len(after) >= 30, len(after)
     assert np.max(np.abs(after - before)) < 3 * BLOCK / FS, (before, after.min(), after.max())
-    tube = "/piezo/tube_sim"
     assert count(diags, tube, "underrun") >= 1
     assert count(diags, tube, "late_dropped") >= 1 or count(diags, "/piezo/trajectory_generator", "skipped_ahead")
-    def leads(t0, t1):   # tube_sim's measured lead of the queued stream over its clock [ms]
-        arrays = [a for a in diags if t0 <= a.header.stamp.sec + 1e-9 * a.header.stamp.nanosec <= t1]
-        return [float(kv.value) for st in statuses(arrays, tube) for kv in st.values if kv.key == "lead_ms"]
-
-    lead_before, lead_after = leads(t_stall - 1.0, t_stall), leads(t_end - 1.0, t_end)
+    lead_after = leads(t_end - 1.0, t_end)
     assert lead_before and lead_after
     # Back at the lead it had before the stall (at least the generator's lead_s of 250 ms).
     assert lead_before[-1] > 200.0 and abs(lead_after[-1] - lead_before[-1]) < 3e3 * BLOCK / FS, \
@@ -271,16 +308,23 @@ def test_after_a_stall_the_real_time_graph_returns_to_its_lead(test_node, tmp_pa
 # 3d. A 2^20-sample drive block in real time: output goes on, the oddity is reported.
 # ---------------------------------------------------------------------------------------------
 def test_a_huge_real_time_block_does_not_silence_the_output(test_node, tmp_path):
+    # Block 40 has 2^20 samples (max_block_samples: accepted), so the stream's expected position
+    # jumps 2^20 samples ahead; the regular block 41 that follows lies 2^20 - 1024 samples behind
+    # it, more than resync_samples (2^16): the sequencer calls it a producer restart, whatever the
+    # load, and tube_sim re-anchors its DAQ clock on it (a prefill, then from block 41 on). How much
+    # of the huge block plays first, and how much is late (it takes a while to arrive), depends on
+    # timing; the order of what plays and the counts that explain it do not.
     fqn = "/piezo/tube_sim"
-    arrivals: list[float] = []
-    measured: list = []
+    measured = test_node.collect(Waveform, "measured_position")
+    diags: list = []
+    at_restart: list[int] = []   # how many measured blocks had arrived when the restart was reported
 
-    def on_measured(m):
-        arrivals.append(time.monotonic())
-        measured.append(m)
+    def on_diag(arr):
+        diags.append(arr)
+        if not at_restart and count([arr], fqn, "restart"):
+            at_restart.append(len(measured))
 
-    test_node.node.create_subscription(Waveform, "measured_position", on_measured, waveform_qos())
-    diags = test_node.collect(DiagnosticArray, "/diagnostics", qos=100)
+    test_node.node.create_subscription(DiagnosticArray, "/diagnostics", on_diag, 100)
     proc = start_executable("piezo_plant_sim", "tube_sim", "-p", "realtime:=true", "-p", "hysteresis_enabled:=false",
                             "-p", "sensor_noise_rms:=0.0", "-p", "wait_for_subscribers:=1",
                             log_path=tmp_path / "tube_sim.log")
@@ -290,20 +334,35 @@ def test_a_huge_real_time_block_does_not_silence_the_output(test_node, tmp_path)
         assert test_node.spin_until(lambda: pub.get_subscription_count() >= 1, 30)
         nxt = 0
         t_next = time.monotonic()
-        end = time.monotonic() + 4.0
-        while time.monotonic() < end:       # a producer at real-time pace, 4 blocks ahead
+        end = time.monotonic() + 120.0
+        # A producer at real-time pace, 4 blocks ahead, until 100 measured blocks came after the restart.
+        while not (at_restart and len(measured) >= at_restart[0] + 100) and time.monotonic() < end:
             while time.monotonic() >= t_next - 4 * BLOCK / FS:
                 n = (1 << 20) if nxt == 40 * BLOCK else BLOCK
                 pub.publish(waveform(nxt, np.full(n, 10.0), FS, "voltage", "V"))
                 nxt += BLOCK
                 t_next += BLOCK / FS
-            test_node.spin_for(0.005)
+            test_node.executor.spin_once(timeout_sec=0.005)
+        assert at_restart, "no restart reported"
     finally:
         stop_process(proc)
-    gaps = np.diff(arrivals)
-    assert len(arrivals) > 150 and gaps.max() < 0.5, (len(arrivals), gaps.max())
-    kinds = {kv.key for st in statuses(diags, fqn) for kv in st.values}
-    assert kinds & {"duplicate", "overlap", "late_dropped", "large_block"}, kinds
+    f = [int(m.first_sample) // BLOCK for m in measured]
+    kinds = {kv.key: kv.value for st in statuses(diags, fqn) for kv in st.values if not kv.key.startswith("last_")}
+    late = count(diags, fqn, "late_dropped")
+    restart = len(f) - 1 - f[::-1].index(41)    # the re-anchored clock starts at block 41 ...
+    before, played, after = [b for b in f[:restart] if b < 40], [b for b in f[:restart] if b >= 40], f[restart:]
+    print(f"sent up to block {nxt // BLOCK - 1}; measured: {len(before)} blocks before the huge one, "
+          f"{played[:1]}..{played[-1:]} of it, then {after[:3]}..{after[-1]}; tube_sim counts {kinds}")
+    assert f[:restart] == sorted(set(f[:restart]))   # in order, never the past, until the re-anchor
+    assert played == list(range(played[0], played[0] + len(played))) if played else True, played
+    assert all(b < 40 + 1024 for b in played)       # (what played of the huge block: at its own indices)
+    # ... and the output goes on from there, in order, 100 blocks and more.
+    assert after == sorted(set(after)) and after[-1] >= 41 + 99, after[:5]
+    # Every block of the stream missing before the re-anchor is counted as late, never played late.
+    skipped_head = (played[0] - 40) if played else 0
+    assert ((40 - len(before)) + skipped_head) * BLOCK <= late, (len(before), played[:1], kinds)
+    # The oddity is reported: one restart of the stream, one re-anchored clock.
+    assert count(diags, fqn, "restart") == 1 and count(diags, fqn, "clock_reanchored") == 1, kinds
 
 
 # ---------------------------------------------------------------------------------------------
@@ -311,31 +370,52 @@ def test_a_huge_real_time_block_does_not_silence_the_output(test_node, tmp_path)
 # ---------------------------------------------------------------------------------------------
 def test_every_block_of_a_flood_is_processed_or_reported_lost(test_node, tmp_path):
     fqn = "/piezo/amplifier"
-    drive = test_node.collect(Waveform, "drive")
-    diags = test_node.collect(DiagnosticArray, "/diagnostics", qos=100)
+    n, size = 5000, 16
+    # This node's own drive reader must not overflow (it does not spin during the flood): deep
+    # enough for every block, so that `processed` counts the amplifier's output, not our losses.
+    drive = test_node.collect(Waveform, "drive", qos=waveform_qos(4 * n))
+    diags = test_node.collect(DiagnosticArray, "/diagnostics", qos=1000)
     proc = start_executable("piezo_charge_amp", "amplifier", "-p", "wait_for_subscribers:=1",
                             log_path=tmp_path / "amp.log")
     pub = test_node.node.create_publisher(Waveform, "amplifier_input", waveform_qos())
-    n, size = 5000, 16
+
+    def processed() -> set:
+        return {m.first_sample for m in drive if len(m.samples) == size}
+
     try:
         test_node.lifecycle().activate(fqn, 60.0)
         assert test_node.spin_until(lambda: pub.get_subscription_count() >= 1, 30)
+        # Block 0 first, processed before the flood: the sequencer knows where the stream starts
+        # (a loss before the first block a reader ever sees is no gap to it).
+        pub.publish(waveform(0, np.full(size, 1.0), FS, "voltage", "V"))
+        assert test_node.spin_until(lambda: len(processed()) == 1, 60)
         t0 = time.monotonic()
-        for k in range(n):
+        for k in range(1, n + 1):
             pub.publish(waveform(k * size, np.full(size, 1.0), FS, "voltage", "V"))
         flood_s = time.monotonic() - t0
-        pub.publish(waveform(n * size, np.full(size, 1.0), FS, "voltage", "V"))   # after the flood
-        assert test_node.spin_until(lambda: drive and drive[-1].first_sample == n * size, 60)
-        test_node.spin_for(1.5)
+        pub.publish(waveform((n + 1) * size, np.full(size, 1.0), FS, "voltage", "V"))   # after the flood
+        assert test_node.spin_until(lambda: drive and drive[-1].first_sample == (n + 1) * size, 60)
+        # The sequencer's count of what the gaps left out arrives on /diagnostics: wait for all of it.
+        assert test_node.spin_until(
+            lambda: len(processed()) + count(diags, fqn, "missing_samples") // size == n + 2, 30), \
+            (len(processed()), count(diags, fqn, "missing_samples") // size)
+        test_node.spin_until(lambda: False, 1.0)   # a last status, for the middleware's count
     finally:
         stop_process(proc)
-    out = {m.first_sample for m in drive if len(m.samples) == size}
+    out = processed()
     missing = count(diags, fqn, "missing_samples")
     lost_reported = count(diags, fqn, "messages_lost")
     print(f"flood of {n} blocks in {flood_s:.2f} s: {len(out)} processed, {missing // size} reported missing "
           f"(sequencer), {lost_reported} reported lost (DDS)")
-    assert len(out) + missing // size == n + 1
+    assert len(out) < n, "the flood overflowed nothing: it tests no loss"
+    # Reported by the sequencer, exactly: processed + reported missing = sent (n + 2 blocks).
+    assert len(out) + missing // size == n + 2
     assert missing % size == 0
+    assert min(out) == 0 and max(out) == (n + 1) * size
+    # The middleware's own count (Fast DDS: the samples it knows it lost) is a lower bound only:
+    # seen here from 0 to 1259 of 2269-3972 lost, so processed + messages_lost = sent does not
+    # hold; it never claims more than were lost.
+    assert lost_reported <= missing // size, (lost_reported, missing // size)
 
 
 # ---------------------------------------------------------------------------------------------
