@@ -2,6 +2,8 @@
 
 import numpy as np
 from graph_helpers import graph
+from piezo_bringup.graph import default_params_file
+from piezo_bringup.offline_chain import node_parameters, simulate
 from piezo_waveform.ros_glue import samples_of
 from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
 from rcl_interfaces.srv import SetParameters
@@ -33,6 +35,19 @@ def switch_block(u_blocks, desired):
                  and np.max(np.abs(samples_of(m) - y_d[m.first_sample] / G0_UM_PER_V)) > 1e-5), None)
 
 
+def steady_peak_offline(overrides: dict, r: float) -> float:
+    """Peak |amplifier_input| of the optimal inverse at weight ``r``, steady state, from the same
+    cores chained offline (piezo_bringup.offline_chain: equal to the graph sample for sample)."""
+    ov = {**overrides, "feedforward": {"input_weight_r": r}}
+    u = simulate(node_parameters([default_params_file()], "voltage", "optimal_inverse", ov), 40 * 1024)[
+        "amplifier_input"]
+    return float(np.max(np.abs(u[10 * 1024:30 * 1024])))
+
+
+def peak(u_blocks, lo: int, hi: int) -> float:
+    return float(max(np.max(np.abs(samples_of(m))) for m in u_blocks[lo:hi]))
+
+
 def test_mode_and_weight_changes_take_effect_smoothly(test_node, tmp_path):
     u_blocks = test_node.collect(Waveform, "amplifier_input")
     desired = test_node.collect(Waveform, "desired_position")
@@ -50,9 +65,19 @@ def test_mode_and_weight_changes_take_effect_smoothly(test_node, tmp_path):
         # below (30..50 blocks after the switch) is the optimal inverse at R as configured.
         assert test_node.spin_until(lambda: (k := switch_block(u_blocks, desired)) is not None
                                     and len(u_blocks) >= k + 60, 60, procs)
+        # What R does, computed offline from the model: R = 1e-3 trades tracking for input size, the
+        # 75 Hz triangle's inverse needs a smaller peak than at R = 0 (7.92 V -> 5.65 V, -29 %).
+        peak_r0, peak_r1 = steady_peak_offline(overrides, 0.0), steady_peak_offline(overrides, 1e-3)
+        assert peak_r1 < 0.8 * peak_r0, (peak_r0, peak_r1)
         assert set_param(test_node, "input_weight_r", 1e-3).successful
         n = len(u_blocks)
-        assert test_node.spin_until(lambda: len(u_blocks) >= n + 40, 60, procs)
+        # Where it took effect is read from the data: the last 10 blocks' peak below the midpoint ...
+        mid = 0.5 * (peak_r0 + peak_r1)
+        assert test_node.spin_until(lambda: len(u_blocks) >= n + 10 and peak(u_blocks, -10, None) < mid, 60, procs), \
+            (peak_r0, peak_r1, peak(u_blocks, -10, None))
+        changed = len(u_blocks)
+        # ... then 20 more blocks, the new inverse settled.
+        assert test_node.spin_until(lambda: len(u_blocks) >= changed + 40, 60, procs)
 
     firsts = [m.first_sample for m in u_blocks]
     assert firsts == list(range(0, 1024 * len(firsts), 1024)), "amplifier_input not contiguous through the changes"
@@ -68,6 +93,12 @@ def test_mode_and_weight_changes_take_effect_smoothly(test_node, tmp_path):
     after = u[1024 * (switch + 30):1024 * (switch + 50)]
     assert np.max(np.abs(before)) < 2.0 / G0_UM_PER_V * 1.001
     assert np.max(np.abs(np.diff(after))) > 2 * np.max(np.abs(np.diff(before)))
+    # The optimal inverse at R = 0 (before the change) and at R = 1e-3 (after it), each at the peak
+    # the model predicts to 3 %: the graph runs the weight it was given.
+    assert abs(np.max(np.abs(after)) - peak_r0) < 0.03 * peak_r0, (np.max(np.abs(after)), peak_r0)
+    assert switch + 50 <= n, (switch, n)   # that window lies before the R change was asked for
+    settled = peak(u_blocks, changed + 20, changed + 40)
+    assert abs(settled - peak_r1) < 0.03 * peak_r1, (settled, peak_r1, peak_r0)
     # The transitions add no step beyond the amplifier's slew limit (expressed at its input, 20 V/V).
     assert np.max(np.abs(np.diff(u))) < SLEW_PER_SAMPLE_V / 20.0
     d = np.concatenate([samples_of(m) for m in drive])
