@@ -108,11 +108,26 @@ class Probe:
             assert time.monotonic() < end, f"{len(self.measured) - since} of {n} measured blocks in {timeout_s} s"
             time.sleep(0.1)
 
-    def counter(self, node: str, key: str, before: float = math.inf) -> int:
-        """The last value of a cumulative diagnostic counter of ``node`` received before ``before``."""
-        values = [int(float(d["values"][key])) for d in self.diags
-                  if d["name"].split(":")[0].endswith("/" + node) and key in d["values"] and d["t"] < before]
+    def statuses(self, node: str, after: float = -math.inf, before: float = math.inf) -> list[dict]:
+        return [d for d in self.diags if d["name"].split(":")[0].endswith("/" + node) and after < d["t"] < before]
+
+    def counter(self, node: str, key: str, before: float = math.inf, after: float = -math.inf) -> int | None:
+        """The last value of a cumulative diagnostic counter of ``node`` in a status received between
+        ``after`` and ``before``: 0 if those statuses do not carry it (a node counts an event kind from
+        its first one), None if no status of ``node`` arrived then (its diagnostics did not cross)."""
+        mine = self.statuses(node, after, before)
+        if not mine:
+            return None
+        values = [int(float(d["values"][key])) for d in mine if key in d["values"]]
         return values[-1] if values else 0
+
+    def wait_statuses(self, nodes, after: float, timeout_s: float = 60.0) -> None:
+        """Wait until every node in ``nodes`` has a status that reached the probe after ``after``."""
+        end = time.monotonic() + timeout_s
+        while not all(self.statuses(n, after) for n in nodes):
+            assert time.monotonic() < end, f"no status from {[n for n in nodes if not self.statuses(n, after)]} " \
+                f"reached host A in {timeout_s} s"
+            time.sleep(0.1)
 
     def stop(self):
         self.proc.send_signal(signal.SIGINT)
@@ -158,12 +173,13 @@ def test_an_outage_within_the_lead_is_healed_with_no_block_lost(rig, tmp_path):
     try:
         t_down = time.time()
         rig.set_link(False)
-        time.sleep(1.0)
+        time.sleep(1.0)   # the outage (the behaviour under test)
         rig.set_link(True)
         t_up = time.time()
         n = len(probe.measured)
         probe.wait_blocks(int(4.0 * FS / BLOCK), 60, since=n)   # 4 s more of stream
-        time.sleep(1.0)   # the diagnostics after it
+        # Host B's and the monitor's diagnostics from after that stream must reach host A.
+        probe.wait_statuses(["tube_sim", "tracking_monitor"], after=time.time())
         t_end = time.time()   # (stopping the generator ends the stream: the DAQ then underruns, by design)
         assert hw.poll() is None and ws.poll() is None, logs(tmp_path)
     finally:
@@ -175,8 +191,10 @@ def test_an_outage_within_the_lead_is_healed_with_no_block_lost(rig, tmp_path):
           f"{len(firsts)} blocks, holes {holes(firsts)}")
     assert codes == (0, 0), logs(tmp_path)
     assert holes(firsts) == []                                   # healed: every block came
-    assert probe.counter("tube_sim", "underrun", before=t_end) == 0      # the FIFO played on
-    assert probe.counter("tracking_monitor", "measured_gap", before=t_end) == 0
+    # Counted on host B and received on host A after the outage (None: nothing crossed the link).
+    assert probe.counter("tube_sim", "underrun", before=t_end, after=t_up) == 0      # the FIFO played on
+    assert probe.counter("tube_sim", "underrun_samples", before=t_end, after=t_up) == 0
+    assert probe.counter("tracking_monitor", "measured_gap", before=t_end, after=t_up) == 0
     series = bag_blocks(bag)
     me = series["measured_position"]
     assert me.gaps == [] and set(firsts) <= set(me.block_first_samples.tolist())   # the bag has them all
@@ -186,23 +204,24 @@ def test_an_outage_beyond_the_lead_underruns_holds_within_the_slew_limit_and_res
     hw, ws, probe, bag = start_split_graph(rig, tmp_path)
     outage_s = LEAD_S + 2.0
     try:
+        probe.wait_statuses(["tube_sim"], after=-math.inf)
         before = probe.counter("tube_sim", "underrun")
         rig.set_link(False)
-        time.sleep(outage_s)
+        time.sleep(outage_s)   # the outage (the behaviour under test)
         rig.set_link(True)
         t_up = time.time()
         n = len(probe.measured)
         probe.wait_blocks(int(4.0 * FS / BLOCK), 60, since=n)
-        time.sleep(1.5)   # the diagnostics after the outage
+        probe.wait_statuses(["tube_sim", "tracking_monitor"], after=time.time())   # the diagnostics after it
         t_end = time.time()
         assert hw.poll() is None and ws.poll() is None, logs(tmp_path)
     finally:
         codes = (stop(ws), stop(hw))
         probe.stop()
     firsts = [m[0] for m in probe.measured]
-    underruns = probe.counter("tube_sim", "underrun", before=t_end) - before
-    late_dropped = probe.counter("tube_sim", "late_dropped", before=t_end)
-    gaps = probe.counter("tracking_monitor", "measured_gap", before=t_end)
+    underruns = probe.counter("tube_sim", "underrun", before=t_end, after=t_up) - before
+    late_dropped = probe.counter("tube_sim", "late_dropped", before=t_end, after=t_up)
+    gaps = probe.counter("tracking_monitor", "measured_gap", before=t_end, after=t_up)
     after = sorted(f for f, _, t in probe.measured if t > t_up + 2.0)
     print(f"outage {outage_s:.1f} s: underruns {underruns}, late samples dropped {late_dropped}, monitor gaps "
           f"{gaps}, holes {holes(firsts)}")
@@ -227,7 +246,7 @@ def test_host_b_killed_and_started_again_is_followed_by_host_a(rig, tmp_path):
         for pid in rig.pids("B"):              # host B loses power: no goodbye
             os.kill(pid, signal.SIGKILL)
         hw.wait(10)
-        time.sleep(2.0)
+        time.sleep(2.0)   # host B stays off for a while (the behaviour under test)
         t_restart = time.time()
         hw = launch(rig, "B", HOST_B_NODES, tmp_path / "host_b_again.log")
         n = len(probe.measured)
@@ -241,7 +260,7 @@ def test_host_b_killed_and_started_again_is_followed_by_host_a(rig, tmp_path):
     assert codes == (0, 0), logs(tmp_path)
     assert holes(after[5:]) == []              # streaming again, contiguous
     assert after[0] > max(f for f, _, t in probe.measured if t < t_restart)   # on the workstation's clock
-    assert probe.counter("tracking_monitor", "measured_gap") >= 1
+    assert (probe.counter("tracking_monitor", "measured_gap") or 0) >= 1
     assert load_waveforms(bag, ["/piezo/measured_position"])["/piezo/measured_position"].gaps
 
 
@@ -258,7 +277,7 @@ def test_ctrl_c_of_a_split_experiment_leaves_nothing_behind(tmp_path):
                 seen[host] |= set(rig.pids(host))
         time.sleep(0.5)
     assert seen["B"] and seen["A"], f"the split graph did not come up: {seen}"
-    time.sleep(2.0)
+    time.sleep(2.0)   # Ctrl-C a running experiment, not one still starting (the pids seen are asserted below)
     for host in "AB":
         seen[host] |= set(rig.pids(host))
     os.kill(proc.pid, signal.SIGINT)             # Ctrl-C
