@@ -3,7 +3,8 @@
 Messages are stored exactly as they travel (serialized CDR from a raw subscription), so
 ``ros2 bag info`` / ``ros2 bag play`` read the bag on a real ROS 2 install, and
 :func:`piezo_bringup.bagio.load_waveforms` turns it back into arrays. The subscriptions
-use the waveform QoS (reliable, deep history), so every published block is in the bag.
+use the waveform QoS (reliable, deep history), so every published block is in the bag, unless the
+recorder falls more than that history behind (then the loss is reported, below).
 
 It never locks data away:
 
