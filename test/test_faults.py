@@ -314,7 +314,7 @@ def test_recorder_interrupted_mid_run_leaves_a_readable_contiguous_bag(test_node
         assert s.n_blocks + missing // BLOCK == s.block_first_samples[-1] // BLOCK + 1, name
         assert all(f % BLOCK == 0 for f in s.block_first_samples), name
         assert s.n_blocks >= 50, (name, s.n_blocks)  # it recorded the run, not just its start
-        assert np.all(np.isfinite(s.samples[~np.isnan(s.samples)])), name
+        assert np.count_nonzero(~np.isfinite(s.samples)) == missing, name   # NaN only where nothing came
     print(f"bag: {', '.join(f'{t}: {s.n_blocks} blocks' for t, s in sorted(series.items()))}; "
           f"reported lost (samples): {lost or 'none'}")
     s = series[topic]
