@@ -51,11 +51,17 @@ class ScannedBag:
         The storage file ended where it should (False: a cut-short tail was dropped).
     dropped_tail_bytes : int
         Bytes after the last complete record (MCAP).
+    offered_qos : dict[str, str]
+        Topic -> its ``offered_qos_profiles`` as the storage holds them (YAML text, version 8 or 9).
+    type_hashes : dict[str, str]
+        Topic -> its type description hash (``RIHS01_...``), where the storage holds one.
 
     """
 
     storage: str
     topics: dict[str, str] = field(default_factory=dict)
+    offered_qos: dict[str, str] = field(default_factory=dict)
+    type_hashes: dict[str, str] = field(default_factory=dict)
     messages: list[tuple[str, int, bytes]] = field(default_factory=list)
     complete: bool = True
     dropped_tail_bytes: int = 0
@@ -95,6 +101,7 @@ def scan_mcap(path: str | Path) -> ScannedBag:
             elif isinstance(rec, Channel):
                 channels[rec.id] = rec.topic
                 out.topics.setdefault(rec.topic, schemas.get(rec.schema_id, ""))
+                _channel_extras(out, rec.topic, rec.metadata)
             elif isinstance(rec, Message):
                 pending.append((rec.channel_id, rec.log_time, bytes(rec.data)))
     except (McapError, EOFError, ValueError, OSError):
@@ -107,6 +114,14 @@ def scan_mcap(path: str | Path) -> ScannedBag:
     if not out.complete:
         out.dropped_tail_bytes = max(0, path.stat().st_size - _last_good_offset(path))
     return out
+
+
+def _channel_extras(out: ScannedBag, topic: str, metadata: dict) -> None:
+    """Keep what rosbag2 stores with a channel: the offered QoS and the type description hash."""
+    if metadata.get("offered_qos_profiles"):
+        out.offered_qos.setdefault(topic, metadata["offered_qos_profiles"])
+    if metadata.get("topic_type_hash"):
+        out.type_hashes.setdefault(topic, metadata["topic_type_hash"])
 
 
 def _last_good_offset(path: Path) -> int:
@@ -137,9 +152,15 @@ def scan_sqlite3(path: str | Path) -> ScannedBag:
         try:
             conn = sqlite3.connect(str(copy))
             try:
-                topics = {tid: (name, mtype) for tid, name, mtype in
-                          conn.execute("SELECT id, name, type FROM topics")}
-                out.topics = {name: mtype for name, mtype in topics.values()}
+                columns = {row[1] for row in conn.execute("PRAGMA table_info(topics)")}
+                # Schema 3 and older (before Iron) have no type_description_hash column.
+                hashes = "type_description_hash" if "type_description_hash" in columns else "''"
+                topics = {}
+                for tid, name, mtype, qos, type_hash in conn.execute(
+                        f"SELECT id, name, type, offered_qos_profiles, {hashes} FROM topics"):
+                    topics[tid] = (name, mtype)
+                    out.topics[name] = mtype
+                    _channel_extras(out, name, {"offered_qos_profiles": qos, "topic_type_hash": type_hash})
                 for tid, t, data in conn.execute("SELECT topic_id, timestamp, data FROM messages ORDER BY id"):
                     if tid in topics:
                         out.messages.append((topics[tid][0], int(t), bytes(data)))

@@ -35,7 +35,13 @@ import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from piezo_model.parameters import RECORDER
 from piezo_waveform import ERROR
-from piezo_waveform.ros_glue import DiagnosticsReporter, declare_parameters, latched_qos, subscribe_waveform
+from piezo_waveform.ros_glue import (
+    WAVEFORM_QOS_DEPTH,
+    DiagnosticsReporter,
+    declare_parameters,
+    latched_qos,
+    subscribe_waveform,
+)
 from rclpy.node import Node
 from rclpy.utilities import remove_ros_args
 
@@ -57,6 +63,14 @@ CLASSES = {"piezo_msgs/msg/Waveform": Waveform, "piezo_msgs/msg/TrackingReport":
            "piezo_msgs/msg/TrajectoryInfo": TrajectoryInfo, "piezo_msgs/msg/DriveLimits": DriveLimits,
            "piezo_msgs/msg/LearningState": LearningState, "diagnostic_msgs/msg/DiagnosticArray": DiagnosticArray}
 LATCHED = {"piezo_msgs/msg/TrajectoryInfo", "piezo_msgs/msg/DriveLimits"}
+#: The QoS the graph's publishers offer, recorded per topic as `ros2 bag record` does: `ros2 bag play`
+#: offers it again, and a latched topic replayed as volatile would not reach a transient-local reader.
+OFFERED_QOS = {"piezo_msgs/msg/Waveform": f"reliable,keep_last:{WAVEFORM_QOS_DEPTH}",
+               "piezo_msgs/msg/TrajectoryInfo": "reliable,keep_last:1,transient_local",
+               "piezo_msgs/msg/DriveLimits": "reliable,keep_last:1,transient_local",
+               "piezo_msgs/msg/TrackingReport": "reliable,keep_last:100",
+               "piezo_msgs/msg/LearningState": "reliable,keep_last:10",
+               "diagnostic_msgs/msg/DiagnosticArray": "reliable,keep_last:100"}
 
 
 def message_class(msgtype: str):
@@ -86,14 +100,14 @@ class Recorder(Node):
             if msgtype is None:
                 raise ValueError(f"topic {topic!r}: unknown message type (known: {sorted(KNOWN_TYPES)})")
             cls = CLASSES.get(msgtype) or message_class(msgtype)
-            self.writer.add_topic(name, msgtype)
+            self.writer.add_topic(name, msgtype, OFFERED_QOS.get(msgtype))
             callback = functools.partial(self._on_raw, name)
             if msgtype == "piezo_msgs/msg/Waveform":
                 self.subs.append(subscribe_waveform(self, name, callback, self.diag, msg_type=cls, raw=True))
             else:
                 qos = latched_qos() if msgtype in LATCHED else 100
                 self.subs.append(self.create_subscription(cls, name, callback, qos, raw=True))
-        self._guarded(self.writer.flush)   # the topics are on disk before the first message
+        self._guarded(self.writer.flush)   # sqlite3: the topics are committed before the first message
         self.flush_timer = self.create_timer(self.params["chunk_s"], lambda: self._guarded(self.writer.flush))
         self.get_logger().info(f"recording {len(self.params['topics'])} topics to {self.path} "
                                f"({self.params['storage']}, on disk every {self.params['chunk_s']:g} s)")

@@ -87,7 +87,8 @@ def test_bag_is_a_valid_rosbag2_bag(tmp_path, storage):
     (tm,) = meta["topics_with_message_count"]
     assert tm["topic_metadata"]["name"] == "/y" and tm["topic_metadata"]["type"] == WAVEFORM_MSGTYPE
     assert tm["message_count"] == 7
-    assert "reliability: 1" in tm["topic_metadata"]["offered_qos_profiles"]  # v8: YAML string
+    (qos,) = tm["topic_metadata"]["offered_qos_profiles"]  # v9: a list of mappings, names spelled out
+    assert qos["reliability"] == "reliable" and qos["history"] == "keep_all"
     assert (bag / meta["relative_file_paths"][0]).is_file()
     with Reader(bag) as r:
         (conn,) = r.connections

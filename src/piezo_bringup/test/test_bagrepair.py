@@ -63,8 +63,8 @@ def test_mcap_cut_inside_a_chunk_keeps_every_complete_chunk(tmp_path):
         writer.write_raw(TOPIC, block(k)[0], k)
         if k % 100 == 99:
             writer.flush()
-            sizes.append((k + 1, (live / "live2.mcap").stat().st_size))
-    f = live / "live2.mcap"
+            sizes.append((k + 1, (live / "live2_0.mcap").stat().st_size))
+    f = live / "live2_0.mcap"
     data = f.read_bytes()
     writer.abort()
     # Cut 3000 bytes into the sixth flushed chunk: 500 blocks are complete.
