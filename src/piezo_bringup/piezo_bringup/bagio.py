@@ -501,10 +501,6 @@ class WaveformSeries:
         """One past the last sample index."""
         return self.first_sample + len(self.samples)
 
-    def times_s(self) -> np.ndarray:
-        """Sample-clock time of each sample in s (index / sample_rate)."""
-        return (self.first_sample + np.arange(len(self.samples))) / self.sample_rate
-
 
 def _assemble(blocks: list[tuple[int, np.ndarray, int]], meta: tuple[float, str, str]) -> WaveformSeries:
     """Place blocks ``(first_sample, samples, stamp_ns)`` on one index axis."""
