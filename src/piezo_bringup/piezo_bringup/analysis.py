@@ -9,11 +9,17 @@ no drive topic, and the analysis reports the drive keys as None.
 from __future__ import annotations
 
 import numpy as np
+from rosbags.rosbag2 import Reader
+from rosbags.rosbag2.errors import ReaderError
 
-from piezo_bringup.bagio import load_waveforms
+from piezo_bringup.bagio import WaveformSeries, load_waveforms, waveform_typestore
+from piezo_bringup.bagrepair import scan_bag
 from piezo_bringup.tracking import crossing_fit_half_width, tracking_stats
 
-__all__ = ["REQUIRED_TOPICS", "RUN_TOPICS", "AnalysisError", "analyse_bag", "run_window", "steady_state_stats"]
+__all__ = ["REQUIRED_TOPICS", "RUN_TOPICS", "AnalysisError", "analyse_bag", "bag_topics", "bag_trajectory",
+           "missing_topics", "run_window", "steady_state_stats"]
+
+TRAJECTORY_MSGTYPE = "piezo_msgs/msg/TrajectoryInfo"
 
 RUN_TOPICS = ("desired_position", "measured_position", "amplifier_input", "drive")
 REQUIRED_TOPICS = ("desired_position", "measured_position", "amplifier_input")
@@ -23,13 +29,14 @@ class AnalysisError(RuntimeError):
     """The bag does not hold what the analysis needs (a topic, enough samples)."""
 
 
-def run_window(bag_dir, frequency_hz: float, discard_periods: int, periods: int):
+def run_window(bag_dir, frequency_hz: float, discard_periods: int, periods: int, first_sample: int | None = None):
     """The steady-state window of a recorded run, shared by the analysis and the figures.
 
     Returns ``(start, period, arrays, series)``: the window's first sample and the period
     [samples], ``{topic: samples}`` over ``[start, start + periods * period)`` for the topics of
     RUN_TOPICS the bag holds (NaN where a topic has no sample), and the loaded WaveformSeries by
-    topic name. ``drive`` may be absent (real hardware).
+    topic name. ``drive`` may be absent (real hardware). The window starts ``discard_periods``
+    periods after the first desired sample, or at ``first_sample`` when given.
     """
     loaded = load_waveforms(bag_dir)
     series = {}
@@ -37,10 +44,15 @@ def run_window(bag_dir, frequency_hz: float, discard_periods: int, periods: int)
         found = [s for name, s in loaded.items() if name.rsplit("/", 1)[-1] == topic]
         if found:
             series[topic] = found[0]
-        elif topic in REQUIRED_TOPICS:
-            raise AnalysisError(f"bag {bag_dir} has no {topic} topic (recorded: {sorted(loaded)})")
+    missing = [t for t in REQUIRED_TOPICS if t not in series]
+    if missing:
+        raise AnalysisError(f"bag {bag_dir} has no {', '.join(missing)} topic{'s' if len(missing) > 1 else ''} "
+                            f"with messages (recorded: {sorted(loaded)})")
     period = int(round(series["desired_position"].sample_rate / frequency_hz))
-    start = series["desired_position"].first_sample + discard_periods * period
+    if first_sample is None:
+        start = series["desired_position"].first_sample + discard_periods * period
+    else:
+        start = int(first_sample)
     stop = start + periods * period
     arrays = {}
     for topic, s in series.items():
@@ -58,13 +70,15 @@ def steady_state_stats(desired, measured, period: int, start: int, range_um: flo
                           fit_half_width=crossing_fit_half_width(period))
 
 
-def analyse_bag(bag_dir, frequency_hz: float, discard_periods: int, periods: int, range_um: float = 4.0) -> dict:
+def analyse_bag(bag_dir, frequency_hz: float, discard_periods: int, periods: int, range_um: float = 4.0,
+                first_sample: int | None = None) -> dict:
     """Tracking statistics of a recorded run, from the bag alone.
 
     Raises AnalysisError when the bag lacks a required topic, the measured stream ends before the
     window does, or no sample could be compared: a run that measured nothing has no result.
+    ``first_sample`` places the window as :func:`run_window` does.
     """
-    start, period, arrays, series = run_window(bag_dir, frequency_hz, discard_periods, periods)
+    start, period, arrays, series = run_window(bag_dir, frequency_hz, discard_periods, periods, first_sample)
     measured, desired, u = series["measured_position"], series["desired_position"], series["amplifier_input"]
     drive = series.get("drive")
     stop = start + periods * period
@@ -94,3 +108,90 @@ def analyse_bag(bag_dir, frequency_hz: float, discard_periods: int, periods: int
         "blocks": blocks,
         "gaps": {"desired_position": len(desired.gaps), "measured_position": len(measured.gaps)},
     }
+
+
+def bag_topics(bag_dir) -> dict[str, str]:
+    """``{topic: message type}`` of a bag (its metadata, or the storage file of an unclosed one)."""
+    try:
+        with Reader(bag_dir) as reader:
+            return {c.topic: c.msgtype for c in reader.connections}
+    except (ReaderError, FileNotFoundError, KeyError, ValueError):
+        return dict(scan_bag(bag_dir).topics)
+
+
+def missing_topics(topics, required=REQUIRED_TOPICS) -> list[str]:
+    """The names of ``required`` that no topic of ``topics`` ends with (any namespace)."""
+    have = {t.rsplit("/", 1)[-1] for t in topics}
+    return [t for t in required if t not in have]
+
+
+def _trajectory_infos(bag_dir) -> list:
+    """The TrajectoryInfo messages of a bag, in recording order (none if it has no such topic)."""
+    typestore = waveform_typestore()
+    try:
+        with Reader(bag_dir) as reader:
+            conns = [c for c in reader.connections if c.msgtype == TRAJECTORY_MSGTYPE]
+            if not conns:   # (an empty selection would mean every connection to rosbags)
+                return []
+            return [typestore.deserialize_cdr(raw, c.msgtype) for c, _, raw in reader.messages(connections=conns)]
+    except (ReaderError, FileNotFoundError, KeyError, ValueError):
+        return []
+
+
+def estimate_period(samples: np.ndarray) -> int:
+    """Fundamental period [samples] of a periodic signal: the spectral peak, refined on the sample grid.
+
+    The longest NaN-free stretch is used. The peak of the spectrum gives the period to within a
+    bin; the whole-sample period that best repeats the signal (least mean |x[n + P] - x[n]|) is
+    taken within 10 % of it. Raises AnalysisError for a stretch shorter than two periods.
+    """
+    x = np.asarray(samples, float)
+    ok = np.concatenate(([False], np.isfinite(x), [False]))
+    edges = np.flatnonzero(np.diff(ok.astype(np.int8)))
+    starts, stops = edges[::2], edges[1::2]
+    if not len(starts):
+        raise AnalysisError("the desired signal has no sample")
+    k = int(np.argmax(stops - starts))
+    x = x[starts[k]:stops[k]]
+    spectrum = np.abs(np.fft.rfft(x - x.mean()))
+    if len(spectrum) < 3 or not np.any(spectrum[1:]):
+        raise AnalysisError("the desired signal is constant: no period to analyse")
+    peak = 1 + int(np.argmax(spectrum[1:]))
+    guess = len(x) / peak
+    candidates = [p for p in range(max(2, int(0.9 * guess)), int(1.1 * guess) + 2) if 2 * p <= len(x)]
+    if not candidates:
+        raise AnalysisError(f"the desired signal holds {len(x)} contiguous samples: less than two periods")
+    return min(candidates, key=lambda p: float(np.mean(np.abs(x[p:] - x[:-p]))))
+
+
+def bag_trajectory(bag_dir, desired: WaveformSeries) -> dict:
+    """Frequency, period and range of the trajectory a bag recorded, from the bag itself.
+
+    The generator's ``trajectory`` topic (TrajectoryInfo) describes it, the last description
+    being the one in effect at the end (its ``first_sample`` plus its cross-fade is where it
+    holds from). Without that topic (a ``ros2 bag record`` of a few topics) the period is
+    estimated from ``desired`` (:func:`estimate_period`), the range is its peak-to-peak and the
+    periods are counted from the first recorded sample.
+
+    Returns
+    -------
+    dict
+        ``frequency_hz``, ``period_samples``, ``range_um``, ``kind``, ``holds_from_sample``
+        (first sample the description is valid for), ``phase_origin_sample`` (a sample where a
+        period starts) and ``source`` (``"trajectory topic"`` or ``"desired signal"``).
+
+    """
+    fs = desired.sample_rate
+    infos = [i for i in _trajectory_infos(bag_dir) if float(i.frequency_hz) > 0]
+    if infos:
+        info = infos[-1]
+        f = float(info.frequency_hz)
+        period = int(info.period_samples) or int(round(fs / f))   # 0: no whole-sample period; as run_window
+        return {"frequency_hz": f, "period_samples": period, "range_um": 2 * float(info.amplitude_um),
+                "kind": str(info.kind), "holds_from_sample": int(info.first_sample) + int(info.transition_samples),
+                "phase_origin_sample": 0, "source": "trajectory topic"}
+    period = estimate_period(desired.samples)
+    finite = desired.samples[np.isfinite(desired.samples)]
+    return {"frequency_hz": fs / period, "period_samples": period, "range_um": float(finite.max() - finite.min()),
+            "kind": "unknown", "holds_from_sample": desired.first_sample,
+            "phase_origin_sample": desired.first_sample, "source": "desired signal"}

@@ -4,6 +4,7 @@ Every subcommand starts the real nodes as separate processes, records the run as
 and computes its numbers from the bag. The last line printed is one JSON object. Subcommands:
 
 - ``run``: one method at one frequency (tracking error, hysteresis width, peak input).
+- ``analyse BAG``: the report of ``run`` for a recorded bag (ours, or one ``ros2 bag record`` wrote).
 - ``demo``: the headline comparison at 75 Hz, all four methods, next to the paper.
 - ``frf``: frequency response through the topics, against Table 1 / Table 2.
 - ``hysteresis``: the 10 Hz DC-gain loop of Fig. 4.
@@ -33,12 +34,12 @@ from piezo_bringup.bagio import BagError
 from piezo_bringup.hosts import RIG_ENV, run_split
 from piezo_bringup.launcher import EXIT_ALREADY_RUNNING, GraphError, GraphRunning
 
-from piezo_experiments import calibration, characterise, identify_cmd, learning, run_demo
+from piezo_experiments import analyse_cmd, calibration, characterise, identify_cmd, learning, run_demo
 from piezo_experiments.table3 import commands as table3_commands
 
 __all__ = ["build_parser", "main"]
 
-COMMAND_MODULES = (run_demo, characterise, table3_commands, identify_cmd, learning, calibration)
+COMMAND_MODULES = (run_demo, analyse_cmd, characterise, table3_commands, identify_cmd, learning, calibration)
 
 
 def build_parser() -> argparse.ArgumentParser:

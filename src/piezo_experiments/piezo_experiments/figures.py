@@ -38,10 +38,11 @@ from piezo_experiments import paper
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402 - after the backend is chosen
 
-__all__ = ["RunData", "load_run", "demo_figures", "report_figures", "fig2_bode", "fig3_trajectories",
-           "fig3_paper_layout", "fig4_hysteresis", "fig5_feedforward_loops", "error_vs_frequency",
+__all__ = ["RunData", "load_run", "analysis_figures", "demo_figures", "report_figures", "fig2_bode",
+           "fig3_trajectories", "fig3_paper_layout", "fig4_hysteresis", "fig5_feedforward_loops", "error_vs_frequency",
            "table_from_bags", "read_frf_csv", "report_markdown"]
 
+OTHER_COLOR = "tab:purple"   # a run whose drive the bag does not say
 COLORS = {"voltage_dc": "tab:red", "voltage_ff": "tab:orange", "charge_dc": "tab:blue", "charge_ff": "tab:green"}
 MARKERS = {"voltage_dc": "s", "voltage_ff": "D", "charge_dc": "o", "charge_ff": "^"}
 DRIVE_TITLES = {"voltage": "voltage drive", "charge": "charge drive"}
@@ -76,7 +77,7 @@ def load_run(run: dict, range_um: float = 4.0) -> RunData:
     f = float(run["frequency_hz"])
     # The window and the statistics of the experiments' own analysis, so figure and table agree.
     start, period, arrays, series = run_window(run["bag"], f, int(run["discarded_periods"]),
-                                               int(run["measured_periods"]))
+                                               int(run["measured_periods"]), run.get("window_first_sample"))
     yd, y, uu = (arrays[t] for t in ("desired_position", "measured_position", "amplifier_input"))
     dd = arrays.get("drive", np.full(len(yd), np.nan))
     stats = steady_state_stats(yd, y, period, start, range_um)
@@ -107,11 +108,11 @@ def _paper_value(method: str, f_hz: float):
 def _trajectory_panel(ax, data: RunData, method: str, show_periods: int = 2) -> None:
     n = min(len(data.t_s), show_periods * data.period)
     t_ms = 1e3 * data.t_s[:n]
-    ax.plot(t_ms, data.measured[:n], "-", color=COLORS[method], lw=1.1, label="output $y$")
+    ax.plot(t_ms, data.measured[:n], "-", color=COLORS.get(method, OTHER_COLOR), lw=1.1, label="output $y$")
     ax.plot(t_ms, data.desired[:n], ":", color="k", lw=1.4, label="desired $y_d$", zorder=4)
     theirs = _paper_value(method, data.frequency_hz)
     ptxt = f" (paper {theirs:.2f} %)" if theirs else ""
-    ax.set_title(f"{paper.METHOD_LABELS[method]}, {data.frequency_hz:g} Hz\n"
+    ax.set_title(f"{paper.METHOD_LABELS.get(method, method)}, {data.frequency_hz:g} Hz\n"
                  f"rms error {data.rms_error_percent:.2f} %{ptxt}", fontsize=9)
     ax.set_xlabel("time [ms]")
     ax.set_ylabel("position [µm]")
@@ -186,9 +187,10 @@ def _period_mean(x: np.ndarray, period: int) -> np.ndarray:
 
 def _loop_panel(ax, data: RunData, method: str, x: str, letter: str, paper_width: float | None) -> None:
     xs = data.u if x == "input" else data.desired
-    ax.plot(xs, data.measured, "-", color=COLORS[method], lw=0.5, alpha=0.35, label="every sample")
+    color = COLORS.get(method, OTHER_COLOR)
+    ax.plot(xs, data.measured, "-", color=color, lw=0.5, alpha=0.35, label="every sample")
     xm_, ym_ = _period_mean(xs, data.period), _period_mean(data.measured, data.period)
-    ax.plot(np.append(xm_, xm_[:1]), np.append(ym_, ym_[:1]), "-", color=COLORS[method], lw=1.4,
+    ax.plot(np.append(xm_, xm_[:1]), np.append(ym_, ym_[:1]), "-", color=color, lw=1.4,
             label=f"mean of {len(xs) // data.period} periods")
     ax.legend(loc="lower right", fontsize=7.5)
     if x == "input":
@@ -205,7 +207,7 @@ def _loop_panel(ax, data: RunData, method: str, x: str, letter: str, paper_width
         _width_arrow(ax, xm, data)
         ax.text(0.04, 0.96, f"hysteresis {width_um:.3f} µm\n= {data.hysteresis_width_percent:.2f} % of range{ptxt}",
                 transform=ax.transAxes, va="top", fontsize=8, bbox=dict(fc="white", ec="0.7", alpha=0.9))
-    ax.set_title(f"({letter}) {paper.METHOD_LABELS[method]}, {data.frequency_hz:g} Hz", fontsize=9)
+    ax.set_title(f"({letter}) {paper.METHOD_LABELS.get(method, method)}, {data.frequency_hz:g} Hz", fontsize=9)
     ax.grid(True, alpha=0.3)
 
 
@@ -379,6 +381,31 @@ def _runs_at(runs: dict, f_hz: float) -> dict:
         if r is not None:
             out[m] = r
     return out
+
+
+def analysis_figures(run: dict, method: str, out: Path) -> dict:
+    """The figures of one recorded run (``piezo-experiment analyse --out``), in ``out/figures/analysis.png``.
+
+    Its trajectory (Fig. 3 style), input versus output and desired versus output (Figs. 4 and 5 style).
+
+    ``method`` is a key of :data:`paper.METHODS` (its colour and label, the paper's numbers beside
+    ours) or any label.
+    """
+    data = load_run(run, float(run.get("range_um", 4.0)))
+    fig, axes = plt.subplots(1, 3, figsize=(15, 4.3))
+    _trajectory_panel(axes[0], data, method)
+    axes[0].legend(loc="upper right", fontsize=8)
+    drive = method.split("_")[0]
+    dc = method.endswith("_dc")
+    f = data.frequency_hz
+    paper_width = paper.HYSTERESIS_10HZ_PERCENT.get(drive) if dc and f == 10 else (
+        paper.HYSTERESIS_75HZ_FF_PERCENT.get(drive) if not dc and f == 75 else None)
+    _loop_panel(axes[1], data, method, "input", "b", paper_width if dc else None)
+    _loop_panel(axes[2], data, method, "desired", "c", None if dc else paper_width)
+    fig.suptitle(f"{Path(run['bag']).name}: {data.frequency_hz:g} Hz, {int(run['measured_periods'])} periods from "
+                 f"sample {int(run['window_first_sample'])}")
+    fig.tight_layout()
+    return {"analysis": str(_save(fig, Path(out) / "figures" / "analysis.png"))}
 
 
 def demo_figures(results: dict, out: Path) -> dict:

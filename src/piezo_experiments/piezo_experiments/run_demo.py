@@ -11,7 +11,19 @@ from piezo_experiments import figures, paper
 from piezo_experiments.common import DRIVE_CHOICES, add_common, finite_or_fail, params_path, print_json
 from piezo_experiments.runner import RunConfig, run_experiment
 
-__all__ = ["cmd_demo", "cmd_run", "register"]
+__all__ = ["cmd_demo", "cmd_run", "print_run_report", "register"]
+
+
+def print_run_report(label: str, result: dict, range_um: float = 4.0) -> None:
+    """The two lines ``run`` prints about a run (``analyse`` prints them about any bag)."""
+    b = result["blocks"]
+    print(f"{label}: rms error "
+          f"{result['rms_error_percent']:.3f} %, max {result['max_error_percent']:.3f} %, hysteresis "
+          f"{result['hysteresis_width_percent']:.2f} % of the {range_um:g} um range, peak input "
+          f"{result['peak_input_v']:.3f} V")
+    print(f"blocks: desired_position {b['desired_position']} sent, amplifier_input {b['amplifier_input']}, "
+          f"measured_position {b['measured_position']} received (the feedforward's preview keeps the last "
+          f"{b['desired_position'] - b['amplifier_input']} in flight)")
 
 
 def cmd_run(args) -> int:
@@ -23,13 +35,7 @@ def cmd_run(args) -> int:
                     else out / f"bag_{args.drive}_{args.feedforward}_{args.freq:g}Hz")
     with GraphSession(args.domain_id, args.namespace) as session:
         result = run_experiment(cfg, session, namespace=args.namespace, log_dir=out / "logs")
-    b = result["blocks"]
-    print(f"{args.drive} drive, {args.feedforward} feedforward, {args.freq:g} Hz: rms error "
-          f"{result['rms_error_percent']:.3f} %, max {result['max_error_percent']:.3f} %, hysteresis "
-          f"{result['hysteresis_width_percent']:.2f} % of the 4 um range, peak input {result['peak_input_v']:.3f} V")
-    print(f"blocks: desired_position {b['desired_position']} sent, amplifier_input {b['amplifier_input']}, "
-          f"measured_position {b['measured_position']} received (the feedforward's preview keeps the last "
-          f"{b['desired_position'] - b['amplifier_input']} in flight)")
+    print_run_report(f"{args.drive} drive, {args.feedforward} feedforward, {args.freq:g} Hz", result)
     (out / "run.json").write_text(json.dumps(result, indent=2))
     print_json(result)
     return finite_or_fail(result)
