@@ -17,7 +17,7 @@ from piezo_bringup.bagrepair import scan_bag
 from piezo_bringup.tracking import crossing_fit_half_width, tracking_stats
 
 __all__ = ["REQUIRED_TOPICS", "RUN_TOPICS", "AnalysisError", "analyse_bag", "bag_topics", "bag_trajectory",
-           "missing_topics", "run_window", "steady_state_stats"]
+           "missing_topics", "replay_pace", "run_window", "steady_state_stats"]
 
 TRAJECTORY_MSGTYPE = "piezo_msgs/msg/TrajectoryInfo"
 
@@ -195,3 +195,55 @@ def bag_trajectory(bag_dir, desired: WaveformSeries) -> dict:
     return {"frequency_hz": fs / period, "period_samples": period, "range_um": float(finite.max() - finite.min()),
             "kind": "unknown", "holds_from_sample": desired.first_sample,
             "phase_origin_sample": desired.first_sample, "source": "desired signal"}
+
+
+#: |pace - 1| up to which a recording counts as made at the sample clock's pace.
+REALTIME_PACE_TOLERANCE = 0.02
+
+
+def replay_pace(bag_dir, topic: str = "desired_position") -> dict:
+    """How ``ros2 bag play`` would deliver a recorded Waveform stream, against the sample clock.
+
+    rosbag2 replays every message at its recorded (receive) time, offset to now, and leaves the
+    messages as they are: ``first_sample`` and the header stamps keep their recorded values. Our
+    nodes place blocks by ``first_sample``; a hardware side in real time plays sample n at
+    t0 + (n - n0) / fs. A replay feeds it correctly only if the recording was made at the sample
+    clock's pace, i.e. of a graph in real time; a batch run's bag (as fast as the graph went)
+    comes back in bursts, and a real-time FIFO drops what comes late and re-anchors on what comes
+    far early. A graph in batch mode takes either.
+
+    Returns
+    -------
+    dict
+        ``blocks``, ``signal_s`` (sample span / fs), ``recorded_s`` (first to last receive time),
+        ``pace`` (sample-clock time per receive time, the slope of a line fitted through the blocks:
+        1 for real time), ``realtime`` (pace within
+        :data:`REALTIME_PACE_TOLERANCE` of 1), ``max_early_s`` / ``max_late_s`` (largest
+        lead and lag of a block's receive time against its place on the sample clock, from the
+        first block).
+
+    """
+    typestore = waveform_typestore()
+    blocks = []
+    with Reader(bag_dir) as reader:
+        conns = [c for c in reader.connections if c.topic.rsplit("/", 1)[-1] == topic]
+        if not conns:
+            raise AnalysisError(f"bag {bag_dir} has no {topic} topic")
+        for conn, log_ns, raw in reader.messages(connections=conns):
+            msg = typestore.deserialize_cdr(raw, conn.msgtype)
+            blocks.append((int(log_ns), int(msg.first_sample), len(msg.samples), float(msg.sample_rate)))
+    if len(blocks) < 2:
+        raise AnalysisError(f"bag {bag_dir}: {len(blocks)} {topic} block(s): no pace to measure")
+    log_s = (np.array([b[0] for b in blocks], float) - blocks[0][0]) / 1e9
+    fs = blocks[0][3]
+    clock_s = (np.array([b[1] for b in blocks], float) - blocks[0][1]) / fs
+    signal_s = (max(b[1] + b[2] for b in blocks) - min(b[1] for b in blocks)) / fs
+    recorded_s = float(log_s[-1])
+    # Receive time against place on the sample clock, fitted by a line: a real-time generator
+    # sends its lead at once at the start, then one block per block duration.
+    slope = float(np.polyfit(clock_s, log_s, 1)[0]) if clock_s[-1] > 0 else 0.0
+    pace = 1.0 / slope if slope > 0 else float("inf")
+    lag = log_s - clock_s
+    return {"blocks": len(blocks), "signal_s": signal_s, "recorded_s": recorded_s, "pace": pace,
+            "realtime": abs(pace - 1) <= REALTIME_PACE_TOLERANCE, "max_early_s": float(max(0.0, -lag.min())),
+            "max_late_s": float(max(0.0, lag.max()))}

@@ -26,6 +26,7 @@ from piezo_bringup.analysis import (
     bag_topics,
     bag_trajectory,
     missing_topics,
+    replay_pace,
     run_window,
 )
 from piezo_bringup.bagio import BagError, load_waveforms, waveform_typestore
@@ -114,7 +115,25 @@ def analyse(bag, periods: int | None = None, first_sample: int | None = None) ->
                    "range_um": traj["range_um"], "trajectory_kind": traj["kind"], "trajectory_source": traj["source"],
                    "window_first_sample": int(first_sample), "drive": drive, "input": "dc" if dc else "feedforward",
                    "method": f"{drive}_{'dc' if dc else 'ff'}" if drive else None})
+    try:
+        result["replay"] = replay_pace(bag)
+    except (AnalysisError, ReaderError, FileNotFoundError, KeyError, ValueError) as exc:
+        result["replay"] = {"realtime": None, "reason": str(exc)}
     return result
+
+
+def replay_line(pace: dict) -> str:
+    """What ``ros2 bag play`` of this bag's desired_position would do to a graph (see replay_pace)."""
+    if pace.get("realtime") is None:
+        return f"replay: not measurable ({pace.get('reason')})"
+    head = (f"replay: desired_position recorded at {pace['pace']:.3f}x the sample clock ({pace['signal_s']:.2f} s "
+            f"of signal in {pace['recorded_s']:.2f} s, blocks up to {1e3 * pace['max_late_s']:.0f} ms late, "
+            f"{1e3 * pace['max_early_s']:.0f} ms early)")
+    if pace["realtime"]:
+        return head + ": `ros2 bag play` feeds a real-time graph as the generator did"
+    return (head + ": a batch recording; `ros2 bag play` would feed a real-time hardware side in bursts (late "
+            "samples dropped, far-early ones re-anchor its clock): replay it into a batch graph "
+            "(piezo-launch --batch)")
 
 
 def cmd_analyse(args) -> int:
@@ -130,6 +149,7 @@ def cmd_analyse(args) -> int:
           f"{result['period_samples']} samples, from the {result['trajectory_source']}); {result['measured_periods']} "
           f"periods from sample {result['window_first_sample']} after {result['discarded_periods']} discarded")
     print_run_report(f"{label}, {result['frequency_hz']:g} Hz", result, result["range_um"])
+    print(replay_line(result["replay"]))
     if args.out:
         out = Path(args.out)
         out.mkdir(parents=True, exist_ok=True)

@@ -11,7 +11,7 @@ import json
 
 import numpy as np
 import pytest
-from piezo_bringup.analysis import AnalysisError, estimate_period
+from piezo_bringup.analysis import AnalysisError, estimate_period, replay_pace
 from piezo_bringup.bagio import WAVEFORM_MSGTYPE, waveform_typestore
 from piezo_experiments.analyse_cmd import analyse
 from piezo_experiments.cli import main
@@ -39,7 +39,7 @@ def waveform(first, samples, quantity, unit):
 
 
 def rosbags_bag(path, storage="mcap", first=0, periods=30, topics=("desired_position", "amplifier_input",
-                "measured_position", "drive"), trajectory=False):
+                "measured_position", "drive"), trajectory=False, log_step_ns=10**7):
     """A bag written by the rosbags library, then named as rosbag2 names its files (``<bag>_0.<ext>``)."""
     writer = Writer(path, version=9, storage_plugin=StoragePlugin.MCAP if storage == "mcap" else StoragePlugin.SQLITE3)
     writer.open()
@@ -58,7 +58,7 @@ def rosbags_bag(path, storage="mcap", first=0, periods=30, topics=("desired_posi
                    "measured_position": (yd + np.where(rising, OFFSET_UM, -OFFSET_UM), "position", "um"),
                    "drive": (yd * 1e-7, "charge", "C")}
         for t, conn in conns.items():
-            writer.write(conn, 10**9 + k * 10**7, waveform(start, *streams[t]))
+            writer.write(conn, 10**9 + k * log_step_ns, waveform(start, *streams[t]))
     writer.close()
     ext = "mcap" if storage == "mcap" else "db3"
     (path / f"{path.name}.{ext}").rename(path / f"{path.name}_0.{ext}")
@@ -125,3 +125,25 @@ def test_estimate_period_finds_the_whole_sample_period():
     assert estimate_period(x) == 211
     with pytest.raises(AnalysisError, match="constant"):
         estimate_period(np.ones(1000))
+
+
+@pytest.mark.parametrize(("log_step_ns", "pace", "realtime"), [(10**7, 1.0, True), (10**7 // 8, 8.0, False),
+                                                                (10**7 * 21 // 20, 1 / 1.05, False)])
+def test_replay_pace_tells_a_real_time_recording_from_a_batch_one(tmp_path, log_step_ns, pace, realtime):
+    # Blocks of 100 samples at 10 kS/s are 10 ms of signal: received every 10 ms is the sample clock's pace.
+    bag = rosbags_bag(tmp_path / "paced", log_step_ns=log_step_ns)
+    r = replay_pace(bag)
+    assert r["blocks"] == 60 and r["signal_s"] == pytest.approx(0.6)
+    assert r["pace"] == pytest.approx(pace, rel=0.02) and r["realtime"] is realtime
+    if realtime:
+        assert r["max_late_s"] == pytest.approx(0.0, abs=1e-9) and r["max_early_s"] == pytest.approx(0.0, abs=1e-9)
+    elif pace > 1:
+        assert r["max_early_s"] == pytest.approx(0.59 * (1 - 1 / 8), rel=1e-6)   # the last block, 590 ms in
+
+
+def test_analyse_says_whether_a_bag_replays_in_real_time(tmp_path, capsys):
+    assert main(["analyse", str(rosbags_bag(tmp_path / "rt"))]) == 0
+    assert "feeds a real-time graph as the generator did" in capsys.readouterr().out.splitlines()[3]
+    assert main(["analyse", str(rosbags_bag(tmp_path / "batch", log_step_ns=10**6))]) == 0
+    line = capsys.readouterr().out.splitlines()[3]
+    assert "recorded at 10.000x the sample clock" in line and "piezo-launch --batch" in line
