@@ -199,12 +199,13 @@ class _McapStorage(McapWriter):
         self.path = named
 
     def add_connection(self, connection: Connection, offered_qos_profiles: str) -> None:
+        # The channel's metadata is a map<string, string>: each key and value a uint32 length and the
+        # bytes (write_channel adds the map's own byte length).
         metadata = BytesIO()
         for key, value in (("offered_qos_profiles", offered_qos_profiles), ("topic_type_hash", connection.digest)):
             encoded_key, encoded_value = key.encode(), value.encode()
             metadata.write(len(encoded_key).to_bytes(4, "little") + encoded_key)
             metadata.write(len(encoded_value).to_bytes(4, "little") + encoded_value)
-        # The channel's metadata field is a map<string,string>: uint32 byte length, then the pairs.
         channel = Channel(connection.id, connection.msgtype, connection.topic,
                           cast("ConnectionExtRosbag2", connection.ext).serialization_format, metadata.getvalue())
         self.channels.append(channel)
