@@ -187,3 +187,16 @@ def test_bags_of_the_old_layout_load_and_reindex_upgrades_them(tmp_path, storage
         with open(bag / "old_0.mcap", "rb") as f:
             chunks = make_reader(f).get_summary().chunk_indexes
         assert chunks and all(c.message_index_length > 0 for c in chunks)
+
+
+def test_a_bag_without_messages_has_no_chunk_but_lists_its_topics(tmp_path):
+    bag = tmp_path / "quiet"
+    with BagWriter(bag) as writer:
+        for topic, msgtype in TOPICS.items():
+            writer.add_topic(topic, msgtype)
+        writer.flush()
+    with open(mcap_file(bag), "rb") as f:
+        summary = make_reader(f).get_summary()
+    assert summary.chunk_indexes == []          # no chunk of schemas and channels alone
+    assert sorted(c.topic for c in summary.channels.values()) == sorted(TOPICS)
+    assert metadata(bag)["message_count"] == 0
