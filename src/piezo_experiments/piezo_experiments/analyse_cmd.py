@@ -6,7 +6,9 @@ when it was recorded, else from the desired signal (its period estimated on the 
 The window is the one ``run`` measures: ``max(2, ceil(0.3 s * f))`` periods discarded after the
 first desired sample the trajectory holds for, then the whole periods in 1 s (at least 3) or
 ``--periods``, fewer if the recording ends before; it starts on a period boundary of the
-trajectory (periods count from sample 0 on the graph's sample clock). The drive comes from
+trajectory (periods count from sample 0 on the graph's sample clock). Where samples are missing
+(a real-time hardware side that underran at its start), the window moves to the first stretch
+with both streams complete, the transient again discarded after the gap (:func:`window_start`). The drive comes from
 ``drive_limits`` (or the ``drive`` topic's quantity); the input is called DC gain when
 ``amplifier_input`` is a scaled copy of ``desired_position``, feedforward otherwise.
 """
@@ -72,6 +74,33 @@ def _is_dc_gain(u: np.ndarray, yd: np.ndarray) -> bool:
     return float(np.max(np.abs(u[ok] - gain * yd[ok]))) <= 1e-9 * float(np.max(np.abs(u[ok])))
 
 
+def window_start(desired, measured, period: int, discard: int, wanted: int, traj: dict) -> tuple[int, int]:
+    """Where the window starts, and how many whole periods it can have there.
+
+    The window lies in a stretch where both desired and measured samples are present, ``discard``
+    periods after the stretch begins (a gap, e.g. the underruns of a real-time hardware side that
+    starts under load, is a new transient), on a period boundary of the trajectory. The first
+    stretch that holds ``wanted`` periods wins, else the one that holds the most.
+    """
+    lo, hi = max(desired.first_sample, measured.first_sample), min(desired.end_sample, measured.end_sample)
+    if hi <= lo:
+        return lo, 0
+    both = (np.isfinite(desired.samples[lo - desired.first_sample:hi - desired.first_sample])
+            & np.isfinite(measured.samples[lo - measured.first_sample:hi - measured.first_sample]))
+    edges = np.flatnonzero(np.diff(np.concatenate(([0], both.astype(np.int8), [0]))))
+    origin = traj["phase_origin_sample"]
+    best = (lo, 0)
+    for a, b in zip(edges[::2] + lo, edges[1::2] + lo):
+        earliest = max(int(a), traj["holds_from_sample"]) + discard * period
+        start = origin + -(-(earliest - origin) // period) * period   # up to a period boundary
+        fits = (int(b) - start) // period
+        if fits >= wanted:
+            return start, fits
+        if fits > best[1]:
+            best = (start, fits)
+    return best
+
+
 def analyse(bag, periods: int | None = None, first_sample: int | None = None) -> dict:
     """The result dict of ``run`` for a recorded bag, with where its frequency and window came from.
 
@@ -98,14 +127,14 @@ def analyse(bag, periods: int | None = None, first_sample: int | None = None) ->
     discard = max(2, math.ceil(SETTLE_S * f))
     wanted = int(periods) if periods else max(3, int(MEASURE_S * f))
     if first_sample is None:
-        earliest = max(desired.first_sample, traj["holds_from_sample"]) + discard * period
-        origin = traj["phase_origin_sample"]
-        first_sample = origin + -(-(earliest - origin) // period) * period   # up to a period boundary
-    available = (min(desired.end_sample, measured.end_sample) - first_sample) // period
+        first_sample, available = window_start(desired, measured, period, discard, wanted, traj)
+    else:
+        available = (min(desired.end_sample, measured.end_sample) - first_sample) // period
     if available < 1:
-        raise AnalysisError(f"{bag}: the recording holds no whole period after sample {first_sample} (period "
-                            f"{period} samples; desired up to {desired.end_sample}, measured up to "
-                            f"{measured.end_sample})")
+        raise AnalysisError(f"{bag}: the recording holds no whole period of both desired and measured samples "
+                            f"{discard} periods after its start or a gap (period {period} samples; desired "
+                            f"{desired.first_sample}..{desired.end_sample}, {len(desired.gaps)} gaps; measured "
+                            f"{measured.first_sample}..{measured.end_sample}, {len(measured.gaps)} gaps)")
     n_periods = min(wanted, available)
     result = analyse_bag(bag, f, discard, n_periods, traj["range_um"], first_sample=first_sample)
     _, _, arrays, _ = run_window(bag, f, discard, n_periods, first_sample)

@@ -39,7 +39,8 @@ def waveform(first, samples, quantity, unit):
 
 
 def rosbags_bag(path, storage="mcap", first=0, periods=30, topics=("desired_position", "amplifier_input",
-                "measured_position", "drive"), trajectory=False, log_step_ns=10**7):
+                "measured_position", "drive"), trajectory=False, log_step_ns=10**7,
+                measured_gap=(0, 0)):
     """A bag written by the rosbags library, then named as rosbag2 names its files (``<bag>_0.<ext>``)."""
     writer = Writer(path, version=9, storage_plugin=StoragePlugin.MCAP if storage == "mcap" else StoragePlugin.SQLITE3)
     writer.open()
@@ -58,6 +59,8 @@ def rosbags_bag(path, storage="mcap", first=0, periods=30, topics=("desired_posi
                    "measured_position": (yd + np.where(rising, OFFSET_UM, -OFFSET_UM), "position", "um"),
                    "drive": (yd * 1e-7, "charge", "C")}
         for t, conn in conns.items():
+            if t == "measured_position" and measured_gap[0] <= start < measured_gap[1]:
+                continue   # blocks the hardware side never measured
             writer.write(conn, 10**9 + k * log_step_ns, waveform(start, *streams[t]))
     writer.close()
     ext = "mcap" if storage == "mcap" else "db3"
@@ -147,3 +150,13 @@ def test_analyse_says_whether_a_bag_replays_in_real_time(tmp_path, capsys):
     assert main(["analyse", str(rosbags_bag(tmp_path / "batch", log_step_ns=10**6))]) == 0
     line = capsys.readouterr().out.splitlines()[3]
     assert "recorded at 10.000x the sample clock" in line and "piezo-launch --batch" in line
+
+
+def test_a_gap_in_the_measured_stream_moves_the_window_after_it(tmp_path):
+    # Measured samples 400..1199 never came (a real-time hardware side underran at its start): the
+    # window starts 15 periods after the gap, at 1200 + 3000, with the 9 whole periods left.
+    bag = rosbags_bag(tmp_path / "gap", measured_gap=(400, 1200))
+    r = analyse(bag)
+    assert (r["window_first_sample"], r["measured_periods"]) == (4200, 9)
+    assert r["samples_compared"] == 9 * PERIOD and r["samples_missing"] == 0
+    assert r["rms_error_percent"] == pytest.approx(1.0, abs=1e-9)
