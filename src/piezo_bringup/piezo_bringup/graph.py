@@ -27,7 +27,6 @@ import difflib
 from pathlib import Path
 
 import yaml
-from piezo_daq.parameters import DAQ_DRIVER  # noqa: F401 - registers daq_driver's table: overrides of it are checked
 from piezo_model.drives import DRIVE_MODES, model_for_drive
 from piezo_model.inverse import MODES as FIR_MODES
 from piezo_model.parameters import NODE_PARAMETERS, node_table, resolve, spec, validate

@@ -25,7 +25,7 @@ from pathlib import Path
 from piezo_bringup.hosts import command_prefix
 from piezo_bringup.launcher import GraphError
 from piezo_daq.emulator.process import EmulatorProcess
-from piezo_daq.parameters import amplifier_mismatches  # importing it registers the driver's table for resolve()
+from piezo_daq.parameters import amplifier_mismatches
 
 from piezo_experiments.common import node_params
 

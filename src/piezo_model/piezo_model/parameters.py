@@ -26,7 +26,8 @@ from piezo_model.drives import DRIVE_MODES
 from piezo_model.inverse import MODES as FIR_MODES
 
 __all__ = [
-    "NODE_PARAMETERS", "ParameterSpec", "TRAJECTORY_KINDS", "defaults", "node_table", "parse_overrides", "resolve",
+    "DAQ_DRIVER", "NODE_PARAMETERS", "ParameterSpec", "TERMINAL_CONFIGS", "TRAJECTORY_KINDS", "defaults", "node_table",
+    "parse_overrides", "resolve",
     "spec", "validate", "validate_all",
 ]
 
@@ -263,6 +264,53 @@ RELAY = (
        "latency)"),
 )
 
+TERMINAL_CONFIGS = ("DEFAULT", "RSE", "NRSE", "DIFF", "PSEUDO_DIFF")
+_AMP = {s.name: s for s in AMPLIFIER}
+
+#: The NI-DAQmx driver of piezo_daq (it stands where the amplifier is: its gain and limits repeat the amplifier's).
+DAQ_DRIVER = (
+    _p("device", "Dev1", "NI-DAQmx device name (NI MAX, or `nidaqmx.system.System.local().devices`)"),
+    _p("ao_channel", "ao0", "AO channel(s) to the amplifier's input, one per axis in axis order: 'ao0', 'ao0:1', "
+       "'ao0, ao1' (relative to `device`) or full names ('Dev1/ao0')"),
+    _p("ai_channel", "ai0", "AI channel(s) from the position sensor, one per axis, in the same notation"),
+    _p("ao_range_v", 10.0, "AO range +-this [V]; no sample outside it is ever written (clipped and counted); "
+       "published as drive_limits.input_range_v", (0.01, 100.0)),
+    _p("ai_range_v", 10.0, "AI range +-this [V] (the card takes its smallest range that holds it)", (0.01, 100.0)),
+    _p("ai_terminal_config", "DIFF", "AI terminal configuration of the sensor input", choices=TERMINAL_CONFIGS),
+    _p("sample_rate_hz", SAMPLE_RATE_HZ, "Sample rate of the AO/AI clock and of the streams [Hz] (the card may coerce "
+       "it to its timebase: the rate it runs is logged and on /diagnostics)", (1.0e3, 1.0e7)),
+    _p("block_size", BLOCK_SIZE, "Samples per channel per write and per read (the transfer size)", (16, 1 << 20)),
+    _p("prefill_blocks", 4, "Blocks written before the AO task starts; the output FIFO then keeps this many ahead "
+       "of the clock", (1, 1024)),
+    _p("sensor_gain_um_per_v", 1.0, "Sensor scaling: position = gain * AI volts + offset [um/V] (non-zero)",
+       (-1.0e6, 1.0e6)),
+    _p("sensor_offset_um", 0.0, "Sensor scaling: position at 0 V [um]", (-1.0e6, 1.0e6)),
+    _p("grpc_address", "", "host:port of an NI gRPC Device Server (or a daq_emulator); '' uses the local NI-DAQmx "
+       "driver"),
+    _p("rpc_timeout_s", 5.0, "gRPC only: deadline of every call that does not wait on the device; calls that wait "
+       "(read, write) get their DAQmx timeout plus this [s]", (0.1, 600.0)),
+    _p("realtime", True, "true: the card's clock runs on wall time; a block not there when its turn comes is not "
+       "written in the past (the output holds one block, counted; a late backlog is dropped). false: "
+       "wait for every block; only for a clock paced by the data (daq_emulator --clock paced): a card would "
+       "underflow"),
+    _p("axis_timeout_s", 1.0, "realtime false: how long a block waits for the other axes before the missing ones "
+       "hold their last value (reported) [s]", (1.0e-3, 3600.0)),
+    _AMP["drive_mode"],
+    _AMP["model_file"],
+    _p("amplifier_gain", 0.0, "Static gain of the real amplifier from its input to the drive [V/V, or C/V in charge "
+       "modes]; 0 takes the model file's amplifier gain", (0.0, 1.0e6)),
+    _AMP["output_voltage_limit_v"],
+    _AMP["output_current_limit_a"],
+    _AMP["load_capacitance_f"],
+    _AMP["stop_ramp_s"],
+    _p("max_block_samples", 1 << 20, "Larger input blocks are refused", (1, 1 << 26)),
+    _p("wait_for_subscribers", 1, "Hold the first measured blocks until measured_position has this many "
+       "subscriptions (each axis)", (0, 100)),
+    _p("axes", [], "Namespaces of the axes, in channel order ([/piezo_x, /piezo_y]): one AO and one AI channel "
+       "each, in one AO and one AI task; [] = the node's own namespace"),
+)
+
+
 NODE_PARAMETERS: dict[str, tuple[ParameterSpec, ...]] = {
     "trajectory_generator": GENERATOR,
     "feedforward": FEEDFORWARD,
@@ -271,6 +319,7 @@ NODE_PARAMETERS: dict[str, tuple[ParameterSpec, ...]] = {
     "tracking_monitor": MONITOR,
     "recorder": RECORDER,
     "relay": RELAY,
+    "daq_driver": DAQ_DRIVER,
 }
 
 
