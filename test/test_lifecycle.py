@@ -8,6 +8,7 @@ import numpy as np
 from graph_helpers import start_executable, stop_process, waveform
 from lifecycle_msgs.msg import Transition
 from lifecycle_msgs.srv import ChangeState
+from piezo_model.parameters import defaults
 from piezo_waveform.ros_glue import samples_of, waveform_qos
 from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
 from rcl_interfaces.srv import SetParameters
@@ -17,6 +18,7 @@ from piezo_msgs.msg import Waveform
 FS = 63000.0
 BLOCK = 1024
 SLEW_PER_SAMPLE = 0.1 / 15e-9 / FS  # output_current_limit / load_capacitance_f / sample rate [V/sample]
+STOP_RAMP_SAMPLES = round(defaults("amplifier")["stop_ramp_s"] * FS)
 
 
 def change(test_node, fqn: str, transition_id: int) -> bool:
@@ -65,15 +67,21 @@ def test_amplifier_walks_every_transition_and_ramps_to_zero_on_deactivate(test_n
 
         assert change(test_node, fqn, Transition.TRANSITION_DEACTIVATE)
         assert state(test_node, fqn) == "inactive"
-        assert test_node.spin_until(lambda: len(drive) >= len(firsts) + 1, 30), "no ramp block on deactivate"
-        ramp_msg = drive[len(firsts)]
-        assert ramp_msg.first_sample == firsts[-1] + BLOCK
-        assert (ramp_msg.quantity, ramp_msg.unit) == ("voltage", "V")
-        ramp = np.concatenate([[last_output], samples_of(ramp_msg)])
-        # The shortest linear ramp the slew limit allows (amplifiers._Amplifier.ramp_to_zero):
-        # here 1 sample, since 100 V is within one sample's slew (105.8 V).
-        assert len(ramp) - 1 == math.ceil(abs(last_output) / SLEW_PER_SAMPLE)
-        assert np.all(np.abs(np.diff(ramp)) <= SLEW_PER_SAMPLE * (1 + 1e-9)), np.abs(np.diff(ramp)).max()
+        # The stop ramp (piezo_model.stop_ramp): a raised cosine over stop_ramp_s from the last output,
+        # published as blocks that follow the stream, the last sample exactly 0.
+        assert test_node.spin_until(lambda: len(drive) > len(firsts) and samples_of(drive[-1])[-1] == 0.0, 30), \
+            "no ramp to 0 V on deactivate"
+        ramp_msgs = drive[len(firsts):]
+        assert [m.first_sample for m in ramp_msgs] == list(np.cumsum([firsts[-1] + BLOCK] + [
+            len(m.samples) for m in ramp_msgs[:-1]]))
+        assert all((m.quantity, m.unit) == ("voltage", "V") for m in ramp_msgs)
+        ramp = np.concatenate([[last_output]] + [samples_of(m) for m in ramp_msgs])
+        n = len(ramp) - 1
+        assert n == STOP_RAMP_SAMPLES, n
+        k = np.arange(n + 1)
+        np.testing.assert_allclose(ramp, last_output * (1 + np.cos(np.pi * k / n)) / 2, rtol=1e-9, atol=1e-9)
+        # Smooth: from 100 V the largest step is 100 * sin(pi / (2 n)) = 0.05 V, far within the slew limit.
+        assert np.abs(np.diff(ramp)).max() <= abs(last_output) * math.sin(math.pi / (2 * n)) * (1 + 1e-9)
         assert ramp[-1] == 0.0
         # Inactive: the subscription is gone, nothing more comes out.
         assert test_node.spin_until(lambda: pub.get_subscription_count() == 0, 30)
