@@ -10,7 +10,7 @@ import time
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
 from graph_helpers import start_executable, stop_process, waveform
-from piezo_waveform.ros_glue import samples_of, waveform_qos
+from piezo_waveform.ros_glue import samples_of
 
 from piezo_msgs.msg import Waveform
 
@@ -34,13 +34,7 @@ def test_realtime_fifo_prefills_counts_underruns_drops_late_blocks_and_holds(tes
                             "-p", "hysteresis_enabled:=false", "-p", "sensor_noise_rms:=0.0",
                             "-p", "wait_for_subscribers:=1", log_path=tmp_path / "tube_sim.log")
     try:
-        measured, arrivals = [], []
-
-        def on_measured(m):
-            measured.append(m)
-            arrivals.append(time.time())
-
-        test_node.node.create_subscription(Waveform, "measured_position", on_measured, waveform_qos())
+        measured = test_node.collect(Waveform, "measured_position")
         diags = test_node.collect(DiagnosticArray, "/diagnostics", qos=100)
         test_node.lifecycle().activate("/piezo/tube_sim", 60.0)
         pub = test_node.node.create_publisher(Waveform, "drive", 100)
@@ -57,8 +51,12 @@ def test_realtime_fifo_prefills_counts_underruns_drops_late_blocks_and_holds(tes
         # The third completes the prefill: the clock starts at sample 0 and plays one block per period.
         send(2 * BLOCK)
         assert test_node.spin_until(lambda: len(measured) >= 3, 10)
-        t0 = arrivals[0]
-        assert arrivals[2] - arrivals[0] > 1.5 * BLOCK / FS   # paced, not all at once
+        # Paced, not all at once: the node stamps each block when it puts it out (its own clock, not
+        # when this test got round to reading it); the nominal spacing of blocks 0 and 2 is two periods,
+        # one period of slack covers a late first transfer.
+        stamps = [m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec for m in measured]
+        t0 = stamps[0]
+        assert stamps[2] - stamps[0] >= BLOCK / FS, np.diff(stamps[:3])
         # Starved: underruns are counted, nothing is published for them, the clock runs on.
         test_node.spin_for(1.0)
         assert len(measured) == 3
@@ -69,11 +67,12 @@ def test_realtime_fifo_prefills_counts_underruns_drops_late_blocks_and_holds(tes
         assert test_node.spin_until(lambda: counter(diags, "late_dropped") >= 3 * BLOCK, 10)
         test_node.spin_for(0.3)
         assert len(measured) == 3
-        # Blocks ahead of the clock are queued and played when due, at their own indices.
-        ahead = math.ceil((time.time() - t0 + 0.3) * FS / BLOCK) * BLOCK
+        # Blocks ahead of the clock are queued and played when due, at their own indices (2 s ahead: a
+        # margin for this test being descheduled before it sends them; the FIFO holds 4096 blocks).
+        ahead = math.ceil((time.time() - t0 + 2.0) * FS / BLOCK) * BLOCK
         for k in range(3):
             send(ahead + k * BLOCK)
-        assert test_node.spin_until(lambda: len(measured) >= 6, 10)
+        assert test_node.spin_until(lambda: len(measured) >= 6, 20)
     finally:
         assert stop_process(proc) == 0
 
