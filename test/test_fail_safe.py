@@ -424,6 +424,7 @@ def test_every_block_of_a_flood_is_processed_or_reported_lost(test_node, tmp_pat
 def test_a_second_graph_is_refused_and_the_running_one_goes_on(test_node, tmp_path):
 
     measured = test_node.collect(Waveform, "measured_position")
+    diags = test_node.collect(DiagnosticArray, "/diagnostics", qos=1000)
     env = dict(os.environ)
     overrides = {"trajectory_generator": {"duration_s": 0.0}, "tube_sim": {"hysteresis_enabled": False}}
     with graph(test_node, overrides=overrides, realtime=True, log_dir=tmp_path,
@@ -446,8 +447,18 @@ def test_a_second_graph_is_refused_and_the_running_one_goes_on(test_node, tmp_pa
         n = len(measured)
         assert test_node.spin_until(lambda: len(measured) >= n + 30, 30, procs)
         procs.check_alive()
+    # The running graph's own stream only: in order, on its block grid, never a block twice (a second
+    # generator would interleave its own). A real-time graph on a loaded machine may still miss its
+    # deadlines while the refused processes start: every such hole is one the simulator reported
+    # (late blocks dropped or underruns, on /diagnostics), never a silent one.
     firsts = [m.first_sample for m in measured]
-    assert firsts == list(range(firsts[0], firsts[0] + BLOCK * len(firsts), BLOCK)), "the running graph broke"
+    steps = np.diff(firsts)
+    assert np.all(steps > 0) and np.all(steps % BLOCK == 0), "the running graph's stream broke: " + str(
+        sorted(set(steps.tolist()))[:5])
+    holes = int(np.sum(steps - BLOCK))
+    if holes:
+        said = {key: count(diags, "/piezo/tube_sim", key) for key in ("late_dropped", "underrun")}
+        assert any(said.values()), f"{holes} samples missing from measured_position and tube_sim said nothing"
 
 
 # ---------------------------------------------------------------------------------------------
