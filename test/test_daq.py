@@ -226,12 +226,15 @@ def test_unknown_device_channel_or_server_refuses_configure_with_the_reason(test
 
 def test_lost_server_mid_run_goes_inactive_and_reconnects(test_node, tmp_path):
     diags, measured, _ = collect(test_node)
+    # A deep FIFO (1 s) and a 2 s lead: this test is about the server going away, and on a loaded machine
+    # (the full suite) an 8-block FIFO ran dry before it (ao_underflow at sample 23552, twice).
     with emulator(log_path=tmp_path / "emu1.log") as first, \
-            driver(first.address, log_path=tmp_path / "drv.log") as proc:
-        Feeder(test_node, "amplifier_input", sine(), n_blocks=3000)
+            driver(first.address, "prefill_blocks:=64", log_path=tmp_path / "drv.log") as proc:
+        Feeder(test_node, "amplifier_input", sine(), n_blocks=3000, lead_s=2.0)
         lc = test_node.lifecycle()
         assert lc.transition(FQN, CONFIGURE, 20.0) and lc.transition(FQN, ACTIVATE, 10.0)
         assert test_node.spin_until(lambda: len(measured) >= 20, 20.0)
+        assert not any("underflow" in m for m in errors(diags)), errors(diags)
         first.kill()  # SIGKILL: no goodbye
         assert wait_state(test_node, FQN, "inactive", 20.0)
         before = list(measured)
