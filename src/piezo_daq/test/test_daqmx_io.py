@@ -14,14 +14,6 @@ from piezo_daq.parameters import driver_settings
 from piezo_model.parameters import defaults
 
 
-@pytest.fixture
-def emu():
-    e = DaqmxEmulator([pcie_6361()], log_rpcs=True)
-    e.start()
-    yield e
-    e.stop()
-
-
 def settings(**kw):
     v = defaults("daq_driver")
     v.update(kw)
