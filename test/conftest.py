@@ -33,3 +33,19 @@ def test_node():
     node = TestNode()
     yield node
     node.close()
+
+
+@pytest.hookimpl(wrapper=True)
+def pytest_runtest_makereport(item, call):
+    """On a failure, the tail of every process log the test wrote under its tmp_path goes into the report.
+
+    CI keeps only the printed output: without this, a node's own account of a failure (a fault, an
+    underrun, a traceback) is lost with the temporary directory.
+    """
+    report = yield
+    tmp = item.funcargs.get("tmp_path") if hasattr(item, "funcargs") else None
+    if report.failed and call.when == "call" and tmp is not None:
+        for log in sorted(Path(tmp).rglob("*.log")):
+            lines = log.read_text(errors="replace").splitlines()
+            report.sections.append((f"log {log.relative_to(tmp)} (last 40 lines)", "\n".join(lines[-40:])))
+    return report
