@@ -41,11 +41,13 @@ def emulator(*args: str, log_path=None):
 def driver(address: str, *params: str, namespace: str = "/piezo", log_path=None):
     """``daq_driver`` (unconfigured) pointed at ``address``; SIGINT (then SIGKILL) afterwards.
 
-    ``params`` are ``name:=value`` strings (``-p`` each). The FIFO holds 8 blocks (130 ms) unless told
-    otherwise: these shared machines stall processes for tens of milliseconds at times, and an underflow
-    the test did not ask for is not what it is about (the feeder leads by 0.5 s, so the input is there).
+    ``params`` are ``name:=value`` strings (``-p`` each). The FIFO holds 32 blocks (0.52 s) unless told
+    otherwise: on these shared 2-core machines, with CPU stolen by neighbours and hogs beside the suite,
+    the driver and the emulator fall behind a 63 kS/s card for hundreds of milliseconds at times, and an
+    underflow the test did not ask for is not what it is about (the feeder leads by 1 s, so the input is
+    there).
     """
-    args = ["-p", f"grpc_address:={address}", "-p", "prefill_blocks:=8"]
+    args = ["-p", f"grpc_address:={address}", "-p", "prefill_blocks:=32"]
     for p in params:
         args += ["-p", p]
     proc = start_executable("piezo_daq", "daq_driver", *args, namespace=namespace, log_path=log_path)
@@ -78,7 +80,7 @@ class Feeder:
 
     """
 
-    def __init__(self, test_node, topic: str, signal, n_blocks: int, lead_s: float = 0.5, first_sample: int = 0,
+    def __init__(self, test_node, topic: str, signal, n_blocks: int, lead_s: float = 1.0, first_sample: int = 0,
                  block: int = BLOCK, fs: float = FS):
         self.node = test_node.node
         self.pub = self.node.create_publisher(Waveform, topic, waveform_qos())

@@ -114,7 +114,7 @@ def test_clipping_and_nonfinite_are_never_written(test_node, tmp_path):
     diags, measured, _ = collect(test_node)
     with emulator("--backend", "loopback", log_path=tmp_path / "emu.log") as emu, \
             driver(emu.address, log_path=tmp_path / "drv.log") as proc:
-        feeder = Feeder(test_node, "amplifier_input", sine(3.0, 40.0), n_blocks=30)
+        feeder = Feeder(test_node, "amplifier_input", sine(3.0, 40.0), n_blocks=60)  # more than the prefill
         wild = sine(3.0, 40.0)(10 * BLOCK + np.arange(BLOCK))
         wild[100:110] = 15.0
         wild[500:503] = -12.5
@@ -279,28 +279,28 @@ def test_two_axes_share_the_clock_with_aligned_indices_and_no_cross_talk(test_no
     with emulator("--backend", "loopback", log_path=tmp_path / "emu.log") as emu, \
             driver(emu.address, "axes:=[/piezo_x, /piezo_y]", "ao_channel:=ao0:1", "ai_channel:=ai0, ai1",
                    log_path=tmp_path / "drv.log") as proc:
-        fx = Feeder(test_node, "/piezo_x/amplifier_input", sine(3.0, 50.0), n_blocks=90)
-        fy = Feeder(test_node, "/piezo_y/amplifier_input", lambda n: -1.0 + 2e-5 * n, n_blocks=90)
-        fy.skip = {30, 31, 32}  # axis y misses three blocks: it holds, x goes on
+        fx = Feeder(test_node, "/piezo_x/amplifier_input", sine(3.0, 50.0), n_blocks=110)
+        fy = Feeder(test_node, "/piezo_y/amplifier_input", lambda n: -1.0 + 2e-5 * n, n_blocks=110)
+        fy.skip = {40, 41, 42}  # axis y misses three blocks (after the 32-block prefill): it holds, x goes on
         lc = test_node.lifecycle()
         assert lc.transition(FQN, CONFIGURE, 20.0) and lc.transition(FQN, ACTIVATE, 10.0)
-        assert test_node.spin_until(lambda: len(got["piezo_x"]) >= 56 and len(got["piezo_y"]) >= 53, 20.0)
+        assert test_node.spin_until(lambda: len(got["piezo_x"]) >= 72 and len(got["piezo_y"]) >= 69, 20.0)
         assert lc.transition(FQN, DEACTIVATE, 10.0)
         assert proc.poll() is None
-    fx_firsts = {int(b.first_sample) for b in got["piezo_x"] if b.first_sample < 56 * BLOCK}
-    fy_firsts = {int(b.first_sample) for b in got["piezo_y"] if b.first_sample < 56 * BLOCK}
-    skipped = {30 * BLOCK, 31 * BLOCK, 32 * BLOCK}
+    fx_firsts = {int(b.first_sample) for b in got["piezo_x"] if b.first_sample < 72 * BLOCK}
+    fy_firsts = {int(b.first_sample) for b in got["piezo_y"] if b.first_sample < 72 * BLOCK}
+    skipped = {40 * BLOCK, 41 * BLOCK, 42 * BLOCK}
     # The same indices on both axes (one clock); a block the feeder sent late here is held (and reported).
-    assert fy_firsts <= fx_firsts - skipped and len(fy_firsts) >= 50
+    assert fy_firsts <= fx_firsts - skipped and len(fy_firsts) >= 66
     held_x, held_y = (int(x) for x in value(diags, "held_samples").split())
     assert held_y >= 3 * BLOCK
-    assert held_x >= BLOCK * (56 - len(fx_firsts))
+    assert held_x >= BLOCK * (72 - len(fx_firsts))
     for ax, feeder in (("piezo_x", fx), ("piezo_y", fy)):
-        sent = feeder.expected(56)
+        sent = feeder.expected(72)
         if ax == "piezo_y":  # what was written: the last value held through the missing blocks
-            sent[30 * BLOCK:33 * BLOCK] = sent[30 * BLOCK - 1]
+            sent[40 * BLOCK:43 * BLOCK] = sent[40 * BLOCK - 1]
         # Each axis reads exactly its own output one tick later: aligned, and nothing of the other axis.
-        assert loopback_error([b for b in got[ax] if b.first_sample < 56 * BLOCK], sent) <= 1e-12, ax
+        assert loopback_error([b for b in got[ax] if b.first_sample < 72 * BLOCK], sent) <= 1e-12, ax
     assert counter(diags, "piezo_y_input_late") > 0 and counter(diags, "piezo_y_gap") == 1
 
 
