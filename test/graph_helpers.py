@@ -10,6 +10,7 @@ from __future__ import annotations
 import os
 import signal
 import subprocess
+import threading
 import time
 from contextlib import contextmanager
 from pathlib import Path
@@ -21,7 +22,7 @@ from piezo_bringup.launcher import GraphProcesses, LifecycleClient, resolve_exec
 from piezo_waveform.ros_glue import waveform_msg, waveform_qos
 from rclpy.executors import SingleThreadedExecutor
 
-__all__ = ["TestNode", "graph", "run_executable", "start_executable", "stop_process", "waveform"]
+__all__ = ["TestNode", "graph", "run_executable", "run_spinning", "start_executable", "stop_process", "waveform"]
 
 
 class TestNode:
@@ -112,6 +113,27 @@ def run_executable(package: str, executable: str, *ros_args: str, timeout_s: flo
         stop_process(proc)
         out, _ = proc.communicate()
     return proc.returncode, out.decode(errors="replace")
+
+
+def run_spinning(test_node: TestNode, cmd: list[str], timeout_s: float = 120.0, **popen) -> subprocess.CompletedProcess:
+    """``subprocess.run(cmd, capture_output=True, text=True)`` while ``test_node`` keeps taking its messages.
+
+    A test node that blocks in ``subprocess.run`` takes nothing for as long: its readers' histories
+    fill, and the streams it watches lose blocks that the graph did publish.
+    """
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **popen)
+    out: dict[str, str] = {}
+    readers = [threading.Thread(target=lambda k=k, f=f: out.__setitem__(k, f.read()), daemon=True)
+               for k, f in (("stdout", proc.stdout), ("stderr", proc.stderr))]
+    for r in readers:
+        r.start()
+    if not test_node.spin_until(lambda: proc.poll() is not None, timeout_s):
+        proc.kill()
+        proc.wait()
+        raise subprocess.TimeoutExpired(cmd, timeout_s)
+    for r in readers:
+        r.join(10.0)
+    return subprocess.CompletedProcess(cmd, proc.returncode, out.get("stdout", ""), out.get("stderr", ""))
 
 
 def waveform(first_sample: int, samples, sample_rate=63000.0, quantity="position", unit="um"):

@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 from diagnostic_msgs.msg import DiagnosticArray
 from fault_helpers import statuses
-from graph_helpers import graph, start_executable, stop_process, waveform
+from graph_helpers import graph, run_spinning, start_executable, stop_process, waveform
 from lifecycle_msgs.msg import Transition
 from lifecycle_msgs.srv import ChangeState
 from piezo_bringup.launcher import resolve_executable
@@ -424,9 +424,6 @@ def test_every_block_of_a_flood_is_processed_or_reported_lost(test_node, tmp_pat
 # ---------------------------------------------------------------------------------------------
 # 5. A second graph in the same namespace is refused; the running one is untouched.
 # ---------------------------------------------------------------------------------------------
-# Real time on two shared cores: this test missed its deadlines in one of two quiet clean-clone runs
-# (issue 21 stays open for it): one retry until the cause is found; failing twice is a failure.
-@pytest.mark.flaky(reruns=1)
 def test_a_second_graph_is_refused_and_the_running_one_goes_on(test_node, tmp_path):
 
     measured = test_node.collect(Waveform, "measured_position")
@@ -436,16 +433,15 @@ def test_a_second_graph_is_refused_and_the_running_one_goes_on(test_node, tmp_pa
     with graph(test_node, overrides=overrides, realtime=True, log_dir=tmp_path,
                extra_subscribers={"measured_position": 1}) as procs:
         assert test_node.spin_until(lambda: len(measured) >= 30, 60, procs)
-        exp = subprocess.run([sys.executable, "-m", "piezo_experiments.cli", "run", "--freq", "25",
-                              "--out", str(tmp_path / "exp")], env=env, capture_output=True, text=True, timeout=120)
+        exp = run_spinning(test_node, [sys.executable, "-m", "piezo_experiments.cli", "run", "--freq", "25",
+                                       "--out", str(tmp_path / "exp")], env=env)
         assert exp.returncode == 3, exp.stdout + exp.stderr
         assert "refused: a positioning graph already runs in /piezo" in exp.stderr, exp.stderr
-        launcher = subprocess.run([str(resolve_executable("piezo_bringup", "launcher"))], env=env,
-                                  capture_output=True, text=True, timeout=120)
+        launcher = run_spinning(test_node, [str(resolve_executable("piezo_bringup", "launcher"))], env=env)
         assert launcher.returncode == 3, launcher.stdout + launcher.stderr
         assert "[launcher] refused: a positioning graph already runs in /piezo" in launcher.stderr
         single = start_executable("piezo_feedforward", "trajectory_generator", log_path=tmp_path / "second.log")
-        assert single.wait(timeout=60) == 3
+        assert test_node.spin_until(lambda: single.poll() is not None, 60) and single.returncode == 3
         assert "refused to start: /piezo/trajectory_generator is already running" in \
             (tmp_path / "second.log").read_text()
         for node in ("amplifier", "tube_sim"):
