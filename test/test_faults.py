@@ -51,9 +51,6 @@ def _assert_all_gone(pids):
 # --------------------------------------------------------------------------------------
 # SIGKILL the feedforward mid-run, restart it: the others see the gap and resume.
 # --------------------------------------------------------------------------------------
-# Real time on two shared cores: this test missed its deadlines in one of two quiet clean-clone runs
-# (issue 21 stays open for it): one retry until the cause is found; failing twice is a failure.
-@pytest.mark.flaky(reruns=1)
 def test_feedforward_killed_and_restarted_gap_is_reported_and_drive_stays_within_slew(test_node, tmp_path):
     diags = test_node.collect(DiagnosticArray, "/diagnostics", qos=1000)
     drive = test_node.collect(Waveform, "drive")
@@ -62,7 +59,7 @@ def test_feedforward_killed_and_restarted_gap_is_reported_and_drive_stays_within
     extra = {"desired_position": 1, "drive": 1, "measured_position": 1}
     # Real-time generator (the wall clock goes on while the feedforward is dead, so its
     # blocks of that time are lost: a gap downstream), started on the wall clock.
-    overrides = {"trajectory_generator": {"realtime": True, "lead_s": 0.25, "duration_s": 0.0,
+    overrides = {"trajectory_generator": {"realtime": True, "lead_s": 1.0, "duration_s": 0.0,
                                           "start_sample": -1},
                  "tube_sim": {"hysteresis_enabled": False, "sensor_noise_rms": 0.002}}
     specs = [s for s in positioning_graph(overrides=overrides, extra_subscribers=extra) if s.name != "feedforward"]
