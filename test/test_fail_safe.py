@@ -245,9 +245,6 @@ def test_generator_flow_control_ignores_a_bogus_measured_block(test_node, tmp_pa
 # ---------------------------------------------------------------------------------------------
 # 3c. Real time means now: after a 3 s stall the graph returns to its clock offset and its lead.
 # ---------------------------------------------------------------------------------------------
-# Real time on two shared cores: this test missed its deadlines in one of two quiet clean-clone runs
-# (issue 21 stays open for it): one retry until the cause is found; failing twice is a failure.
-@pytest.mark.flaky(reruns=1)
 def test_after_a_stall_the_real_time_graph_returns_to_its_lead(test_node, tmp_path):
     # (publish time, first_sample) of each measured block: tube_sim stamps it when its DAQ clock puts
     # the block out, so stamp - index / fs is the clock's offset, constant while nothing plays late.
@@ -283,7 +280,7 @@ def test_after_a_stall_the_real_time_graph_returns_to_its_lead(test_node, tmp_pa
             now = time.time()
             recent = np.array([first / FS - t for t, first in arrivals if now - 1.0 <= t <= now])
             lead = leads(t_cont + 1.0, now)
-            return (now > t_cont + 1.0 and len(recent) >= 30 and np.max(np.abs(recent - before)) < 3 * BLOCK / FS
+            return (now > t_cont + 1.0 and len(recent) >= 30 and abs(np.median(recent) - before) < 3 * BLOCK / FS
                     and bool(lead) and abs(lead[-1] - lead_before[-1]) < 3e3 * BLOCK / FS)
 
         lead_before = leads(t_stall - 1.0, t_stall)
@@ -294,10 +291,12 @@ def test_after_a_stall_the_real_time_graph_returns_to_its_lead(test_node, tmp_pa
         t_end = time.time()
     # Some seconds after the stall the DAQ clock is where it was (it never waited for the stream and
     # never replays the past): the same offset to within a tick. How fast it got back is measured
-    # by `make bench` (stall trial), not asserted here.
+    # by `make bench` (stall trial), not asserted here. The stamp is taken when tube_sim publishes, so
+    # a block it put out while its process waited for a core carries a later stamp: the median of a
+    # second's blocks is the clock's offset, a shifted clock shifts all of them (a re-anchor: seconds).
     after = np.array([first / FS - t for t, first in arrivals if t_end - 1.0 <= t <= t_end])
     assert len(after) >= 30, len(after)
-    assert np.max(np.abs(after - before)) < 3 * BLOCK / FS, (before, after.min(), after.max())
+    assert abs(np.median(after) - before) < 3 * BLOCK / FS, (before, after.min(), np.median(after), after.max())
     assert count(diags, tube, "underrun") >= 1
     assert count(diags, tube, "late_dropped") >= 1 or count(diags, "/piezo/trajectory_generator", "skipped_ahead")
     lead_after = leads(t_end - 1.0, t_end)
