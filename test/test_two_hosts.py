@@ -132,6 +132,16 @@ class Probe:
                 f"reached host A in {timeout_s} s"
             time.sleep(0.1)
 
+    def wait_value(self, node: str, key: str, wanted, timeout_s: float = 60.0) -> float:
+        """Wait until a status of ``node`` that reached host A carries ``key`` with ``wanted(value)``; the value."""
+        end = time.monotonic() + timeout_s
+        while True:
+            values = [float(d["values"][key]) for d in self.statuses(node) if key in d["values"]]
+            if values and wanted(values[-1]):
+                return values[-1]
+            assert time.monotonic() < end, f"{node} {key}: last {values[-3:]} after {timeout_s} s"
+            time.sleep(0.1)
+
     def stop(self):
         self.proc.send_signal(signal.SIGINT)
         self.proc.wait(10)
@@ -174,6 +184,10 @@ def bag_blocks(bag: Path) -> dict:
 def test_an_outage_within_the_lead_is_healed_with_no_block_lost(rig, tmp_path):
     hw, ws, probe, bag = start_split_graph(rig, tmp_path)
     try:
+        # The DAQ clock starts on its prefill, while the rest of the generator's start-up burst may still
+        # be crossing: the FIFO's lead grows to the generator's over the first seconds. The outage is
+        # "within the lead" once the FIFO holds most of it (tube_sim's lead_ms, as host A hears it).
+        lead_ms = probe.wait_value("tube_sim", "lead_ms", lambda v: v >= 750.0 * LEAD_S)
         t_down = time.time()
         rig.set_link(False)
         time.sleep(OUTAGE_S)   # the outage (the behaviour under test)
@@ -190,8 +204,8 @@ def test_an_outage_within_the_lead_is_healed_with_no_block_lost(rig, tmp_path):
         probe.stop()
     firsts = [m[0] for m in probe.measured]
     late = [t for f, _, t in probe.measured if t > t_up]
-    print(f"link down {t_up - t_down:.2f} s; first block after it {min(late) - t_up:.3f} s later; "
-          f"{len(firsts)} blocks, holes {holes(firsts)}")
+    print(f"lead {lead_ms:.0f} ms; link down {t_up - t_down:.2f} s; first block after it {min(late) - t_up:.3f} s "
+          f"later; {len(firsts)} blocks, holes {holes(firsts)}")
     assert codes == (0, 0), logs(tmp_path)
     assert holes(firsts) == []                                   # healed: every block came
     # Counted on host B and received on host A after the outage (None: nothing crossed the link).
