@@ -43,3 +43,27 @@ def test_unstable_filter_starts_from_zero_state():
 def test_bad_shape_refused():
     with pytest.raises(ValueError, match=r"shape \(n_sections, 6\)"):
         BlockFilter([[1.0, 2.0, 3.0]])
+
+
+@settings(max_examples=25, deadline=None)
+@given(st.lists(st.integers(1, 500), min_size=1, max_size=8), st.floats(-5, 5))
+def test_kernel_path_and_sosfilt_path_agree_bit_for_bit(sizes, start):
+    # Every block through scipy's kernel directly (where available) and through sosfilt itself:
+    # the same outputs and the same carried state, block by block.
+    x = np.random.default_rng(sum(sizes)).standard_normal(sum(sizes)) * 3.0 + start
+    fast, public = BlockFilter(SOS, initial_input=start), BlockFilter(SOS, initial_input=start)
+    public._kernel = None
+    edges = np.cumsum([0, *sizes])
+    for a, b in zip(edges[:-1], edges[1:]):
+        assert np.array_equal(fast.process(x[a:b]), public.process(x[a:b]))
+        assert np.array_equal(fast.zi, public.zi) and fast.zi.shape == public.zi.shape == (len(SOS), 2)
+
+
+def test_kernel_path_leaves_the_callers_block_alone():
+    f = BlockFilter(SOS)
+    block = np.linspace(-1.0, 1.0, 64)
+    kept = block.copy()
+    y = f.process(block)
+    assert np.array_equal(block, kept) and not np.shares_memory(y, block)
+    ints = f.process(np.arange(5))   # integers are filtered as floats, as sosfilt does
+    assert ints.dtype == np.float64
