@@ -143,6 +143,39 @@ class StreamingInverse:
         return out
 
 
+class _History:
+    """The last input samples, appended block by block without copying what is kept.
+
+    ``view()`` is the last ``keep`` samples seen (fewer early in the stream), where ``keep`` is the
+    bound given at the latest :meth:`append`, as ``concatenate`` then ``[-keep:]`` would give them;
+    but a block costs its own length in copies, not the history's (64 k samples and more).
+    """
+
+    def __init__(self):
+        self._buf = np.zeros(0)
+        self._start = 0
+        self._end = 0
+
+    def __len__(self) -> int:
+        return self._end - self._start
+
+    def view(self) -> np.ndarray:
+        return self._buf[self._start:self._end]
+
+    def append(self, x: np.ndarray, keep: int) -> None:
+        n = len(x)
+        if self._end + n > len(self._buf):
+            # Move what is kept to the front, into a buffer of twice the bound: the next
+            # ~keep samples append without a move.
+            kept = self.view()[max(0, len(self) + n - keep):]
+            buf = np.empty(max(2 * keep, len(kept) + n, len(self._buf)))
+            buf[:len(kept)] = kept
+            self._buf, self._start, self._end = buf, 0, len(kept)
+        self._buf[self._end:self._end + n] = x
+        self._end += n
+        self._start = max(self._start, self._end - keep)
+
+
 class _Pending:
     """Output samples computed but not yet emitted, indexed by sample."""
 
@@ -214,7 +247,7 @@ class FeedforwardStream:
         self._pending = _Pending(start_sample)
         self._next_out = int(start_sample)
         self._next_in = int(start_sample)
-        self._history = np.zeros(0)
+        self._history = _History()
         self._old = None
 
     @property
@@ -243,11 +276,8 @@ class FeedforwardStream:
     def push(self, block) -> tuple[int, np.ndarray]:
         """Feed contiguous input; return ``(first_sample, u)`` of the outputs now complete."""
         x = self._clean(block)
-        self._history = np.concatenate([self._history, x])
         self._next_in += len(x)
-        keep = self._history_keep()
-        if len(self._history) > keep:
-            self._history = self._history[-keep:]
+        self._history.append(x, self._history_keep())
         new = self._streamer.push(x)
         self._pending.add(self._streamer.first_output_sample, new)
         if self._old is not None:
@@ -285,7 +315,7 @@ class FeedforwardStream:
             start = self._next_out - ((self._next_out - hist_first) // seg) * seg
         streamer = StreamingInverse(fir, seg, start)
         pending = _Pending(start)
-        primed = self._history[start - hist_first:]
+        primed = self._history.view()[start - hist_first:]
         pending.add(start, streamer.push(primed))
         pending.drop_before(self._next_out)
         self.fir = fir

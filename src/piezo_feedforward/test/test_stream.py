@@ -83,3 +83,20 @@ def test_restart_resumes_at_the_new_index():
 def test_design_refuses_bad_parameters_with_a_reason(bad, match):
     with pytest.raises((ValueError, FileNotFoundError), match=match):
         design(params(**bad))
+
+
+def test_history_keeps_the_last_samples_as_concatenate_and_trim_would():
+    # The reference: concatenate every block, keep the last `keep` (the bound may change per block).
+    from piezo_feedforward.stream import _History
+
+    rng = np.random.default_rng(7)
+    hist, ref = _History(), np.zeros(0)
+    for _ in range(400):
+        block = rng.standard_normal(int(rng.integers(1, 900)))
+        keep = int(rng.choice([300, 1000, 2500]))
+        hist.append(block, keep)
+        ref = np.concatenate([ref, block])
+        if len(ref) > keep:
+            ref = ref[-keep:]
+        assert len(hist) == len(ref)
+        assert np.array_equal(hist.view(), ref)
