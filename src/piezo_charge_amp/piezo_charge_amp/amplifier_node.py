@@ -40,6 +40,8 @@ class Amplifier(ManagedWaveformNode):
         super().__init__("amplifier")
         self.params = ParameterHandler(self, AMPLIFIER, self._validate)
         self.diag = DiagnosticsReporter(self, "amplifier")
+        self._totals_shown: dict = {}
+        self.diag.provide(self._diag_values)
         self.core: AmplifierCore | None = None
         self.limits_pub = self.create_publisher(DriveLimits, "drive_limits", latched_qos())
 
@@ -94,9 +96,14 @@ class Amplifier(ManagedWaveformNode):
         result = self.core.process(msg.first_sample, samples_of(msg), msg.sample_rate, msg.quantity, msg.unit)
         if result is not None:
             self.pub.publish(self._msg(*result))
-        for key, value in self.core.totals.items():
-            self.diag.set_value(f"total_{key}", value)
+        if self.core.totals:
+            # As of this block (a status that an event sent during it showed the totals before it).
+            self._totals_shown = dict(self.core.totals)
         self.diag.publish()
+
+    def _diag_values(self) -> dict:
+        """The limiter's running totals, formatted only when a status goes out."""
+        return {f"total_{key}": value for key, value in self._totals_shown.items()}
 
 
 def main(args=None) -> int:

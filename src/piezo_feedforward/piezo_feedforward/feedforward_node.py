@@ -84,6 +84,8 @@ class Feedforward(Node):
             self.learning_pub = self.create_publisher(LearningState, "learning_state", 10)
             subscribe_waveform(self, "measured_position", self._on_measured, self.diag)
         self.blocks_out = 0
+        self._peak_shown_v: float | None = None
+        self.diag.provide(self._diag_values)
         self._frame_id = ""
         self._first_out_at: float | None = None
         self._table_saved = False
@@ -151,10 +153,18 @@ class Feedforward(Node):
             if self._first_out_at is None:
                 self._first_out_at = time.monotonic()
         if outs:
-            self.diag.set_value("blocks_out", self.blocks_out)
+            # As of these blocks (a status that an event sent while they were computed showed the
+            # peak before them); formatted only when a status goes out.
             if self.core.predicted_peak_input_v is not None:
-                self.diag.set_value("predicted_peak_input_v", f"{self.core.predicted_peak_input_v:.4g}")
+                self._peak_shown_v = self.core.predicted_peak_input_v
             self.diag.publish()
+
+    def _diag_values(self) -> dict:
+        """The per-block figures, read when a status goes out (none before the first block left)."""
+        values = {"blocks_out": self.blocks_out} if self.blocks_out else {}
+        if self._peak_shown_v is not None:
+            values["predicted_peak_input_v"] = f"{self._peak_shown_v:.4g}"
+        return values
 
     def _on_measured(self, msg: Waveform) -> None:
         self._handle_events(self.core.push_measured(msg.first_sample, samples_of(msg), msg.sample_rate,

@@ -50,6 +50,10 @@ class TubeSim(ManagedWaveformNode):
         self.fifo: DaqFifo | None = None
         self.timer = None
         self.blocks_published = 0
+        # The DAQ's figures at its latest tick (None until one), formatted only when a status goes out.
+        self._lead_s: float | None = None
+        self._underrun_samples: int | None = None
+        self.diag.provide(self._diag_values)
 
     def _validate(self, changes: dict) -> str | None:
         return self.refuse_unless_unconfigured(validate_all(TUBE_SIM, changes))
@@ -145,15 +149,22 @@ class TubeSim(ManagedWaveformNode):
                             late)
         lead = self.fifo.lead_s(now)
         if lead is not None:
-            self.diag.set_value("lead_ms", f"{1e3 * lead:.2f}")
-        self.diag.set_value("underrun_samples", self.fifo.counts["underrun_samples"])
+            self._lead_s = lead
+        self._underrun_samples = self.fifo.counts["underrun_samples"]
         self.diag.publish()
+
+    def _diag_values(self) -> dict:
+        values = {"blocks_published": self.blocks_published} if self.blocks_published else {}
+        if self._lead_s is not None:
+            values["lead_ms"] = f"{1e3 * self._lead_s:.2f}"
+        if self._underrun_samples is not None:
+            values["underrun_samples"] = self._underrun_samples
+        return values
 
     def _publish(self, first: int, measured) -> None:
         self.pub.publish(waveform_msg(first, measured, self.core.sample_rate_hz, "position", "um",
                                       stamp=self.get_clock().now().to_msg()))
         self.blocks_published += 1
-        self.diag.set_value("blocks_published", self.blocks_published)
         if self.fifo is None:
             self.diag.publish()
 

@@ -25,6 +25,9 @@ class DiagnosticsReporter:
     is left unpublished. The published level is the worst of the events since the last status and
     the node's persistent condition (:meth:`condition`, e.g. "waiting for drive limits"), which
     stays until changed.
+
+    Figures that change with every block (counts, the DAQ's lead) are not formatted per block:
+    :meth:`provide` registers a callable whose values are read when a status goes out.
     """
 
     def __init__(self, node, name: str, period_s: float = 1.0, hardware_id: str = "",
@@ -42,6 +45,7 @@ class DiagnosticsReporter:
         self._condition = (DiagnosticStatus.OK, "")
         self._last = 0.0
         self._pending = False
+        self._providers: list = []
         self.timer = node.create_timer(self.burst_interval_s, self._tick)
 
     @staticmethod
@@ -81,6 +85,14 @@ class DiagnosticsReporter:
     def set_value(self, key: str, value) -> None:
         self.values[key] = str(value)
 
+    def provide(self, values) -> None:
+        """Read ``values()`` (a ``{key: value}`` dict) into the values whenever a status is published.
+
+        For what would otherwise be :meth:`set_value` on every block: the key holds ``str(value)``
+        of the latest publish, and a key the dict leaves out keeps its last value (or stays absent).
+        """
+        self._providers.append(values)
+
     def _tick(self) -> None:
         self.publish(force=self._pending)
 
@@ -92,6 +104,9 @@ class DiagnosticsReporter:
             return
         self._last = now
         self._pending = False
+        for provider in self._providers:
+            for key, value in provider().items():
+                self.values[key] = str(value)
         level = max(self.level, self._condition[0])
         message = self.message if self.level >= self._condition[0] or not self._condition[1] else self._condition[1]
         status = DiagnosticStatus(level=level, name=f"{self.node.get_fully_qualified_name()}: {self.name}",
