@@ -19,6 +19,9 @@ Measurements
   DAQ's lead (``lead_ms`` on /diagnostics) is back to 80 % of its value before the stall.
 - Batch speed: real-time factor of the full graph with ``realtime: false`` at 50 kS/s.
 - Core costs (in process): the feedforward for 1 s at 100 kS/s, and the simulator per sample.
+- CPU per block of each node's block path (in process, without the middleware; at every block size,
+  ``--node-cost-rate``): feedforward, amplifier and tube_sim, the core's share and the glue's, next
+  to the relay node (``piezo_experiments.bench.node_costs``).
 - ``--soak``: a 10-minute trial of the full graph at the target rate.
 - Two hosts (``piezo_bringup.hosts``; the whole benchmark then runs on host A of a rig it makes, and
   the loopback trials above run there with every node on host A): the same streaming search with the
@@ -40,6 +43,7 @@ import argparse
 import dataclasses
 import json
 import os
+import subprocess
 import sys
 from pathlib import Path
 
@@ -47,6 +51,7 @@ from piezo_bringup.hosts import RIG_ENV, run_split
 from piezo_daq.bench import sustained_rate
 
 from piezo_experiments.bench.costs import core_costs
+from piezo_experiments.bench.node_costs import node_costs
 from piezo_experiments.bench.report import TARGETS, headline, render
 from piezo_experiments.bench.stats import RateSearch, nice_rate
 from piezo_experiments.bench.trials import Bench, TrialResult
@@ -83,6 +88,8 @@ def parse_args(argv=None):
     ap.add_argument("--batch-blocks", default="1024,4096", help="block sizes of the batch runs, comma separated")
     ap.add_argument("--lead-margin-s", type=float, default=0.1,
                     help="generator lead beyond the feedforward preview + DAQ prefill [s]")
+    ap.add_argument("--node-cost-rate", type=float, default=TARGETS["max_rate_sps"],
+                    help="sample rate of the per-node CPU-per-block table (in process, at --blocks) [S/s]")
     ap.add_argument("--start-timeout-s", type=float, default=60.0)
     ap.add_argument("--skip-streaming", action="store_true")
     ap.add_argument("--skip-batch", action="store_true")
@@ -116,6 +123,12 @@ def run(args) -> dict:
         bench.log("core costs")
         results["core"] = core_costs()
         bench.log(f"core: {results['core']}")
+        bench.log(f"node costs: CPU per block of each node's block path at {args.node_cost_rate:,.0f} S/s")
+        try:
+            results["node_costs"] = node_costs(blocks, args.node_cost_rate)
+        except (RuntimeError, subprocess.TimeoutExpired) as exc:
+            results["node_costs"] = {"error": str(exc)}
+        bench.log(f"node costs: {results['node_costs']}")
         if not args.skip_streaming:
             for block in blocks:
                 entry = _streaming_block(bench, args, block, results)

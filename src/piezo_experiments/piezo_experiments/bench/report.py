@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 
+from piezo_experiments.bench.node_costs import TABLE_HEADERS, table_rows
 from piezo_experiments.bench.stats import format_table
 
 __all__ = ["TARGETS", "headline", "render"]
@@ -147,6 +148,18 @@ def _summary_rows(results: dict) -> list[list]:
     return summary
 
 
+def _node_cost_lines(costs: dict | None) -> list[str]:
+    """The per-node table: CPU per block of each graph node's block path next to the relay node's."""
+    if not costs:
+        return []
+    if "error" in costs:
+        return [f"CPU per block per node: not measured ({costs['error'][-300:]})", ""]
+    return [f"CPU per block of each node's block path (us; in process at {costs['sample_rate_hz']:,.0f} S/s, "
+            "without the middleware, which a graph node and a relay pay alike; core = the pure kernel, glue = the "
+            f"rest of the callback; lowest of {costs['repeats']} passes of {costs['signal_s']:g} s of signal):", "",
+            format_table(table_rows(costs), TABLE_HEADERS), ""]
+
+
 def render(results: dict) -> str:
     """bench.md's section: streaming throughput, latency, CPU per node and the summary against the targets."""
     lines = ["## Benchmarks (`make bench`)", ""]
@@ -185,6 +198,7 @@ def render(results: dict) -> str:
     if cpu_rows:
         lines += ["CPU per node at the highest passing rate (% of one core):", "",
                   format_table(cpu_rows, ["block", "chain", "S/s", "node", "cpu %"]), ""]
+    lines += _node_cost_lines(results.get("node_costs"))
     summary = _summary_rows(results)
     lines += ["Summary:", "", format_table(summary, ["figure", "value", "target", "verdict"]), ""]
     return "\n".join(lines)

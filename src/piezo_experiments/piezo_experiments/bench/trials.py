@@ -34,9 +34,11 @@ from piezo_experiments.bench.stats import (
 )
 from piezo_msgs.msg import Waveform
 
-__all__ = ["Bench", "TrialResult"]
+__all__ = ["NAMESPACE", "RELAY_PARAMETERS", "Bench", "TrialResult", "graph_overrides", "preview_samples"]
 
 NAMESPACE = "/piezo"
+#: Each relay of the relay chain: readers of its output are the next relay (or the monitor) and the bench.
+RELAY_PARAMETERS = {"wait_for_subscribers": 2, "stamp_output": True}
 
 
 @dataclasses.dataclass
@@ -63,6 +65,26 @@ class TrialResult:
     stall: dict = dataclasses.field(default_factory=dict)
     hosts: str = "one"      # one: every node on one host; split: the hardware side across the rig's link
     profile: bool = True    # the shipped Fast DDS profile (False: Fast DDS's defaults)
+
+
+def graph_overrides(fs: float, block: int, realtime: bool, preview: int, lead_margin_s: float,
+                    duration_s: float = 0.0) -> tuple[dict, float]:
+    """The bench graph's per-node overrides at ``fs`` [S/s] and ``block`` samples, and the generator's lead [s].
+
+    The lead covers the feedforward's ``preview`` [samples], the DAQ prefill and ``lead_margin_s``.
+    """
+    prefill = 4
+    lead = max(0.25, preview / fs + prefill * block / fs + lead_margin_s)
+    overrides = {
+        "trajectory_generator": {"sample_rate_hz": fs, "block_size": block, "realtime": realtime,
+                                 "lead_s": round(lead, 4), "duration_s": duration_s, "start_sample": 0,
+                                 "frequency_hz": 10.0},
+        "feedforward": {"sample_rate_hz": fs, "block_size": block},
+        "amplifier": {"sample_rate_hz": fs},
+        "tube_sim": {"sample_rate_hz": fs, "block_size": block, "realtime": realtime, "prefill_blocks": prefill,
+                     "hysteresis_enabled": True},
+    }
+    return overrides, lead
 
 
 def remapped(remaps: dict):
@@ -146,17 +168,7 @@ class Bench:
     # ------------------------------------------------------------------ graphs
     def _common(self, fs: float, block: int, realtime: bool, duration_s: float = 0.0):
         preview = self.preview(fs)
-        prefill = 4
-        lead = max(0.25, preview / fs + prefill * block / fs + self.args.lead_margin_s)
-        overrides = {
-            "trajectory_generator": {"sample_rate_hz": fs, "block_size": block, "realtime": realtime,
-                                     "lead_s": round(lead, 4), "duration_s": duration_s, "start_sample": 0,
-                                     "frequency_hz": 10.0},
-            "feedforward": {"sample_rate_hz": fs, "block_size": block},
-            "amplifier": {"sample_rate_hz": fs},
-            "tube_sim": {"sample_rate_hz": fs, "block_size": block, "realtime": realtime, "prefill_blocks": prefill,
-                         "hysteresis_enabled": True},
-        }
+        overrides, lead = graph_overrides(fs, block, realtime, preview, self.args.lead_margin_s, duration_s)
         return overrides, preview, lead
 
     def graph_specs(self, fs, block, realtime, duration_s, probe_topics=TOPICS):
@@ -176,7 +188,7 @@ class Bench:
         specs, remaps = [], {}
         for name, src, dst in chain:
             # Readers of each output: the next relay (or the monitor) and the bench.
-            specs.append(NodeSpec("piezo_bringup", "relay", name, {"wait_for_subscribers": 2, "stamp_output": True}))
+            specs.append(NodeSpec("piezo_bringup", "relay", name, dict(RELAY_PARAMETERS)))
             remaps[name] = {"input": src, "output": dst}
         specs.append(NodeSpec("piezo_bringup", "tracking_monitor", "tracking_monitor", {}))
         specs.append(NodeSpec("piezo_feedforward", "trajectory_generator", "trajectory_generator", gen))
