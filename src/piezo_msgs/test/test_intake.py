@@ -65,3 +65,23 @@ def test_nonfinite_pass_when_not_held():
     intake, events = make(hold_nonfinite=False)
     got = intake.accept(0, np.array([np.nan, 1.0]), FS)
     assert np.isnan(got.samples[0]) and events == []
+
+
+def test_held_and_clamped_together_with_a_clean_block_between():
+    # Hold and clamp both on (the feedforward's intake): a clean block is passed as it is and
+    # still sets the value a later non-finite head is held at.
+    intake, events = make(limit=100.0)
+    clean = intake.accept(0, np.array([1.0, -7.5]), FS)
+    assert clean.samples.tolist() == [1.0, -7.5] and (clean.nonfinite, clean.clamped) == (0, 0)
+    assert intake.last_finite == -7.5 and events == []
+    got = intake.accept(2, np.array([np.nan, 250.0, np.inf, 100.0]), FS)
+    assert got.samples.tolist() == [-7.5, 100.0, 100.0, 100.0] and (got.nonfinite, got.clamped) == (2, 2)
+    assert [e[0] for e in events] == ["nonfinite", "clamped"]
+
+
+def test_an_infinite_limit_still_holds_infinity():
+    intake, events = make(limit=float("inf"))
+    intake.accept(0, np.array([3.0]), FS)
+    got = intake.accept(1, np.array([np.inf, -np.inf, 4.0]), FS)
+    assert got.samples.tolist() == [3.0, 3.0, 4.0] and got.nonfinite == 2
+    assert events[-1][0] == "nonfinite"

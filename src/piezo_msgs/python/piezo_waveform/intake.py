@@ -19,6 +19,7 @@ driver that replaces the emulators uses exactly this class.
 from __future__ import annotations
 
 import dataclasses
+import math
 from collections.abc import Callable
 
 import numpy as np
@@ -75,6 +76,11 @@ class BlockIntake:
         self.clamped_total = 0
 
     @property
+    def _one_pass(self) -> bool:
+        # Hold and a finite clamp together: one comparison finds a block that needs neither.
+        return self.hold_nonfinite and self.limit is not None and math.isfinite(self.limit)
+
+    @property
     def expected(self) -> int | None:
         """The next expected first_sample (None before the first block)."""
         return self.sequencer.expected
@@ -100,6 +106,12 @@ class BlockIntake:
         first = int(first_sample) + verdict.skip
         data = data[verdict.skip:]
         nonfinite = clamped = 0
+        if self._one_pass and data.ndim == 1 and len(data) \
+                and np.count_nonzero(np.abs(data) <= self.limit) == len(data):
+            # Every sample finite and within the limit (NaN fails the comparison): nothing to hold
+            # or clamp, one pass instead of two.
+            self.last_finite = float(data[-1])
+            return Accepted(first, data, verdict)
         if self.hold_nonfinite:
             data, nonfinite, self.last_finite = hold_last_finite(data, self.last_finite)
             if nonfinite:

@@ -67,6 +67,10 @@ class BlockVerdict:
     missing: int = 0
 
 
+#: The verdict of every block that comes where expected (shared: a verdict is immutable).
+_OK = BlockVerdict(True, "ok")
+
+
 class BlockSequencer:
     """Tracks the expected next ``first_sample`` of one stream and classifies blocks.
 
@@ -130,7 +134,7 @@ class BlockSequencer:
             return BlockVerdict(True, "first", f"stream starts at sample {first}")
         exp = self.expected
         if first == exp:
-            return BlockVerdict(True, "ok")
+            return _OK
         if first > exp:
             return BlockVerdict(True, "gap", f"samples {exp}..{first - 1} never arrived ({first - exp} samples)",
                                 missing=first - exp)
