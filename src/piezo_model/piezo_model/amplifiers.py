@@ -102,6 +102,15 @@ class BlockStats:
         return bool(self.voltage_clipped or self.current_clipped or self.nonfinite_replaced or self.input_clipped)
 
 
+def _steps(x: np.ndarray, prev: float) -> np.ndarray:
+    """``np.diff(x, prepend=prev)``: the same subtractions, without diff's per-call argument handling."""
+    d = np.empty(len(x))
+    if len(x):
+        d[0] = x[0] - prev
+        np.subtract(x[1:], x[:-1], out=d[1:])
+    return d
+
+
 def _slew_limit(target: np.ndarray, prev: float, step_max: float) -> tuple[np.ndarray, int]:
     """y[k] = y[k-1] + clip(target[k] - y[k-1], -step_max, step_max), y[-1] = ``prev``.
 
@@ -115,7 +124,7 @@ def _slew_limit(target: np.ndarray, prev: float, step_max: float) -> tuple[np.nd
     n_limited = 0
     i = 0
     while i < n:
-        d = np.diff(target[i:], prepend=prev)
+        d = _steps(target[i:], prev)
         bad = np.flatnonzero(np.abs(d) > step_max)
         if bad.size == 0:
             y[i:] = target[i:]

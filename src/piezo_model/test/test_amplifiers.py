@@ -356,3 +356,12 @@ def test_ramp_to_zero_lengthened_by_the_slew_limit_and_in_pieces():
     amp.process(np.full(10, 0.0))
     again = amp.ramp_to_zero(1000)
     assert len(again) == 1000 and again[-1] == 0.0
+
+
+@pytest.mark.parametrize("n", [0, 1, 2, 257])
+def test_steps_are_diff_with_the_previous_sample_bit_for_bit(n):
+    from piezo_model.amplifiers import _steps
+
+    x = np.random.default_rng(n).standard_normal(n) * 1e3
+    got = _steps(x, 0.3)
+    assert got.dtype == np.float64 and np.array_equal(got, np.diff(x, prepend=0.3))
