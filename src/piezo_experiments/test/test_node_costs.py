@@ -25,9 +25,9 @@ def test_every_node_and_block_size_has_finite_positive_figures(costs):
     for block, by_node in costs["by_block"].items():
         assert sorted(by_node) == sorted([*NODES, "relay"])
         for name, row in by_node.items():
-            for key in ("total_us", "median_us", "glue_us", *(f"{s}_us" for s in SECTIONS)):
+            for key in ("total_us", "median_us", "glue_us", "wakeup_us", *(f"{s}_us" for s in SECTIONS)):
                 assert math.isfinite(row[key]), (block, name, key)
-            assert row["total_us"] > 0 and row["median_us"] >= row["total_us"]
+            assert row["total_us"] > 0 and row["median_us"] >= row["total_us"] and row["wakeup_us"] > 0
             # The parts are timed inside the callbacks of the same pass: none exceeds the total.
             assert 0 <= row["core_us"] <= row["total_us"]
             assert row["glue_us"] == pytest.approx(row["total_us"] - row["core_us"])
@@ -56,6 +56,7 @@ def test_table_rows_and_bench_md(costs):
         assert all(isinstance(v, float) and math.isfinite(v) and v >= 0 for v in r[2:])
         by_node = costs["by_block"][str(r[0])]
         assert r[8] == round(by_node["relay"]["total_us"], 1)
+        assert r[11] == round(by_node["relay"]["wakeup_us"], 1)
     text = render({"node_costs": costs})
     assert "CPU per block of each node's block path" in text
     assert "| " + " | ".join(TABLE_HEADERS) + " |" in text

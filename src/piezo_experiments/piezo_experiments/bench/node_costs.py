@@ -22,6 +22,9 @@ parts apart (each timed call adds about a microsecond, counted in ``glue``):
 - ``glue``: everything but the core (the total less ``core``: intake, message and diagnostics
   included, and the rest: reading the message, the clock stamp, tube_sim's DAQ FIFO).
 
+Beside them, ``wakeup``: the CPU of one wake-up of the node's executor with nothing to do
+(:func:`wakeup_us`), which every callback costs on top of its own work.
+
 ``python -m piezo_experiments.bench.node_costs`` prints the table; :func:`node_costs` runs that
 in a child process (rclpy is initialised there with the nodes' parameters, and discovery is off).
 """
@@ -179,6 +182,7 @@ def _measure_block(fs: float, block: int, n_blocks: int, repeats: int, profile: 
         for node in (amp, tube):
             node.trigger_configure()
             node.trigger_activate()
+        tube.timer.cancel()   # the DAQ tick runs from step() on the simulated clock, never from the executor
         out = {}
         for name, node in nodes.items():
             out[name] = node.pub.publisher = _Stub()
@@ -249,6 +253,7 @@ def _measure_block(fs: float, block: int, n_blocks: int, repeats: int, profile: 
             for section in SECTIONS:
                 row[f"{section}_us"] = best[1].get((name, section), 0.0)
             row["glue_us"] = row["total_us"] - row["core_us"]
+            row["wakeup_us"] = wakeup_us(nodes[name], repeats)
             result[name] = row
         return result
     finally:
@@ -258,6 +263,32 @@ def _measure_block(fs: float, block: int, n_blocks: int, repeats: int, profile: 
         for node in nodes.values():
             node.destroy_node()
         rclpy.shutdown()
+
+
+def wakeup_us(node, repeats: int = 3, spins: int = 300) -> float:
+    """CPU of one executor wake-up with nothing to do [us]: what a node pays per callback on top of it.
+
+    ``SingleThreadedExecutor.spin_once`` with a zero timeout: the wait set is built from every
+    subscription, timer, service and waitable of the node, waited on, and found empty. Each block
+    costs a node at least one (its input), tube_sim two (the drive and its DAQ timer).
+    """
+    from rclpy.executors import SingleThreadedExecutor
+
+    executor = SingleThreadedExecutor(context=node.context)
+    executor.add_node(node)
+    try:
+        for _ in range(20):
+            executor.spin_once(timeout_sec=0)
+        best = math.inf
+        for _ in range(repeats):
+            t = time.thread_time_ns()
+            for _ in range(spins):
+                executor.spin_once(timeout_sec=0)
+            best = min(best, (time.thread_time_ns() - t) / spins / 1e3)
+        return best
+    finally:
+        executor.remove_node(node)
+        executor.shutdown()
 
 
 def measure(blocks=(256, 1024, 4096), sample_rate_hz: float = 200_000.0, signal_s: float = 1.0,
@@ -320,12 +351,13 @@ def table_rows(costs: dict) -> list[list]:
             r = by_node[name]
             rows.append([int(block), name, round(r["total_us"], 1), round(r["core_us"], 1), round(r["glue_us"], 1),
                          round(r["intake_us"], 1), round(r["message_us"], 1), round(r["diagnostics_us"], 1),
-                         round(relay, 1), round(r["total_us"] / relay, 1) if relay > 0 else math.nan])
+                         round(relay, 1), round(r["total_us"] / relay, 1) if relay > 0 else math.nan,
+                         round(r["wakeup_us"], 1), round(by_node["relay"]["wakeup_us"], 1)])
     return rows
 
 
 TABLE_HEADERS = ["block", "node", "graph node", "core", "glue", "of which intake", "message", "diagnostics",
-                 "relay node", "node / relay"]
+                 "relay node", "node / relay", "wake-up", "relay wake-up"]
 
 
 def main(argv=None) -> int:

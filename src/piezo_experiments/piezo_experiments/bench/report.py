@@ -156,7 +156,8 @@ def _node_cost_lines(costs: dict | None) -> list[str]:
         return [f"CPU per block per node: not measured ({costs['error'][-300:]})", ""]
     return [f"CPU per block of each node's block path (us; in process at {costs['sample_rate_hz']:,.0f} S/s, "
             "without the middleware, which a graph node and a relay pay alike; core = the pure kernel, glue = the "
-            f"rest of the callback; lowest of {costs['repeats']} passes of {costs['signal_s']:g} s of signal):", "",
+            f"rest of the callback; lowest of {costs['repeats']} passes of {costs['signal_s']:g} s of signal; "
+            "wake-up = one executor wake-up with nothing to do, paid per callback on top):", "",
             format_table(table_rows(costs), TABLE_HEADERS), ""]
 
 
