@@ -279,28 +279,36 @@ def test_two_axes_share_the_clock_with_aligned_indices_and_no_cross_talk(test_no
     with emulator("--backend", "loopback", log_path=tmp_path / "emu.log") as emu, \
             driver(emu.address, "axes:=[/piezo_x, /piezo_y]", "ao_channel:=ao0:1", "ai_channel:=ai0, ai1",
                    log_path=tmp_path / "drv.log") as proc:
-        fx = Feeder(test_node, "/piezo_x/amplifier_input", sine(3.0, 50.0), n_blocks=110)
-        fy = Feeder(test_node, "/piezo_y/amplifier_input", lambda n: -1.0 + 2e-5 * n, n_blocks=110)
-        fy.skip = {40, 41, 42}  # axis y misses three blocks (after the 32-block prefill): it holds, x goes on
+        fx = Feeder(test_node, "/piezo_x/amplifier_input", sine(3.0, 50.0), n_blocks=400)
+        fy = Feeder(test_node, "/piezo_y/amplifier_input", lambda n: -1.0 + 2e-5 * n, n_blocks=400)
         lc = test_node.lifecycle()
         assert lc.transition(FQN, CONFIGURE, 20.0) and lc.transition(FQN, ACTIVATE, 10.0)
-        assert test_node.spin_until(lambda: len(got["piezo_x"]) >= 72 and len(got["piezo_y"]) >= 69, 20.0)
+        # Axis y misses three blocks once the stream runs (the driver starts on the first prefill both axes
+        # have, wherever the feeders' first matched blocks put it): it holds, x goes on.
+        assert test_node.spin_until(lambda: got["piezo_x"] and got["piezo_y"], 30.0)
+        k = fy.sent + 2
+        fy.skip = {k, k + 1, k + 2}
+        end = k + 20
+        assert test_node.spin_until(lambda: all(max(b.first_sample for b in got[ax]) >= end * BLOCK for ax in got),
+                                    30.0)
         assert lc.transition(FQN, DEACTIVATE, 10.0)
         assert proc.poll() is None
-    fx_firsts = {int(b.first_sample) for b in got["piezo_x"] if b.first_sample < 72 * BLOCK}
-    fy_firsts = {int(b.first_sample) for b in got["piezo_y"] if b.first_sample < 72 * BLOCK}
-    skipped = {40 * BLOCK, 41 * BLOCK, 42 * BLOCK}
+    fx_firsts = {int(b.first_sample) for b in got["piezo_x"] if b.first_sample < end * BLOCK}
+    fy_firsts = {int(b.first_sample) for b in got["piezo_y"] if b.first_sample < end * BLOCK}
+    skipped = {k * BLOCK, (k + 1) * BLOCK, (k + 2) * BLOCK}
+    start = min(fx_firsts) // BLOCK
     # The same indices on both axes (one clock); a block the feeder sent late here is held (and reported).
-    assert fy_firsts <= fx_firsts - skipped and len(fy_firsts) >= 66
+    assert fy_firsts <= fx_firsts - skipped and min(fy_firsts) == start * BLOCK
+    assert len(fy_firsts) >= end - start - 3 - 3
     held_x, held_y = (int(x) for x in value(diags, "held_samples").split())
     assert held_y >= 3 * BLOCK
-    assert held_x >= BLOCK * (72 - len(fx_firsts))
+    assert held_x >= BLOCK * (end - start - len(fx_firsts))
     for ax, feeder in (("piezo_x", fx), ("piezo_y", fy)):
-        sent = feeder.expected(72)
+        sent = feeder.expected(end)
         if ax == "piezo_y":  # what was written: the last value held through the missing blocks
-            sent[40 * BLOCK:43 * BLOCK] = sent[40 * BLOCK - 1]
+            sent[k * BLOCK:(k + 3) * BLOCK] = sent[k * BLOCK - 1]
         # Each axis reads exactly its own output one tick later: aligned, and nothing of the other axis.
-        assert loopback_error([b for b in got[ax] if b.first_sample < 72 * BLOCK], sent) <= 1e-12, ax
+        assert loopback_error([b for b in got[ax] if b.first_sample < end * BLOCK], sent) <= 1e-12, ax
     assert counter(diags, "piezo_y_input_late") > 0 and counter(diags, "piezo_y_gap") == 1
 
 
