@@ -28,7 +28,7 @@ from piezo_daq.emulator.attribute_rpcs import IMPLEMENTED_RPCS  # noqa: F401 - c
 from piezo_daq.emulator.control_service import control_handler
 from piezo_daq.emulator.device import DeviceModel
 from piezo_daq.emulator.interceptor import CallInterceptor, RpcRecord
-from piezo_daq.emulator.servicer import NiDaqmxServicer
+from piezo_daq.emulator.servicer import SERVICE, NiDaqmxServicer
 from piezo_daq.emulator.spec import Backend, DeviceSpec
 
 __all__ = ["DaqmxEmulator"]
@@ -53,8 +53,13 @@ class DaqmxEmulator:
         The sample clock: wall time, or paced by the data (never underflows; for batch runs).
     host, port : str, int
         Where to listen; only loopback is allowed, port 0 picks a free one.
+    max_workers : int
+        Threads serving calls; every open event stream holds one for its lifetime.
     log_rpcs : bool
         Keep a log of every call (:attr:`rpc_log`); the counts (:attr:`rpc_counts`) are always kept.
+    unimplemented_rpcs : sequence of str
+        Methods to answer with ``UNIMPLEMENTED`` although the emulator serves them, as an older NI gRPC
+        Device Server that lacks them does (e.g. ``("RegisterEveryNSamplesEvent",)``).
 
     Examples
     --------
@@ -70,8 +75,8 @@ class DaqmxEmulator:
     def __init__(self, devices: Sequence[DeviceSpec] = (DeviceSpec(),), *,
                  backends: Mapping[str, Backend] | None = None, time_scale: float = 1.0, clock: str = "wall",
                  host: str = "127.0.0.1", port: int = 0,
-                 max_workers: int = 8, driver_version: tuple[int, int, int] = (25, 5, 0), log_rpcs: bool = False,
-                 rpc_log_size: int = 100_000):
+                 max_workers: int = 16, driver_version: tuple[int, int, int] = (25, 5, 0), log_rpcs: bool = False,
+                 rpc_log_size: int = 100_000, unimplemented_rpcs: Sequence[str] = ()):
         if host not in ("127.0.0.1", "localhost", "::1"):
             raise ValueError("the emulator binds to loopback only")
         self.model = DeviceModel(devices, backends=backends, time_scale=time_scale, clock=clock,
@@ -86,6 +91,11 @@ class DaqmxEmulator:
         self.log_rpcs = log_rpcs
         self._rpc_log: collections.deque[RpcRecord] = collections.deque(maxlen=rpc_log_size)
         self.rpc_counts: collections.Counter[str] = collections.Counter()
+        served = {m.name for m in SERVICE.methods}
+        unknown = sorted(set(unimplemented_rpcs) - served)
+        if unknown:
+            raise ValueError(f"not methods of {SERVICE.full_name}: {', '.join(unknown)}")
+        self.unimplemented_rpcs = frozenset(unimplemented_rpcs)
 
     # ------------------------------------------------------------------ lifecycle
     def start(self) -> int:
