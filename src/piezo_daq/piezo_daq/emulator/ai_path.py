@@ -198,4 +198,5 @@ class AIPath:
             ai.acq_stopped = True
             ai.error = DaqmxStatus(DAQmxErrors.SAMPLES_NO_LONGER_AVAILABLE, "Forced (fault injection).",
                                    task_name=ai.name)
+            self._emit_events(ai)
             self.cond.notify_all()

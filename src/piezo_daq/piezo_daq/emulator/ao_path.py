@@ -146,6 +146,7 @@ class AOPath:
             if eng is None or not eng.active:
                 raise RuntimeError(f"no AO generation running on {device}")
             self._underflow(eng, code or DAQmxErrors.GEN_STOPPED_TO_PREVENT_REGEN_OF_OLD_SAMPLES, "forced")
+            self._emit_events(eng.task)
             self.cond.notify_all()
 
     def generated(self, device: str = "Dev1") -> int:

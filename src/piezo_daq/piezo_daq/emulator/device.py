@@ -27,8 +27,8 @@ Underflow
 Modules
     :mod:`~piezo_daq.emulator.spec` (the card's description, backends), :mod:`~piezo_daq.emulator.clock`
     (device time), :mod:`~piezo_daq.emulator.tasks` (channels, devices, tasks),
-    :mod:`~piezo_daq.emulator.ao_path` and :mod:`~piezo_daq.emulator.ai_path` (mixed into
-    :class:`DeviceModel`).
+    :mod:`~piezo_daq.emulator.ao_path`, :mod:`~piezo_daq.emulator.ai_path` and
+    :mod:`~piezo_daq.emulator.events` (DAQmx events; mixed into :class:`DeviceModel`).
 """
 
 from __future__ import annotations
@@ -46,13 +46,14 @@ from piezo_daq.emulator.ai_path import AIPath
 from piezo_daq.emulator.ao_path import AOPath
 from piezo_daq.emulator.clock import DeviceTime
 from piezo_daq.emulator.errors import ClientGone, DaqmxStatus
+from piezo_daq.emulator.events import EventPath
 from piezo_daq.emulator.spec import Backend, DeviceSpec, LoopbackBackend
 from piezo_daq.emulator.tasks import Device, Task, norm_name
 
 __all__ = ["DeviceModel"]
 
 
-class DeviceModel(AOPath, AIPath):
+class DeviceModel(AOPath, AIPath, EventPath):
     """Devices, tasks and the shared clock, with DAQmx semantics (module notes).
 
     Every public method takes :attr:`lock` itself where needed; the gRPC server runs each call
@@ -154,6 +155,7 @@ class DeviceModel(AOPath, AIPath):
 
     def clear_task(self, task: Task) -> None:
         self.stop_task(task)
+        self._close_events(task)
         self.sessions.pop(task.session, None)
 
     def reset(self) -> None:
@@ -161,6 +163,7 @@ class DeviceModel(AOPath, AIPath):
         with self.cond:
             for task in list(self.sessions.values()):
                 self.stop_task(task)
+                self._close_events(task)
             self.sessions.clear()
             self.cond.notify_all()
 
@@ -170,6 +173,7 @@ class DeviceModel(AOPath, AIPath):
         now = self.clock.now()
         for dev in self.devices.values():
             self._advance_device(dev, now)
+        self._emit_all_events()
 
     def _advance_device(self, dev: Device, now: float) -> None:
         eng = dev.ao_engine
@@ -219,6 +223,7 @@ class DeviceModel(AOPath, AIPath):
                               "[emulator] multi-device tasks are not emulated.", task_name=task.name)
         dev = task.devices[0]
         self.advance()
+        self._check_events_at_start(task)
         if task.kind == "ao":
             self._start_ao(task, dev)
         else:
@@ -226,6 +231,8 @@ class DeviceModel(AOPath, AIPath):
         task.running = True
         task.done = False
         task.error = None
+        self._reset_events(task)
+        self._emit_events(task)  # an AO task's first FIFO-full is transferred at the start
         self.cond.notify_all()
 
     def stop_task(self, task: Task) -> None:

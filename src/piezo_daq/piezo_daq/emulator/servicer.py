@@ -3,8 +3,10 @@
 :class:`NiDaqmxServicer` implements the part of the service (the stubs ship inside the ``nidaqmx``
 package) that the driver and common streaming AO/AI use of ``nidaqmx`` need: system and device
 discovery, channels, sample-clock timing, the AO start trigger, start/stop/clear, buffered writes and
-reads and ``GetErrorString``. The attribute RPCs and UNIMPLEMENTED for the rest are added to it by
-:mod:`piezo_daq.emulator.attribute_rpcs`; :mod:`piezo_daq.emulator.server` serves it.
+reads, ``GetErrorString`` and the DAQmx events (server-streaming: every N samples, done, the sample
+clock's signal event; :mod:`~piezo_daq.emulator.events`). The attribute RPCs and UNIMPLEMENTED for
+the rest are added to it by :mod:`piezo_daq.emulator.attribute_rpcs`; :mod:`piezo_daq.emulator.server`
+serves it.
 """
 
 from __future__ import annotations
@@ -33,6 +35,7 @@ from piezo_daq.emulator.attributes import (
 )
 from piezo_daq.emulator.device import DeviceModel
 from piezo_daq.emulator.errors import DaqmxStatus, error_string
+from piezo_daq.emulator.events import DONE, EVENT_KINDS, SIGNAL, EventRegistration
 from piezo_daq.emulator.tasks import Channel, Task, norm_name, pick_ai_range
 
 __all__ = ["SERVICE", "SERVICE_FULL_NAME", "GrpcAbort", "NiDaqmxServicer", "oneof"]
@@ -261,6 +264,82 @@ class NiDaqmxServicer(pb_grpc.NiDAQmxServicer):
             raise DaqmxStatus(DAQmxErrors.WRITE_NUM_CHANS_MISMATCH, task_name=task.name)
         self.model.write(task, np.array([[request.value]]), request.auto_start, request.timeout, context.is_active)
         return pb.WriteAnalogScalarF64Response(status=0)
+
+    # -- events (server-streaming) ---------------------------------------------------------------
+    def _events(self, task: Task, reg: EventRegistration, response):
+        """The stream of ``reg``'s events as ``response(payload)`` messages; ``None`` while nothing happens.
+
+        Returned by a Register*Event handler once the registration is done (the interceptor calls the
+        handler under the model's lock, then sends the initial metadata, then iterates this outside it).
+        It ends when the registration is gone (unregistered, task cleared), after the pending events; a
+        cancelled call ends it from the interceptor. NI's server keeps such a stream open until the
+        client cancels it; nidaqmx cancels it right after ``ClearTask`` and the unregister call, so
+        both end the same for it, and here no thread waits on a dead registration.
+        """
+        model = self.model
+
+        def stream():
+            while True:
+                with model.cond:
+                    model.advance()
+                    payloads = reg.take()
+                    if not payloads:
+                        if reg.closed:
+                            return
+                        model.cond.wait(min(model.event_wait(task, reg) + 1e-4, 0.1))
+                        model.advance()
+                        payloads = reg.take()
+                if not payloads:
+                    yield None  # the interceptor looks at the faults and the client between events
+                for payload in payloads:
+                    yield response(payload)
+
+        return stream()
+
+    def _event_type(self, request, context) -> tuple[int, str]:
+        value = oneof(request, "every_n_samples_event_type_enum", 0)
+        if value not in EVENT_KINDS:  # NI's server answers this itself, before DAQmx
+            raise GrpcAbort(grpc.StatusCode.INVALID_ARGUMENT,
+                            "The value for every_n_samples_event_type was not specified or out of range")
+        return value, EVENT_KINDS[value]
+
+    def _signal_id(self, request) -> int:
+        value = oneof(request, "signal_id_enum", 0)
+        if not value:
+            raise GrpcAbort(grpc.StatusCode.INVALID_ARGUMENT, "The value for signal_id was not specified or out of "
+                            "range")
+        return value
+
+    def RegisterEveryNSamplesEvent(self, request, context):  # noqa: N802
+        task = self._task(request)
+        value, kind = self._event_type(request, context)
+        reg = self.model.register_event(task, kind, n_samples=request.n_samples)
+        return self._events(task, reg, lambda n: pb.RegisterEveryNSamplesEventResponse(
+            status=0, every_n_samples_event_type=value, every_n_samples_event_type_raw=value, n_samples=n))
+
+    def RegisterDoneEvent(self, request, context):  # noqa: N802
+        task = self._task(request)
+        reg = self.model.register_event(task, DONE)
+        return self._events(task, reg, lambda status: pb.RegisterDoneEventResponse(status=status))
+
+    def RegisterSignalEvent(self, request, context):  # noqa: N802
+        task = self._task(request)
+        reg = self.model.register_event(task, SIGNAL, signal_id=self._signal_id(request))
+        return self._events(task, reg, lambda signal: pb.RegisterSignalEventResponse(status=0, signal_id=signal))
+
+    def UnregisterEveryNSamplesEvent(self, request, context):  # noqa: N802
+        _, kind = self._event_type(request, context)
+        self.model.unregister_event(self._task(request), kind)
+        return pb.UnregisterEveryNSamplesEventResponse(status=0)
+
+    def UnregisterDoneEvent(self, request, context):  # noqa: N802
+        self.model.unregister_event(self._task(request), DONE)
+        return pb.UnregisterDoneEventResponse(status=0)
+
+    def UnregisterSignalEvent(self, request, context):  # noqa: N802
+        self._signal_id(request)
+        self.model.unregister_event(self._task(request), SIGNAL)
+        return pb.UnregisterSignalEventResponse(status=0)
 
     # -- errors ----------------------------------------------------------------------------------
     def GetErrorString(self, request, context):  # noqa: N802

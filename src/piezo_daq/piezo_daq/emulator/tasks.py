@@ -174,6 +174,8 @@ class Task:
         self.own_t0 = 0.0
         self.acq_stopped = False
         self.done = False
+        # DAQmx events: {kind: EventRegistration} (piezo_daq.emulator.events)
+        self.events: dict = {}
 
     @property
     def kind(self) -> str | None:
