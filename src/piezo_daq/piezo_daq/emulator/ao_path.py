@@ -12,7 +12,7 @@ import time
 from collections.abc import Callable
 
 import numpy as np
-from nidaqmx.constants import TriggerType
+from nidaqmx.constants import RegenerationMode, TriggerType
 from nidaqmx.error_codes import DAQmxErrors
 
 from piezo_daq.emulator.errors import ClientGone, DaqmxStatus
@@ -65,11 +65,18 @@ class AOPath:
             raise DaqmxStatus(DAQmxErrors.INVALID_ATTRIBUTE_VALUE,
                               f"Property: SampClk.Rate\nRequested Value: {task.rate}\n"
                               f"Maximum Value: {dev.spec.ao_max_rate}", task_name=task.name)
-        data = np.concatenate(task.pending, axis=1) if task.pending else np.zeros((len(task.channels), 0))
+        if task.pending:
+            data = np.concatenate(task.pending, axis=1)
+        elif (task.regen_buffer is not None and task.regen_buffer.shape[0] == len(task.channels)
+              and task.regen_mode == RegenerationMode.ALLOW_REGENERATION.value):
+            data = task.regen_buffer  # restarted without a new write: the card regenerates its buffer again
+        else:
+            data = np.zeros((len(task.channels), 0))
         if data.shape[1] == 0:
             raise DaqmxStatus(DAQmxErrors.OUTPUT_BUFFER_EMPTY, task_name=task.name)
         cap = max(task.out_buf_size or max(task.samps_per_chan, data.shape[1]), data.shape[1])
         task.pending = []
+        task.regen_buffer = None
         start = getattr(dev.backend, "start", None)
         if start is not None:
             start(task.actual_rate)  # before t0: a backend that rebuilds its model does not cost ticks
@@ -107,11 +114,7 @@ class AOPath:
             if auto_start:
                 self.start_task(task)
             return n
-        eng = task.engine
-        if eng.regen:
-            raise DaqmxStatus(DAQmxErrors.ATTRIBUTE_NOT_SUPPORTED_IN_TASK_CONTEXT,
-                              "[emulator] writing to a running task with regeneration allowed is not emulated; set "
-                              "out_stream.regen_mode = DONT_ALLOW_REGENERATION.", samps_written=0, task_name=task.name)
+        eng = task.engine  # with regeneration too: the write replaces generated samples (AOGeneration.space)
         deadline = math.inf if timeout < 0 else time.monotonic() + timeout
         while True:
             if task.error is not None:

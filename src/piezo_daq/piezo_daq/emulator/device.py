@@ -19,6 +19,14 @@ Tick convention
     for ticks ``[k, k+n)`` and returns AI volts for the same ticks; AI at tick ``n`` may depend on AO
     samples up to ``n-1`` only (the ADC samples the plant while output ``n`` is being updated).
 
+Regeneration
+    Allowed by default, as in DAQmx, for finite and continuous generation: the buffer (the samples
+    written before the start, up to the buffer size) is generated over and over; a finite task stops
+    after its samples per channel. A write to the running task waits, as DAQmx's does, until the
+    samples it replaces have been generated once, then replaces them (the new values go out on the
+    next pass). After a stop, a restart without a new write generates the same buffer again; a write
+    after the stop replaces it.
+
 Underflow
     With regeneration off, a generation whose buffer runs empty stops at the last written sample
     (the output holds it) with DAQmx error -200290, reported on the next write, read of the AO task,
@@ -237,6 +245,8 @@ class DeviceModel(AOPath, AIPath, EventPath):
 
     def stop_task(self, task: Task) -> None:
         self.advance()
+        if task.engine is not None and task.engine.regen:
+            task.regen_buffer = task.engine.buffer()
         for dev in task.devices:
             if dev.ao_engine is not None and dev.ao_engine.task is task:
                 dev.ao_engine.active = False

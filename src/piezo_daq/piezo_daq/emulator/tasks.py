@@ -164,6 +164,7 @@ class Task:
         self.running = False
         self.error: DaqmxStatus | None = None
         self.pending: list[np.ndarray] = []  # AO samples written before start
+        self.regen_buffer: np.ndarray | None = None  # a regenerating task's buffer, kept over a stop
         self.engine: AOGeneration | None = None
         # AI run state
         self.ai_buf: np.ndarray | None = None
@@ -251,7 +252,13 @@ class AOGeneration:
         return n if self.finite_n is None else min(n, self.finite_n)
 
     def space(self) -> int:
-        return self.cap - (self.written - self.generated)
+        # With regeneration a sample may be overwritten once it has been generated; generation runs
+        # ahead of the writes by whole passes over the buffer, then all of it may be.
+        return self.cap - max(0, self.written - self.generated)
+
+    def buffer(self) -> np.ndarray:
+        """The samples in the buffer, in buffer order (what a regenerating task generates again after a restart)."""
+        return self.ring[:, :min(self.written, self.cap)].copy()
 
     def put(self, data: np.ndarray) -> None:
         n = data.shape[1]
