@@ -1,24 +1,34 @@
-"""Finite and regenerating generation on the emulator through the real nidaqmx 1.7 client: WaitUntilTaskDone,
-IsTaskDone, regeneration (DAQmx's default) for finite and continuous AO, a restart without a new write, a write
-to a running regenerating task. AI on the AO sample clock and start trigger reads back what was generated
-(the loopback: AI i = AO i one sample later).
+"""Finite and regenerating generation on the emulator through the real nidaqmx 1.7 client.
+
+WaitUntilTaskDone, IsTaskDone, regeneration (DAQmx's default) for finite and continuous AO, a restart
+without a new write, a write to a running regenerating task, waveform writes and reads (nitypes'
+AnalogWaveform). AI on the AO sample clock and start trigger reads back what was generated (the
+loopback: AI i = AO i one sample later).
 
 Every wait is for a condition with a generous deadline; the assertions are on values, counts and order.
 """
 
 from __future__ import annotations
 
+import datetime
 import time
 
 import nidaqmx
 import numpy as np
 import pytest
 from grpc_client_helpers import LSB, tasks
-from nidaqmx.constants import AcquisitionType
+from nidaqmx.constants import AcquisitionType, WaveformAttributeMode
 from nidaqmx.error_codes import DAQmxErrors
 from nidaqmx.errors import DaqError
+from nitypes.waveform import AnalogWaveform
 
 DEADLINE_S = 30.0
+
+
+def posix_s(stamp) -> float:
+    """POSIX seconds of a waveform's timestamp (an nitypes DateTime, UTC), to the microsecond."""
+    return datetime.datetime(stamp.year, stamp.month, stamp.day, stamp.hour, stamp.minute, stamp.second,
+                             stamp.microsecond, tzinfo=datetime.UTC).timestamp()
 
 
 def on_ao_clock(ai: nidaqmx.Task, rate: float, mode: AcquisitionType, n: int) -> None:
@@ -96,3 +106,47 @@ def test_write_to_a_running_regenerating_task_replaces_the_buffer(emu, channel):
     assert values[0] == 0.0 and np.all(values[1:500] == old_v)
     switch = int(np.argmax(values == new_v))
     assert switch >= 500 and np.all(values[1:switch] == old_v) and np.all(values[switch:] == new_v)
+
+
+def test_waveform_write_and_reads_with_timing_and_channel_names(emu, channel):
+    n_written, n_total, rate = 1000, 1500, 63_000.0  # 63 kS/s: the card makes 100 MHz / 1587
+    k = np.arange(n_written)
+    patterns = [((k * 37) % 2001 - 1000) * 4 * LSB, ((k * 11) % 1001 - 500) * -8 * LSB]
+    with tasks(channel, "ao", "ai") as (ao, ai):
+        ao.ao_channels.add_ao_voltage_chan("Dev1/ao0:1", min_val=-10, max_val=10)
+        ao.timing.cfg_samp_clk_timing(rate, sample_mode=AcquisitionType.FINITE, samps_per_chan=n_total)
+        ai.ai_channels.add_ai_voltage_chan("Dev1/ai0:1", min_val=-10, max_val=10)
+        ai.timing.cfg_samp_clk_timing(rate, source="/Dev1/ao/SampleClock", sample_mode=AcquisitionType.FINITE,
+                                      samps_per_chan=n_total)
+        ai.triggers.start_trigger.cfg_dig_edge_start_trig("/Dev1/ao/StartTrigger")
+        assert ao.write([AnalogWaveform.from_array_1d(p) for p in patterns], auto_start=False) == n_written
+        card_rate = ao.timing.samp_clk_rate
+        host_before = time.time()
+        ai.start()
+        ao.start()
+        first = ai.read_waveform(400, timeout=DEADLINE_S)
+        host_after_first = time.time()
+        second = ai.read_waveform(600, timeout=DEADLINE_S)
+        ai.in_stream.waveform_attribute_mode = WaveformAttributeMode.NONE
+        third = ai.read_waveform(500, timeout=DEADLINE_S)
+        ao.wait_until_done(timeout=DEADLINE_S)
+        ao.stop()
+        ai.stop()
+    assert card_rate == pytest.approx(100e6 / 1587, rel=1e-12)
+    for ch, p in enumerate(patterns):
+        got = np.concatenate([first[ch].scaled_data, second[ch].scaled_data, third[ch].scaled_data])
+        np.testing.assert_array_equal(got[1:], np.tile(p, 2)[:n_total - 1])  # AI n = AO n - 1
+    for waveforms, n in ((first, 400), (second, 600)):
+        assert [w.sample_count for w in waveforms] == [n, n]
+        assert [w.channel_name for w in waveforms] == ["Dev1/ai0", "Dev1/ai1"]
+        assert [w.extended_properties["NI_UnitDescription"] for w in waveforms] == ["Volts", "Volts"]
+        assert [w.timing.sample_interval.total_seconds() for w in waveforms] == pytest.approx([1 / card_rate] * 2,
+                                                                                             rel=1e-9)
+    # t0 is the host time of the first sample read: after the start, its block's last sample before the read returned
+    t0_first = posix_s(first[0].timing.start_time)
+    assert host_before <= t0_first and t0_first + 399 / card_rate <= host_after_first + 1e-3
+    step = second[0].timing.start_time - first[0].timing.start_time  # 400 samples of the card's clock
+    assert step.total_seconds() == pytest.approx(400 / card_rate, abs=1e-6)
+    assert first[1].timing.start_time == first[0].timing.start_time
+    assert [w.sample_count for w in third] == [500, 500]
+    assert [dict(w.extended_properties) for w in third] == [{}, {}]

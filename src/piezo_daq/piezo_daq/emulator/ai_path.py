@@ -130,6 +130,7 @@ class AIPath:
         task.read_pos = 0
         task.acq_stopped = False
         task.first_tick = None
+        task.start_utc, task.start_dev, task.first_sample_dev = time.time(), self.clock.now(), None
         if task.hw_timed and task.ai_clock == "own":
             task.own_t0 = self.clock.now()
         elif task.ai_clock == "ao" and not wait_ao_start and eng is not None and eng.active:
@@ -187,6 +188,28 @@ class AIPath:
         task.read_pos += k
         status = 0 if k == n else DAQmxErrors.SAMPLES_NOT_YET_AVAILABLE.value
         return data, k, status
+
+    def sample_rate(self, task: Task) -> float:
+        """The rate an AI task's samples come at (its own clock's, or the AO generation's it is clocked by)."""
+        eng = task.devices[0].ao_engine if task.devices else None
+        return eng.rate if (task.ai_clock == "ao" and eng is not None) else task.actual_rate
+
+    def sample_utc(self, task: Task, index: int) -> float | None:
+        """Host time (POSIX seconds) of AI sample ``index`` of this run; None before the first sample's clock edge.
+
+        The host's clock at the start plus the device time since, as DAQmx stamps a waveform's t0 from the
+        start (or trigger) time and the sample clock.
+        """
+        if task.first_sample_dev is None:
+            if task.ai_clock == "own":
+                task.first_sample_dev = task.own_t0
+            else:
+                eng = task.devices[0].ao_engine
+                if eng is None or task.first_tick is None:
+                    return None
+                task.first_sample_dev = eng.t0 + task.first_tick / eng.rate
+        dev_t = task.first_sample_dev + index / self.sample_rate(task)
+        return task.start_utc + (dev_t - task.start_dev) / self.clock.scale
 
     def force_overflow(self, device: str = "Dev1") -> None:
         """End the running acquisition of ``device`` now with an input overflow (-200279), as a reader too slow."""

@@ -75,6 +75,9 @@ def summarize(request) -> str:
     for fd, value in request.ListFields():
         if fd.message_type is not None and fd.message_type.name == "Session":
             parts.append(f"{fd.name}={value.name!r}")
+        elif fd.is_repeated and fd.message_type is not None:  # e.g. waveforms: their count and lengths
+            sizes = [len(getattr(v, "y_data", ())) for v in value]
+            parts.append(f"{fd.name}=<{len(value)} {fd.message_type.name}, {sizes} values>")
         elif fd.is_repeated:
             parts.append(f"{fd.name}=<{len(value)} values>" if len(value) > 8 else f"{fd.name}={list(value)}")
         elif fd.name in ("attribute", "attribute_raw"):

@@ -3,7 +3,7 @@
 :class:`NiDaqmxServicer` implements the part of the service (the stubs ship inside the ``nidaqmx``
 package) that the driver and common streaming AO/AI use of ``nidaqmx`` need: system and device
 discovery, channels, sample-clock timing, the AO start trigger, start/stop/clear, buffered writes and
-reads, ``GetErrorString`` and the DAQmx events (server-streaming: every N samples, done, the sample
+reads (also as waveforms), ``GetErrorString`` and the DAQmx events (server-streaming: every N samples, done, the sample
 clock's signal event; :mod:`~piezo_daq.emulator.events`). The attribute RPCs and UNIMPLEMENTED for
 the rest are added to it by :mod:`piezo_daq.emulator.attribute_rpcs`; :mod:`piezo_daq.emulator.server`
 serves it.
@@ -11,9 +11,13 @@ serves it.
 
 from __future__ import annotations
 
+import datetime
+
 import grpc
+import hightime
 import numpy as np
 import session_pb2
+from ni.protobuf.types import precision_timestamp_conversion, waveform_pb2
 from nidaqmx._stubs import nidaqmx_pb2 as pb
 from nidaqmx._stubs import nidaqmx_pb2_grpc as pb_grpc
 from nidaqmx.constants import (
@@ -25,6 +29,7 @@ from nidaqmx.constants import (
     TerminalConfiguration,
     TriggerType,
     VoltageUnits,
+    WaveformAttributeMode,
 )
 from nidaqmx.error_codes import DAQmxErrors
 from nidaqmx.utils import unflatten_channel_string
@@ -340,6 +345,62 @@ class NiDaqmxServicer(pb_grpc.NiDAQmxServicer):
         self._signal_id(request)
         self.model.unregister_event(self._task(request), SIGNAL)
         return pb.UnregisterSignalEventResponse(status=0)
+
+    # -- waveforms ---------------------------------------------------------------------------------
+    def WriteAnalogWaveforms(self, request, context):  # noqa: N802
+        """One waveform per channel, in the task's channel order.
+
+        As NI's server, only ``y_data`` goes to DAQmx: the waveforms' timing (t0, dt) and attributes do
+        not change the task's timing.
+        """
+        task = self._task(request)
+        if not request.waveforms:
+            raise GrpcAbort(grpc.StatusCode.INVALID_ARGUMENT, "No waveforms provided")
+        n = len(request.waveforms[0].y_data)
+        if any(len(w.y_data) != n for w in request.waveforms):
+            raise GrpcAbort(grpc.StatusCode.INVALID_ARGUMENT, "The waveforms must all have the same sample count.")
+        if task.kind != "ao":
+            raise DaqmxStatus(DAQmxErrors.WRITE_NO_OUTPUT_CHANS_IN_TASK, samps_written=0, task_name=task.name)
+        if len(request.waveforms) != len(task.channels):
+            raise DaqmxStatus(DAQmxErrors.WRITE_NUM_CHANS_MISMATCH,
+                              f"Waveforms: {len(request.waveforms)}\nChannels: {len(task.channels)}",
+                              samps_written=0, task_name=task.name)
+        data = np.array([w.y_data for w in request.waveforms], dtype=np.float64).reshape(len(task.channels), n)
+        written = self.model.write(task, data, request.auto_start, request.timeout, context.is_active)
+        context.set_trailing_metadata((("ni-samps-per-chan-written", str(written)),))
+        return pb.WriteAnalogWaveformsResponse(status=0, samps_per_chan_written=written)
+
+    def ReadAnalogWaveforms(self, request, context):  # noqa: N802
+        """One waveform per channel read.
+
+        Timing (``WaveformAttributeMode.TIMING``): t0 the host time of the first sample read, dt the
+        sample clock's period; extended properties (``EXTENDED_PROPERTIES``): the two a DAQmx voltage
+        channel carries, ``NI_ChannelName`` and ``NI_UnitDescription``. A read that times out fails as
+        NI's server's does (DAQmx -200284, the samples read in the trailing metadata, no waveforms).
+        """
+        task = self._task(request)
+        chans = task.read_chans or task.channels
+        if not chans:
+            raise GrpcAbort(grpc.StatusCode.INVALID_ARGUMENT, "No channels to read")
+        mode = oneof(request, "waveform_attribute_mode_enum", WaveformAttributeMode.NONE.value)
+        first = task.read_pos
+        data, k, status = self.model.read(task, request.num_samps_per_chan, request.timeout, context.is_active)
+        context.set_trailing_metadata((("ni-samps-per-chan-read", str(k)),))
+        if status:
+            raise DaqmxStatus(status, samps_read=k, task_name=task.name)
+        t0_utc = self.model.sample_utc(task, first) if task.hw_timed else None
+        waveforms = []
+        for ch, row in zip(chans, data, strict=True):
+            wfm = waveform_pb2.DoubleAnalogWaveform(y_data=row)
+            if mode & WaveformAttributeMode.TIMING.value and t0_utc is not None:
+                t0 = hightime.datetime.fromtimestamp(t0_utc, tz=datetime.UTC)
+                wfm.t0.CopyFrom(precision_timestamp_conversion.hightime_datetime_to_protobuf(t0))
+                wfm.dt = 1.0 / self.model.sample_rate(task)
+            if mode & WaveformAttributeMode.EXTENDED_PROPERTIES.value:
+                wfm.attributes["NI_ChannelName"].string_value = ch.name
+                wfm.attributes["NI_UnitDescription"].string_value = "Volts"
+            waveforms.append(wfm)
+        return pb.ReadAnalogWaveformsResponse(status=0, waveforms=waveforms, samps_per_chan_read=k)
 
     # -- errors ----------------------------------------------------------------------------------
     def GetErrorString(self, request, context):  # noqa: N802

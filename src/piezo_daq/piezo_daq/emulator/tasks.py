@@ -175,6 +175,9 @@ class Task:
         self.own_t0 = 0.0
         self.acq_stopped = False
         self.done = False
+        self.start_utc = 0.0  # host time (POSIX s) and device time at the start: the waveforms' t0
+        self.start_dev = 0.0
+        self.first_sample_dev: float | None = None  # device time of AI sample 0 (None: not known yet)
         # DAQmx events: {kind: EventRegistration} (piezo_daq.emulator.events)
         self.events: dict = {}
 
