@@ -198,7 +198,8 @@ def test_registration_errors_are_the_cards(emu, channel):
             ao.register_signal_event(Signal.COUNTER_OUTPUT_EVENT, lambda *a: 0)
         assert ei.value.error_code == \
             DAQmxErrors.DA_QMX_SIGNAL_EVENT_TYPE_NOT_SUPPORTED_BY_CHAN_TYPES_OR_DEVICES_IN_TASK
-    refused = [r.outcome for r in emu.rpc_log if r.method.startswith("Register") and r.outcome != "OK"]
+    refused = [r.outcome for r in emu.rpc_log
+               if r.method.startswith("Register") and not r.stream_end and r.outcome != "OK"]
     assert refused == ["DAQmx -200966", "DAQmx -200965", "DAQmx -200960", "DAQmx -200987"]
 
 

@@ -146,7 +146,7 @@ def test_waveform_write_and_reads_with_timing_and_channel_names(emu, channel):
     t0_first = posix_s(first[0].timing.start_time)
     assert host_before <= t0_first and t0_first + 399 / card_rate <= host_after_first + 1e-3
     step = second[0].timing.start_time - first[0].timing.start_time  # 400 samples of the card's clock
-    assert step.total_seconds() == pytest.approx(400 / card_rate, abs=1e-6)
+    assert step.total_seconds() == pytest.approx(400 / card_rate, abs=1e-9)
     assert first[1].timing.start_time == first[0].timing.start_time
     assert [w.sample_count for w in third] == [500, 500]
     assert [dict(w.extended_properties) for w in third] == [{}, {}]

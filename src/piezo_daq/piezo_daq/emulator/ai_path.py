@@ -194,11 +194,12 @@ class AIPath:
         eng = task.devices[0].ao_engine if task.devices else None
         return eng.rate if (task.ai_clock == "ao" and eng is not None) else task.actual_rate
 
-    def sample_utc(self, task: Task, index: int) -> float | None:
-        """Host time (POSIX seconds) of AI sample ``index`` of this run; None before the first sample's clock edge.
+    def sample_utc(self, task: Task, index: int) -> tuple[float, float] | None:
+        """Host time of AI sample ``index`` of this run: (POSIX s at the start, s since); None: not clocked yet.
 
         The host's clock at the start plus the device time since, as DAQmx stamps a waveform's t0 from the
-        start (or trigger) time and the sample clock.
+        start (or trigger) time and the sample clock; in two parts, so that the time between two samples
+        keeps the sample clock's precision.
         """
         if task.first_sample_dev is None:
             if task.ai_clock == "own":
@@ -209,7 +210,7 @@ class AIPath:
                     return None
                 task.first_sample_dev = eng.t0 + task.first_tick / eng.rate
         dev_t = task.first_sample_dev + index / self.sample_rate(task)
-        return task.start_utc + (dev_t - task.start_dev) / self.clock.scale
+        return task.start_utc, (dev_t - task.start_dev) / self.clock.scale
 
     def force_overflow(self, device: str = "Dev1") -> None:
         """End the running acquisition of ``device`` now with an input overflow (-200279), as a reader too slow."""

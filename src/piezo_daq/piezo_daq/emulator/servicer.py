@@ -393,7 +393,8 @@ class NiDaqmxServicer(pb_grpc.NiDAQmxServicer):
         for ch, row in zip(chans, data, strict=True):
             wfm = waveform_pb2.DoubleAnalogWaveform(y_data=row)
             if mode & WaveformAttributeMode.TIMING.value and t0_utc is not None:
-                t0 = hightime.datetime.fromtimestamp(t0_utc, tz=datetime.UTC)
+                start_s, since_s = t0_utc
+                t0 = hightime.datetime.fromtimestamp(start_s, tz=datetime.UTC) + hightime.timedelta(seconds=since_s)
                 wfm.t0.CopyFrom(precision_timestamp_conversion.hightime_datetime_to_protobuf(t0))
                 wfm.dt = 1.0 / self.model.sample_rate(task)
             if mode & WaveformAttributeMode.EXTENDED_PROPERTIES.value:
