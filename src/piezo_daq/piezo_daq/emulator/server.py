@@ -5,7 +5,8 @@
 control service of :mod:`~piezo_daq.emulator.control_service` beside it, on one loopback port. What is
 implemented, and how DAQmx errors are sent (as NI's server sends them: ``UNKNOWN``, ``ni-error``
 trailing metadata; a read that times out is a successful call whose ``status`` carries -200284 with
-the partial data), is in those modules.
+the partial data), is in those modules. The DAQmx events are server-streaming RPCs; they go through
+the interceptor as the unary calls do (logged, counted, fault injection, UNIMPLEMENTED).
 
 A second service, ``piezo_daq.EmulatorControl`` (JSON over gRPC, same port), injects faults into a
 running emulator, in-process or in another process: stall every call, stop the sample clock, force an
