@@ -116,8 +116,10 @@ class CallInterceptor(grpc.ServerInterceptor):
         if count:
             emu.rpc_counts[method] += 1
         if emu.log_rpcs:
-            emu._rpc_log.append(RpcRecord(time.monotonic(), method, args, outcome, stream_end=messages is not None,
-                                          messages=messages))
+            record = RpcRecord(time.monotonic(), method, args, outcome, stream_end=messages is not None,
+                               messages=messages)
+            emu._rpc_log.append(record)
+            _log.debug("%s", record)  # what daq_emulator --log-rpcs prints
 
     @staticmethod
     def _abort(context, refused: _Refused):
