@@ -158,8 +158,11 @@ class CallInterceptor(grpc.ServerInterceptor):
             self._record(method, args, "OK")
             # As NI's server: initial metadata once the registration is done, so that a client waiting
             # for it knows the event is registered before its next call (e.g. StartTask).
-            context.send_initial_metadata(())
             sent, ending = 0, None
+            try:
+                context.send_initial_metadata(())
+            except Exception:  # noqa: BLE001 - the client is gone already (grpc raises RpcError)
+                ending = _Refused(grpc.StatusCode.CANCELLED, "client cancelled", "CANCELLED")
             try:
                 while ending is None:
                     try:
