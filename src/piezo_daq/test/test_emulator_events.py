@@ -262,3 +262,18 @@ def test_dropped_connection_ends_a_running_stream(emu, channel):
         assert ei.value.code() in (grpc.StatusCode.UNAVAILABLE, grpc.StatusCode.CANCELLED)
         # the task lived on: once the server is back, the same session answers
         wait_for(lambda: answers(ai.stop), "the connection to be restored")
+
+
+def test_overflow_reaches_the_done_event_and_reset_ends_the_streams(emu, channel):
+    done = []
+    with tasks(channel, "ai") as (ai,):
+        ai.ai_channels.add_ai_voltage_chan("Dev1/ai0")
+        ai.timing.cfg_samp_clk_timing(10_000.0, sample_mode=AcquisitionType.CONTINUOUS, samps_per_chan=1000)
+        ai.register_done_event(lambda handle, status, data: done.append(status) or 0)
+        ai.start()
+        control(emu.address, "force_overflow")
+        wait_for(lambda: done, "the done event of the overflow")
+        control(emu.address, "reset")  # every task cleared, as NI's ResetServer: the stream ends
+        wait_for(lambda: any(r.stream_end for r in emu.rpc_log), "the done event's stream to end")
+    assert done == [DAQmxErrors.SAMPLES_NO_LONGER_AVAILABLE.value]
+    assert [(r.method, r.outcome, r.messages) for r in emu.rpc_log if r.stream_end] == [("RegisterDoneEvent", "OK", 1)]
