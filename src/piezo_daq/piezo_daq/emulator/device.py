@@ -19,6 +19,14 @@ Tick convention
     for ticks ``[k, k+n)`` and returns AI volts for the same ticks; AI at tick ``n`` may depend on AO
     samples up to ``n-1`` only (the ADC samples the plant while output ``n`` is being updated).
 
+Regeneration
+    Allowed by default, as in DAQmx, for finite and continuous generation: the buffer (the samples
+    written before the start, up to the buffer size) is generated over and over; a finite task stops
+    after its samples per channel. A write to the running task waits, as DAQmx's does, until the
+    samples it replaces have been generated once, then replaces them (the new values go out on the
+    next pass). After a stop, a restart without a new write generates the same buffer again; a write
+    after the stop replaces it.
+
 Underflow
     With regeneration off, a generation whose buffer runs empty stops at the last written sample
     (the output holds it) with DAQmx error -200290, reported on the next write, read of the AO task,
@@ -27,8 +35,8 @@ Underflow
 Modules
     :mod:`~piezo_daq.emulator.spec` (the card's description, backends), :mod:`~piezo_daq.emulator.clock`
     (device time), :mod:`~piezo_daq.emulator.tasks` (channels, devices, tasks),
-    :mod:`~piezo_daq.emulator.ao_path` and :mod:`~piezo_daq.emulator.ai_path` (mixed into
-    :class:`DeviceModel`).
+    :mod:`~piezo_daq.emulator.ao_path`, :mod:`~piezo_daq.emulator.ai_path` and
+    :mod:`~piezo_daq.emulator.events` (DAQmx events; mixed into :class:`DeviceModel`).
 """
 
 from __future__ import annotations
@@ -46,13 +54,14 @@ from piezo_daq.emulator.ai_path import AIPath
 from piezo_daq.emulator.ao_path import AOPath
 from piezo_daq.emulator.clock import DeviceTime
 from piezo_daq.emulator.errors import ClientGone, DaqmxStatus
+from piezo_daq.emulator.events import EventPath
 from piezo_daq.emulator.spec import Backend, DeviceSpec, LoopbackBackend
 from piezo_daq.emulator.tasks import Device, Task, norm_name
 
 __all__ = ["DeviceModel"]
 
 
-class DeviceModel(AOPath, AIPath):
+class DeviceModel(AOPath, AIPath, EventPath):
     """Devices, tasks and the shared clock, with DAQmx semantics (module notes).
 
     Every public method takes :attr:`lock` itself where needed; the gRPC server runs each call
@@ -154,6 +163,7 @@ class DeviceModel(AOPath, AIPath):
 
     def clear_task(self, task: Task) -> None:
         self.stop_task(task)
+        self._close_events(task)
         self.sessions.pop(task.session, None)
 
     def reset(self) -> None:
@@ -161,6 +171,7 @@ class DeviceModel(AOPath, AIPath):
         with self.cond:
             for task in list(self.sessions.values()):
                 self.stop_task(task)
+                self._close_events(task)
             self.sessions.clear()
             self.cond.notify_all()
 
@@ -170,6 +181,7 @@ class DeviceModel(AOPath, AIPath):
         now = self.clock.now()
         for dev in self.devices.values():
             self._advance_device(dev, now)
+        self._emit_all_events()
 
     def _advance_device(self, dev: Device, now: float) -> None:
         eng = dev.ao_engine
@@ -219,6 +231,7 @@ class DeviceModel(AOPath, AIPath):
                               "[emulator] multi-device tasks are not emulated.", task_name=task.name)
         dev = task.devices[0]
         self.advance()
+        self._check_events_at_start(task)
         if task.kind == "ao":
             self._start_ao(task, dev)
         else:
@@ -226,10 +239,14 @@ class DeviceModel(AOPath, AIPath):
         task.running = True
         task.done = False
         task.error = None
+        self._reset_events(task)
+        self._emit_events(task)  # an AO task's first FIFO-full is transferred at the start
         self.cond.notify_all()
 
     def stop_task(self, task: Task) -> None:
         self.advance()
+        if task.engine is not None and task.engine.regen:
+            task.regen_buffer = task.engine.buffer()
         for dev in task.devices:
             if dev.ao_engine is not None and dev.ao_engine.task is task:
                 dev.ao_engine.active = False
