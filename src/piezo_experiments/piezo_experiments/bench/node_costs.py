@@ -75,12 +75,12 @@ class _Stub:
 class _Clock:
     """CPU time of this thread per node, and, while ``sections_on``, per (node, section)."""
 
-    def __init__(self):
+    def __init__(self, profiled: str = ""):
         self.node = ""
         self.sections_on = False
         self.in_section = False
         self.profiler = None         # a cProfile.Profile run around ``profiled`` node's callbacks
-        self.profiled = ""
+        self.profiled = profiled
         self.reset()
         self._undo: list = []
 
@@ -144,14 +144,72 @@ def _specs(fs: float, block: int):
     return specs, files, NAMESPACE
 
 
+def _init_rclpy(specs: list, files: list, namespace: str) -> None:
+    """Rclpy initialised with the graph's parameter files and the chain's own, as the launcher gives them."""
+    import rclpy
+    from piezo_bringup.graph import write_params_file
+
+    with tempfile.TemporaryDirectory(prefix="piezo_node_costs_") as tmp:
+        own = write_params_file(Path(tmp) / "params.yaml", namespace, specs)
+        args = ["node_costs", "--ros-args", "-r", f"__ns:={namespace}", "--log-level", "error"]
+        for f in [*files, own]:
+            args += ["--params-file", str(f)]
+        rclpy.init(args=args)
+
+
+def _wrap_sections(clock, ff, amp, tube) -> None:
+    """Time the sections of the block path apart: the pure cores, the intake, the message, the diagnostics."""
+    from piezo_feedforward.stream import FeedforwardStream
+    from piezo_waveform import ros_diagnostics
+
+    from piezo_charge_amp import amplifier_node
+    from piezo_feedforward import feedforward_node
+    from piezo_plant_sim import tube_sim_node
+
+    clock.wrap(FeedforwardStream, "push", "core")
+    clock.wrap(amp.core.amplifier, "process", "core")
+    clock.wrap(tube.core.plant, "process", "core")
+    for node in (ff, amp, tube):
+        clock.wrap(node.core.intake, "accept", "intake")
+    for module in (feedforward_node, amplifier_node, tube_sim_node):
+        clock.wrap(module, "waveform_msg", "message")
+    for method in ("event", "set_value", "publish", "condition"):
+        clock.wrap(ros_diagnostics.DiagnosticsReporter, method, "diagnostics")
+
+
+def _stub_outputs(nodes: dict) -> dict:
+    """Activate the managed nodes, put stubs in place of every publisher; ``{node: its output stub}``."""
+    for node in (nodes["amplifier"], nodes["tube_sim"]):
+        node.trigger_configure()
+        node.trigger_activate()
+    nodes["tube_sim"].timer.cancel()   # the DAQ tick runs from step() on the simulated clock, never the executor
+    out = {}
+    for name, node in nodes.items():
+        out[name] = node.pub.publisher = _Stub()
+        node.pub.flush()
+        if getattr(node, "diag", None) is not None:
+            node.diag.pub = _Stub()
+    return out
+
+
+def _row(name: str, passes: list, n_blocks: int, wakeup: float) -> dict:
+    """One node's figures: those of its cheapest pass (load only ever adds CPU time)."""
+    totals = sorted(p[0][name] for p in passes)
+    best = min(passes, key=lambda p: p[0][name])
+    row = {"total_us": best[0][name], "median_us": totals[len(totals) // 2], "blocks": n_blocks,
+           "published": best[2][name]}
+    for section in SECTIONS:
+        row[f"{section}_us"] = best[1].get((name, section), 0.0)
+    row["glue_us"] = row["total_us"] - row["core_us"]
+    row["wakeup_us"] = wakeup
+    return row
+
+
 def _measure_block(fs: float, block: int, n_blocks: int, repeats: int, profile: str = "", profiler=None) -> dict:
     """One block size: ``{node: {"total_us": ..., "<section>_us": ..., "glue_us": ...}}`` (module notes)."""
     import rclpy
-    from piezo_bringup.graph import write_params_file
     from piezo_feedforward.generator import GeneratorCore
-    from piezo_feedforward.stream import FeedforwardStream
     from piezo_model.parameters import resolve
-    from piezo_waveform import ros_diagnostics
     from piezo_waveform.ros_glue import drive_limits_msg, waveform_msg
 
     from piezo_bringup import relay_node
@@ -161,34 +219,18 @@ def _measure_block(fs: float, block: int, n_blocks: int, repeats: int, profile: 
 
     specs, files, namespace = _specs(fs, block)
     by_name = {s.name: s for s in specs}
-    with tempfile.TemporaryDirectory(prefix="piezo_node_costs_") as tmp:
-        own = write_params_file(Path(tmp) / "params.yaml", namespace, specs)
-        args = ["node_costs", "--ros-args", "-r", f"__ns:={namespace}", "--log-level", "error"]
-        for f in [*files, own]:
-            args += ["--params-file", str(f)]
-        rclpy.init(args=args)
+    _init_rclpy(specs, files, namespace)
     # tube_sim's DAQ clock runs on a simulated wall clock: one block period per step.
     now = [1000.0]
     real_time = tube_sim_node.time
     tube_sim_node.time = types.SimpleNamespace(monotonic=lambda: now[0])
     nodes: dict = {}
-    clock = _Clock()
-    clock.profiled = profile
+    clock = _Clock(profiled=profile)
     try:
-        ff = nodes["feedforward"] = feedforward_node.Feedforward()
-        amp = nodes["amplifier"] = amplifier_node.Amplifier()
-        tube = nodes["tube_sim"] = tube_sim_node.TubeSim()
-        relay = nodes["relay"] = relay_node.Relay()
-        for node in (amp, tube):
-            node.trigger_configure()
-            node.trigger_activate()
-        tube.timer.cancel()   # the DAQ tick runs from step() on the simulated clock, never from the executor
-        out = {}
-        for name, node in nodes.items():
-            out[name] = node.pub.publisher = _Stub()
-            node.pub.flush()
-            if getattr(node, "diag", None) is not None:
-                node.diag.pub = _Stub()
+        nodes.update(feedforward=feedforward_node.Feedforward(), amplifier=amplifier_node.Amplifier(),
+                     tube_sim=tube_sim_node.TubeSim(), relay=relay_node.Relay())
+        ff, amp, tube, relay = (nodes[n] for n in ("feedforward", "amplifier", "tube_sim", "relay"))
+        out = _stub_outputs(nodes)
         # The amplifier's limits reach the feedforward, so its saturation check runs as in the graph.
         ff._on_limits(drive_limits_msg(amp.core.drive_limits))
         gen = GeneratorCore(resolve("trajectory_generator", namespace, files,
@@ -220,15 +262,7 @@ def _measure_block(fs: float, block: int, n_blocks: int, repeats: int, profile: 
             step()
         if not (ff.blocks_out and tube.blocks_published):
             raise RuntimeError(f"block {block}: the chain did not stream after the warm-up")
-        clock.wrap(FeedforwardStream, "push", "core")
-        clock.wrap(amp.core.amplifier, "process", "core")
-        clock.wrap(tube.core.plant, "process", "core")
-        for node in (ff, amp, tube):
-            clock.wrap(node.core.intake, "accept", "intake")
-        for module in (feedforward_node, amplifier_node, tube_sim_node):
-            clock.wrap(module, "waveform_msg", "message")
-        for method in ("event", "set_value", "publish", "condition"):
-            clock.wrap(ros_diagnostics.DiagnosticsReporter, method, "diagnostics")
+        _wrap_sections(clock, ff, amp, tube)
         gc.collect()
         gc.freeze()   # as run_node does once the node is built
         passes = []
@@ -243,19 +277,7 @@ def _measure_block(fs: float, block: int, n_blocks: int, repeats: int, profile: 
                            {k: t / n_blocks / 1e3 for k, t in clock.section_ns.items()}, dict(published)))
         clock.sections_on = False
         clock.profiler = None
-        result = {}
-        for name in nodes:
-            # Each node's figures are those of its cheapest pass (load only ever adds CPU time).
-            totals = sorted(p[0][name] for p in passes)
-            best = min(passes, key=lambda p: p[0][name])
-            row = {"total_us": best[0][name], "median_us": totals[len(totals) // 2], "blocks": n_blocks,
-                   "published": best[2][name]}
-            for section in SECTIONS:
-                row[f"{section}_us"] = best[1].get((name, section), 0.0)
-            row["glue_us"] = row["total_us"] - row["core_us"]
-            row["wakeup_us"] = wakeup_us(nodes[name], repeats)
-            result[name] = row
-        return result
+        return {name: _row(name, passes, n_blocks, wakeup_us(node, repeats)) for name, node in nodes.items()}
     finally:
         clock.restore()
         tube_sim_node.time = real_time
