@@ -12,6 +12,8 @@
   <exec_depend>piezo_msgs</exec_depend>
   <exec_depend>piezo_model</exec_depend>
   <exec_depend>piezo_feedforward</exec_depend>
+  <exec_depend>piezo_charge_amp</exec_depend>
+  <exec_depend>piezo_plant_sim</exec_depend>
   <exec_depend>piezo_bringup</exec_depend>
   <exec_depend>piezo_daq</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
