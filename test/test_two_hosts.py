@@ -200,6 +200,7 @@ def test_an_outage_within_the_lead_is_healed_with_no_block_lost(rig, tmp_path):
         t_end = time.time()   # (stopping the generator ends the stream: the DAQ then underruns, by design)
         assert hw.poll() is None and ws.poll() is None, logs(tmp_path)
     finally:
+        t_stop = time.time()
         codes = (stop(ws), stop(hw))
         probe.stop()
     firsts = [m[0] for m in probe.measured]
@@ -214,14 +215,20 @@ def test_an_outage_within_the_lead_is_healed_with_no_block_lost(rig, tmp_path):
     assert probe.counter("tracking_monitor", "measured_gap", before=t_end, after=t_up) == 0
     series = bag_blocks(bag)
     me = series["measured_position"]
-    assert me.gaps == [] and set(firsts) <= set(me.block_first_samples.tolist())   # the bag has them all
+    # The bag has every block host A had before its recorder stopped (host B's FIFO plays on after that:
+    # the probe, stopped last, also hears the lead's worth of blocks the recorder no longer waits for).
+    before_stop = {f for f, _, t in probe.measured if t < t_stop}
+    assert me.gaps == [] and before_stop <= set(me.block_first_samples.tolist()), sorted(
+        before_stop - set(me.block_first_samples.tolist()))[:5]
 
 
 def test_an_outage_beyond_the_lead_underruns_holds_within_the_slew_limit_and_resumes(rig, tmp_path):
     hw, ws, probe, bag = start_split_graph(rig, tmp_path)
-    outage_s = LEAD_S + 2.0
     try:
-        probe.wait_statuses(["tube_sim"], after=-math.inf)
+        # Beyond what the FIFO holds: the lead_s of 2 s, and more when the generator's start-up came
+        # late (it then catches up, up to its max_lag_s: a FIFO lead of 4.4 s was seen).
+        lead_ms = probe.wait_value("tube_sim", "lead_ms", lambda v: v > 0.0)
+        outage_s = max(LEAD_S, 1e-3 * lead_ms) + 2.0
         before = probe.counter("tube_sim", "underrun")
         rig.set_link(False)
         time.sleep(outage_s)   # the outage (the behaviour under test)
