@@ -228,18 +228,29 @@ def test_stall_holds_back_the_events_and_loses_none(emu, channel):
         ai.stop()
 
 
+def continuous_ai(task) -> None:
+    """``Dev1/ai0`` continuous at 10 kS/s, a 1000-sample buffer (a multiple of the streams' N = 100)."""
+    task.ai_channels.add_ai_voltage_chan("Dev1/ai0")
+    task.timing.cfg_samp_clk_timing(10_000.0, sample_mode=AcquisitionType.CONTINUOUS, samps_per_chan=1000)
+
+
+def stream_error(stream) -> grpc.StatusCode:
+    """Read ``stream`` until it ends, which must be with an error; its status code."""
+    with pytest.raises(grpc.RpcError) as ei:
+        for _ in stream:
+            pass
+    return ei.value.code()
+
+
 def test_unavailable_ends_a_running_stream(emu, channel):
     with tasks(channel, "ai") as (ai,):
-        ai.ai_channels.add_ai_voltage_chan("Dev1/ai0")
-        ai.timing.cfg_samp_clk_timing(10_000.0, sample_mode=AcquisitionType.CONTINUOUS, samps_per_chan=1000)
+        continuous_ai(ai)
         stream = event_stream(channel, ai, 100)
         ai.start()
         first = [next(stream).n_samples for _ in range(3)]
         control(emu.address, "set_unavailable", flag=True)
-        with pytest.raises(grpc.RpcError) as ei:
-            for _ in stream:
-                pass
-        assert ei.value.code() == grpc.StatusCode.UNAVAILABLE
+        code = stream_error(stream)
+        assert code == grpc.StatusCode.UNAVAILABLE
         control(emu.address, "set_unavailable", flag=False)
         ai.stop()
     assert first == [100, 100, 100]
@@ -250,16 +261,13 @@ def test_unavailable_ends_a_running_stream(emu, channel):
 
 def test_dropped_connection_ends_a_running_stream(emu, channel):
     with tasks(channel, "ai") as (ai,):
-        ai.ai_channels.add_ai_voltage_chan("Dev1/ai0")
-        ai.timing.cfg_samp_clk_timing(10_000.0, sample_mode=AcquisitionType.CONTINUOUS, samps_per_chan=1000)
+        continuous_ai(ai)
         stream = event_stream(channel, ai, 100)
         ai.start()
         assert [next(stream).n_samples for _ in range(2)] == [100, 100]
         control(emu.address, "drop_connection", restore_after_s=0.2)
-        with pytest.raises(grpc.RpcError) as ei:
-            for _ in stream:
-                pass
-        assert ei.value.code() in (grpc.StatusCode.UNAVAILABLE, grpc.StatusCode.CANCELLED)
+        code = stream_error(stream)
+        assert code in (grpc.StatusCode.UNAVAILABLE, grpc.StatusCode.CANCELLED)
         # the task lived on: once the server is back, the same session answers
         wait_for(lambda: answers(ai.stop), "the connection to be restored")
 
@@ -267,8 +275,7 @@ def test_dropped_connection_ends_a_running_stream(emu, channel):
 def test_overflow_reaches_the_done_event_and_reset_ends_the_streams(emu, channel):
     done = []
     with tasks(channel, "ai") as (ai,):
-        ai.ai_channels.add_ai_voltage_chan("Dev1/ai0")
-        ai.timing.cfg_samp_clk_timing(10_000.0, sample_mode=AcquisitionType.CONTINUOUS, samps_per_chan=1000)
+        continuous_ai(ai)
         ai.register_done_event(lambda handle, status, data: done.append(status) or 0)
         ai.start()
         control(emu.address, "force_overflow")
