@@ -152,3 +152,54 @@ def test_daq_driver_row_counts_underflows_and_shows_in_the_summary():
     at63.update(faults=[], ok=True)
     assert headline(results)["daq_driver_63ksps_underflows"] == 0
     assert "daq_driver_max_rate_sps" not in headline({})
+
+
+class _FakeBench:
+    """Trials that pass up to a per-kind limit [S/s], logged in the order they ran."""
+
+    def __init__(self, limits: dict):
+        self.limits, self.tried = limits, []
+
+    def streaming_trial(self, kind, rate, block, duration_s, *args, **kwargs):
+        from piezo_experiments.bench.trials import TrialResult
+        self.tried.append((kind, rate))
+        return TrialResult(kind, rate, block, duration_s, ok=rate <= self.limits[kind], reason="fake")
+
+    def log(self, text):
+        pass
+
+
+def test_the_graph_search_starts_at_the_target_share_of_the_relay_rate_of_the_same_run():
+    from piezo_experiments.bench.cli import _streaming_block, parse_args, split_start_rate
+    args = parse_args(["--quick", "--relay-start", "400000"])
+    bench = _FakeBench({"relay": 150_000.0, "graph": 60_000.0})
+    results = {"trials": [], "streaming": {}}
+    entry = _streaming_block(bench, args, 1024, results)
+    # The relay chain alone until a rate passes: 400k and 200k fail, 100k passes.
+    assert bench.tried[:3] == [("relay", 400_000.0), ("relay", 200_000.0), ("relay", 100_000.0)]
+    # The graph's first rate is 0.7 of that 100k; from then on graph and relay alternate.
+    assert bench.tried[3] == ("graph", 70_000.0)
+    assert [k for k, _ in bench.tried[3:7]] == ["graph", "relay", "graph", "relay"]
+    assert 54_000 <= entry["graph"]["rate_sps"] <= 60_000
+    assert 136_000 <= entry["relay"]["rate_sps"] <= 150_000
+    results["streaming"]["1024"] = entry
+    # The two-host search starts where the loopback graph ended, not at a fixed guess.
+    assert split_start_rate(args, results, 1024) == entry["graph"]["rate_sps"]
+    assert split_start_rate(parse_args(["--graph-start", "123000"]), results, 1024) == 123_000.0
+
+
+def test_the_summary_judges_the_ratio_at_every_block_size_and_batch_per_block():
+    def entry(ratio):
+        return {"graph": {"rate_sps": 100_000.0}, "relay": {"rate_sps": 100_000.0 / ratio if ratio else None},
+                "ratio": ratio}
+
+    results = {"streaming": {"256": entry(0.71), "1024": entry(0.65), "4096": entry(None)},
+               "batch_trials": [{"block": 1024, "realtime_factor": 25.0, "ok": True},
+                                {"block": 4096, "realtime_factor": 40.0, "ok": True}]}
+    text = render(results)
+    rows = {line.split("|")[1].strip(): line for line in text.splitlines() if line.startswith("|")}
+    assert "met" in rows["graph / relay chain, 256-sample blocks"]
+    assert "missed by 7%" in rows["graph / relay chain, 1024-sample blocks"]
+    assert "not measured" in rows["graph / relay chain, 4096-sample blocks"]
+    assert "met" in rows["batch real-time factor at 50 kS/s, 1024-sample blocks"]
+    assert "missed by 20%" in rows["batch real-time factor at 50 kS/s, 4096-sample blocks"]

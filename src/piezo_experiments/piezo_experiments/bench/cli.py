@@ -70,8 +70,12 @@ def parse_args(argv=None):
     ap.add_argument("--soak-s", type=float, default=600.0)
     ap.add_argument("--soak-rate", type=float, default=TARGETS["max_rate_sps"])
     ap.add_argument("--warmup-s", type=float, default=1.0, help="skipped after the first measured block [s]")
-    ap.add_argument("--graph-start", type=float, default=200_000.0, help="first rate tried for the graph [S/s]")
     ap.add_argument("--relay-start", type=float, default=400_000.0, help="first rate tried for the relays [S/s]")
+    ap.add_argument("--graph-start", type=float, default=None,
+                    help="first rate tried for the graph [S/s]; default: --graph-start-ratio times the relay "
+                         "chain's highest passing rate so far at the same block size, in the same run")
+    ap.add_argument("--graph-start-ratio", type=float, default=TARGETS["graph_relay_ratio"],
+                    help="the graph's first rate as a share of the relay chain's (default: the target ratio)")
     ap.add_argument("--factor", type=float, default=2.0, help="step of the bracketing phase")
     ap.add_argument("--tolerance", type=float, default=0.1, help="stop bisecting when hi/lo <= 1 + this")
     ap.add_argument("--max-trials", type=int, default=6, help="search trials per block size and chain")
@@ -156,12 +160,17 @@ def run(args) -> dict:
 
 def _streaming_block(bench: Bench, args, block: int, results: dict) -> dict:
     """Highest rate of the graph and of the relay chain at one block size: search, then confirm."""
-    searches = {"graph": RateSearch(args.graph_start, args.factor, args.tolerance, args.max_trials),
-                "relay": RateSearch(args.relay_start, args.factor, args.tolerance, args.max_trials)}
+    searches = {"relay": RateSearch(args.relay_start, args.factor, args.tolerance, args.max_trials)}
     best_trial: dict = {"graph": None, "relay": None}
-    # Interleaved: one graph trial, one relay trial, ... (same background load for both).
+    # The relay chain first, until one rate passes; the graph then starts at the target share of it,
+    # so its first trial answers "does it reach the target?" whatever this machine can do today.
+    # From there on interleaved: one graph trial, one relay trial, ... (same background load).
     while not all(s.done for s in searches.values()):
-        for kind, s in searches.items():
+        if "graph" not in searches and (searches["relay"].best is not None or searches["relay"].done):
+            searches = {"graph": RateSearch(graph_start_rate(args, searches["relay"].best), args.factor,
+                                            args.tolerance, args.max_trials), **searches}
+            bench.log(f"graph block {block}: first rate {searches['graph'].next_rate():,.0f} S/s")
+        for kind, s in list(searches.items()):
             rate = s.next_rate()
             if rate is None:
                 continue
@@ -204,6 +213,25 @@ def _streaming_block(bench: Bench, args, block: int, results: dict) -> dict:
     g, rl = entry["graph"]["rate_sps"], entry["relay"]["rate_sps"]
     entry["ratio"] = (g / rl) if g and rl else None
     return entry
+
+
+def graph_start_rate(args, relay_best: float | None) -> float:
+    """The graph search's first rate: ``--graph-start``, or its target share of the relay chain's best.
+
+    Without a passing relay rate (even its lowest trial failed) the relay's own start is the guess.
+    """
+    if args.graph_start is not None:
+        return float(args.graph_start)
+    return nice_rate(args.graph_start_ratio * (relay_best if relay_best else args.relay_start))
+
+
+def split_start_rate(args, results: dict, block: int) -> float:
+    """The two-host search's first rate: the loopback graph's rate at that block size, same run."""
+    if args.graph_start is not None:
+        return float(args.graph_start)
+    graph = results.get("streaming", {}).get(str(block), {}).get("graph", {})
+    loop = graph.get("rate_sps") or graph.get("search_rate_sps")
+    return float(loop) if loop else graph_start_rate(args, None)
 
 
 def _fixed_rate_trials(bench: Bench, args, results: dict, out: Path) -> None:
@@ -257,7 +285,7 @@ def _split_trials(bench: Bench, args, results: dict) -> None:
         return
     split: dict = {}
     for block in [int(b) for b in args.split_blocks.split(",") if b.strip()]:
-        search = RateSearch(args.graph_start, args.factor, args.tolerance, args.max_trials)
+        search = RateSearch(split_start_rate(args, results, block), args.factor, args.tolerance, args.max_trials)
         best = None
         while not search.done:
             rate = search.next_rate()

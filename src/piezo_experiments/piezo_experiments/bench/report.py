@@ -7,10 +7,13 @@ import math
 from piezo_experiments.bench.node_costs import TABLE_HEADERS, table_rows
 from piezo_experiments.bench.stats import format_table
 
-__all__ = ["TARGETS", "headline", "render"]
+__all__ = ["BATCH_TARGETS", "TARGETS", "headline", "render"]
 
-TARGETS = {"max_rate_sps": 200_000.0, "ratio": 0.5, "batch_realtime_factor": 20.0, "p99_hop_latency_ms": 2.0,
-           "stall_return_s": 1.0}
+# Issue 21's targets: the graph keeps >= 0.7 of the relay chain at every block size; batch runs
+# >= 20x real time at 1024-sample blocks and >= 50x at 4096.
+TARGETS = {"max_rate_sps": 200_000.0, "graph_relay_ratio": 0.7, "batch_realtime_factor": 20.0,
+           "p99_hop_latency_ms": 2.0, "stall_return_s": 1.0}
+BATCH_TARGETS = {1024: 20.0, 4096: 50.0}
 
 
 def _worst_hop(latency: dict, key: str = "p99_ms") -> float | None:
@@ -106,12 +109,15 @@ def _summary_rows(results: dict) -> list[list]:
     summary = [
         ["sustained rate, 1024 blocks [S/s]", h["max_rate_sps"], f">= {t['max_rate_sps']:,.0f}",
          verdict(h["max_rate_sps"], t["max_rate_sps"])],
-        ["graph / relay chain", h["ratio"], f">= {t['ratio']}", verdict(h["ratio"], t["ratio"])],
-        [f"batch real-time factor at 50 kS/s, {h.get('batch_block')}-sample blocks", h["batch_realtime_factor"],
-         f">= {t['batch_realtime_factor']:g}", verdict(h["batch_realtime_factor"], t["batch_realtime_factor"])],
     ]
-    summary += [[f"batch real-time factor at 50 kS/s, {b_['block']}-sample blocks", b_["realtime_factor"], "", ""]
-                for b_ in results.get("batch_trials", []) if b_["block"] != h.get("batch_block")]
+    ratio = t["graph_relay_ratio"]
+    for block, entry in sorted(results.get("streaming", {}).items(), key=lambda kv: int(kv[0])):
+        summary.append([f"graph / relay chain, {block}-sample blocks", entry.get("ratio"), f">= {ratio}",
+                        verdict(entry.get("ratio"), ratio)])
+    for b_ in sorted(results.get("batch_trials", []), key=lambda b_: b_["block"]):
+        target = BATCH_TARGETS.get(b_["block"])
+        summary.append([f"batch real-time factor at 50 kS/s, {b_['block']}-sample blocks", b_["realtime_factor"],
+                        f">= {target:g}" if target else "", verdict(b_["realtime_factor"], target) if target else ""])
     summary += [
         ["p99 per-hop latency, 1024 blocks [ms]", h["p99_hop_latency_ms"], f"<= {t['p99_hop_latency_ms']}",
          verdict(h["p99_hop_latency_ms"], t["p99_hop_latency_ms"], higher=False)],
