@@ -217,6 +217,7 @@ class DaqmxDevice:
         self.ao = self.ai = None
         self.writer = self.reader = None
         self.rate_hz = settings.sample_rate_hz
+        self.timebase_hz = 0.0
         self.product_type = ""
         self._bufs: dict[int, np.ndarray] = {}
         self._finite = False  # the AO timing was left finite by a ramp
@@ -322,6 +323,10 @@ class DaqmxDevice:
         self.ai.in_stream.input_buf_size = s.ai_buffer_samples
         self.ai.triggers.start_trigger.cfg_dig_edge_start_trig(f"/{s.device}/ao/StartTrigger")
         self.rate_hz = float(self.ao.timing.samp_clk_rate)
+        try:  # what the rate is divided from, for the nearest rates it makes exactly (0: not said)
+            self.timebase_hz = float(self.ao.timing.samp_clk_timebase_rate)
+        except Exception:  # noqa: BLE001 - optional: a device without the attribute still streams
+            self.timebase_hz = 0.0
         self.writer = AnalogMultiChannelWriter(self.ao.out_stream)
         self.reader = AnalogMultiChannelReader(self.ai.in_stream)
         self.writer.verify_array_shape = False

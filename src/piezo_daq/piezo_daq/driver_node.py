@@ -11,7 +11,9 @@ one AI task (one clock). The work is :class:`piezo_daq.driver_core.DriverCore` o
 
 Lifecycle: ``configure`` checks the parameters, opens the device (local NI-DAQmx or ``grpc_address``)
 and creates the tasks, refusing with the reason (what to install, which device or channel does not
-exist, which server cannot be reached); ``activate`` subscribes and starts streaming once the prefill
+exist, which server cannot be reached, or a ``sample_rate_hz`` the card cannot make: it names the rate
+the card runs and the nearest ones it makes exactly; with ``card_rate: follow`` it runs at the card's
+rate instead, which every stream it publishes carries); ``activate`` subscribes and starts streaming once the prefill
 is there; ``deactivate`` ramps the output to zero within the slew limit (the ramp is measured and
 published), stops the tasks and unsubscribes; ``cleanup`` clears the tasks. A fault (underflow, input
 overflow, a stalled clock, a device error, a lost server) ramps the output to zero if the device still
@@ -23,6 +25,7 @@ while unconfigured.
 from __future__ import annotations
 
 import collections
+import dataclasses
 import gc
 
 from piezo_model.parameters import validate_all
@@ -43,6 +46,7 @@ from piezo_waveform.ros_glue import (
 from rclpy.duration import Duration
 from rclpy.lifecycle import LifecycleState, TransitionCallbackReturn
 
+from piezo_daq.clocks import CardRate
 from piezo_daq.daqmx_io import ConfigureError, DaqmxDevice, preload
 from piezo_daq.driver_core import DriverCore
 from piezo_daq.parameters import DAQ_DRIVER, driver_settings
@@ -93,12 +97,23 @@ class DaqDriver(ManagedWaveformNode):
             device = DaqmxDevice(self.settings, task_prefix=f"piezo_daq{self.get_fully_qualified_name()}",
                                  connect_timeout_s=1.5)
             device.open()
+            clock = CardRate(self.settings.sample_rate_hz, device.rate_hz, device.timebase_hz)
+            if not clock.matches and self.settings.card_rate == "refuse":
+                device.close()
+                raise ConfigureError(f"{clock.describe()}. Set sample_rate_hz to a rate it makes exactly for the whole "
+                                     "graph, or card_rate: follow to run the graph at the card's rate")
         except (ConfigureError, ValueError, OSError) as exc:
             self.get_logger().error(f"configure refused: {exc}")
             self.diag.event("configure_refused", str(exc), ERROR)
             self.diag.condition(ERROR, f"unconfigured: {exc}")
             self.settings = None
             return TransitionCallbackReturn.FAILURE
+        if not clock.matches:
+            # follow: the streams carry the rate the card runs (measured_position's sample_rate, and the rate
+            # amplifier_input must carry); blocks at another rate are refused and reported (bad_rate).
+            self.settings = dataclasses.replace(self.settings, sample_rate_hz=clock.made_hz)
+            self.get_logger().warning(f"card_rate follow: {clock.describe()}; this driver runs and publishes "
+                                      f"{clock.made_hz:.9g} Hz, and takes amplifier_input only at that rate")
         self.device = device
         self.core = DriverCore(self.settings, self._emit, self._report, self._state)
         s = self.settings
@@ -114,18 +129,17 @@ class DaqDriver(ManagedWaveformNode):
         self._acked_at = [0] * s.n_axes
         self._behind = [False] * s.n_axes
         self._flush_timer = self.create_timer(0.05, self._flush)
-        rate = device.rate_hz
-        self.diag.set_value("sample_clock_hz", f"{rate:.6f}")
+        self.diag.set_value("sample_clock_hz", f"{clock.made_hz:.6f}")
+        self.diag.set_value("requested_rate_hz", f"{clock.requested_hz:.6f}")
         self.diag.set_value("device", device.describe())
-        off = (rate - s.sample_rate_hz) / s.sample_rate_hz
-        clock = f"{rate:.6g} Hz" + (f" ({1e2 * off:+.4f} % off the requested {s.sample_rate_hz:g} Hz: the card's "
-                                    "timebase; trajectories run that much faster in physical time)"
-                                    if abs(off) > 1e-9 else "")
+        clock_text = f"{clock.made_hz:.9g} Hz" + ("" if clock.matches else
+                                                  f" (card_rate follow: requested {clock.requested_hz:.9g} Hz)")
         axes = ", ".join(f"{a or self.get_namespace()}: {ao} -> {ai}"
                          for a, ao, ai in zip(s.axes, s.ao_channels, s.ai_channels))
-        self.get_logger().info(f"configured: {device.describe()}, clock {clock}, {axes}, +-{s.ao_range_v:g} V out, "
-                               f"+-{s.ai_range_v:g} V in ({s.ai_terminal_config}), {s.drive_limits.drive_quantity} "
-                               f"drive x{s.drive_limits.gain:g}, {'real time' if s.realtime else 'data-paced'}")
+        self.get_logger().info(f"configured: {device.describe()}, clock {clock_text}, {axes}, +-{s.ao_range_v:g} V "
+                               f"out, +-{s.ai_range_v:g} V in ({s.ai_terminal_config}), "
+                               f"{s.drive_limits.drive_quantity} drive x{s.drive_limits.gain:g}, "
+                               f"{'real time' if s.realtime else 'data-paced'}")
         self.diag.condition(message="")
         gc.freeze()  # the tasks, channels and stubs live until cleanup: keep the collector's full passes off them
         return super().on_configure(state)

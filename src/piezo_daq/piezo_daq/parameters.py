@@ -102,6 +102,7 @@ class DriverSettings:
     drive_limits: DriveLimits
     amplifier: dict
     stop_ramp_s: float
+    card_rate: str = "refuse"      # a rate the card cannot make: 'refuse' or 'follow' (its own rate)
 
     @property
     def n_axes(self) -> int:
@@ -202,5 +203,5 @@ def driver_settings(values: dict) -> DriverSettings:
         grpc_address=address, rpc_timeout_s=float(v["rpc_timeout_s"]), realtime=bool(v["realtime"]),
         axis_timeout_s=float(v["axis_timeout_s"]), max_block_samples=int(v["max_block_samples"]),
         wait_for_subscribers=int(v["wait_for_subscribers"]), drive_limits=limits, amplifier=amplifier,
-        stop_ramp_s=float(v["stop_ramp_s"]))
+        stop_ramp_s=float(v["stop_ramp_s"]), card_rate=v["card_rate"])
 

@@ -277,8 +277,13 @@ DAQ_DRIVER = (
        "published as drive_limits.input_range_v", (0.01, 100.0)),
     _p("ai_range_v", 10.0, "AI range +-this [V] (the card takes its smallest range that holds it)", (0.01, 100.0)),
     _p("ai_terminal_config", "DIFF", "AI terminal configuration of the sensor input", choices=TERMINAL_CONFIGS),
-    _p("sample_rate_hz", SAMPLE_RATE_HZ, "Sample rate of the AO/AI clock and of the streams [Hz] (the card may coerce "
-       "it to its timebase: the rate it runs is logged and on /diagnostics)", (1.0e3, 1.0e7)),
+    _p("sample_rate_hz", SAMPLE_RATE_HZ, "Sample rate of the AO/AI clock and of the streams [Hz] (the card makes "
+       "its timebase over an integer divisor: the rate it runs is logged and on /diagnostics; see card_rate)",
+       (1.0e3, 1.0e7)),
+    _p("card_rate", "refuse", "When the card cannot make sample_rate_hz exactly (63000 Hz on a 100 MHz timebase "
+       "runs 63011.97 Hz): refuse (configure fails, naming both rates and the nearest exact ones) or follow (the "
+       "driver runs at the card's rate and its streams carry it; piezo-launch, the launch file and piezo-experiment "
+       "ask the card first and give every node that rate)", choices=("refuse", "follow")),
     _p("block_size", BLOCK_SIZE, "Samples per channel per write and per read (the transfer size)", (16, 1 << 20)),
     _p("prefill_blocks", 4, "Blocks written before the AO task starts; the output FIFO then keeps this many ahead "
        "of the clock", (1, 1024)),
