@@ -14,10 +14,11 @@ Arguments: ``namespace`` (/piezo), ``params_file`` (your parameters file, given 
 config/params.yaml: its node-specific sections win over it), ``drive_mode`` (voltage | charge | charge_dc_accurate),
 ``feedforward_mode`` (dc_gain | exact_inverse | optimal_inverse | iterative), ``hardware`` (sim:
 our amplifier and tube_sim; external: your DAQ driver, started separately; daq: piezo_daq's
-driver), ``realtime`` (true: every node paced by the wall clock; false: batch, as fast as the
-graph goes), ``record`` (true adds the rosbag2 recorder), ``nodes`` (only these nodes of the graph,
-comma separated: the others run on another host, launched there with the same arguments; README
-"Two machines").
+driver, at the shipped config/daq.yaml's 62500 S/s, a rate the card makes exactly; with the
+driver's ``card_rate: follow`` the card is asked first and every node runs the rate it makes),
+``realtime`` (true: every node paced by the wall clock; false: batch, as fast as the graph goes),
+``record`` (true adds the rosbag2 recorder), ``nodes`` (only these nodes of the graph, comma separated:
+the others run on another host, launched there with the same arguments; README "Two machines").
 
 Example::
 
@@ -42,12 +43,15 @@ from launch_ros.actions import LifecycleNode, Node
 from launch_ros.ros_adapters import get_ros_node
 from lifecycle_msgs.msg import State, Transition
 from lifecycle_msgs.srv import ChangeState, GetState
+from piezo_bringup.card_clock import follow_card_rate
 from piezo_bringup.graph import (
     DEFAULT_NAMESPACE,
     DRIVE_MODES,
     FEEDFORWARD_MODES,
     HARDWARE,
+    hardware_params_files,
     positioning_graph,
+    spec_values,
     write_params_file,
 )
 from piezo_bringup.hosts import PROFILE_ENVS, with_profile
@@ -188,19 +192,32 @@ def _setup(context):
     hardware = LaunchConfiguration("hardware").perform(context)
     realtime = LaunchConfiguration("realtime").perform(context).lower() in TRUE
     record = LaunchConfiguration("record").perform(context).lower() in TRUE
-    # The shipped defaults, then the user's file (its node-specific sections win over both).
-    files = [shipped] + ([user_file] if user_file and os.path.abspath(user_file) != shipped else [])
-    # The counts follow the values these files set (a recorder's topics), and their sections are
-    # checked: a misspelled node or parameter ends the launch with the valid names.
-    specs = positioning_graph(drive_mode, feedforward_mode, with_recorder=record, hardware=hardware,
-                              realtime=realtime, params_files=files, namespace=namespace)
+    # The shipped defaults (with hardware:=daq also config/daq.yaml: a rate the card makes exactly), then
+    # the user's file (its node-specific sections win over them).
+    defaults = [shipped] + [os.path.join(os.path.dirname(shipped), f.name) for f in hardware_params_files(hardware)]
+    files = defaults + ([user_file] if user_file and os.path.abspath(user_file) not in defaults else [])
+
+    def graph(rate_overrides):
+        # The counts follow the values these files set (a recorder's topics), and their sections are
+        # checked: a misspelled node or parameter ends the launch with the valid names.
+        return positioning_graph(drive_mode, feedforward_mode, rate_overrides, with_recorder=record,
+                                 hardware=hardware, realtime=realtime, params_files=files, namespace=namespace)
+
+    specs = graph({})
     only = [n.strip() for n in LaunchConfiguration("nodes").perform(context).split(",") if n.strip()]
-    if only:
-        # The waits (readers per topic) stay those of the whole graph: the other host's nodes count.
-        unknown = sorted(set(only) - {s.name for s in specs})
-        if unknown:
-            raise RuntimeError(f"nodes: {unknown} not in this graph (its nodes: {[s.name for s in specs]})")
-        specs = [s for s in specs if s.name in only]
+    # The waits (readers per topic) stay those of the whole graph: the other host's nodes count.
+    unknown = sorted(set(only) - {s.name for s in specs})
+    if unknown:
+        raise RuntimeError(f"nodes: {unknown} not in this graph (its nodes: {[s.name for s in specs]})")
+    only = only or [s.name for s in specs]
+    driver = next((s for s in specs if s.executable == "daq_driver" and s.name in only), None)
+    if driver is not None:
+        # daq_driver card_rate: follow: ask the card which rate it makes, and run every node at it.
+        rate_overrides, note = follow_card_rate(spec_values(driver, files, namespace))
+        if rate_overrides:
+            launch.logging.get_logger("launch").warning(note)
+            specs = graph(rate_overrides)
+    specs = [s for s in specs if s.name in only]
     _refuse_if_running(context, namespace, [s.name for s in specs])
     # The per-node files go when this launch process exits (after its nodes: a node still starting
     # during a Ctrl-C must find its file); those of a launch that was killed go at the next start.

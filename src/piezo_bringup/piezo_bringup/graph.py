@@ -12,6 +12,10 @@ Two choices shape the graph:
 - ``realtime``: every node paced by the wall clock (the generator ``lead_s`` ahead, the DAQ FIFO on
   its clock), or batch (as fast as the graph goes, with credit-based flow control).
 
+With ``daq`` the shipped ``config/daq.yaml`` comes after ``params.yaml`` (:func:`hardware_params_files`):
+a sample rate the card makes exactly. When the driver's ``card_rate`` is ``follow``, the run layers ask
+the card which rate it makes and give every node that rate (:func:`sample_rate_overrides`).
+
 Every producer holds its first blocks until its readers are matched (``wait_for_subscribers``), and
 the generator starts only when the hardware side itself subscribes (``wait_for_topics``): the counts
 (:func:`reader_counts`) follow from which nodes run and from the parameters in force, whichever way
@@ -33,8 +37,8 @@ from piezo_model.parameters import NODE_PARAMETERS, node_table, resolve, spec, v
 
 __all__ = [
     "DEFAULT_NAMESPACE", "DRIVE_MODES", "FEEDFORWARD_MODES", "GRAPH_NODE_NAMES", "HARDWARE", "NodeSpec",
-    "RECORDER_DEFAULT_TOPICS", "check_overrides", "check_params_files", "default_params_file", "positioning_graph",
-    "reader_counts", "write_params_file",
+    "RECORDER_DEFAULT_TOPICS", "check_overrides", "check_params_files", "default_params_file", "hardware_params_files",
+    "positioning_graph", "reader_counts", "sample_rate_overrides", "spec_values", "write_params_file",
 ]
 
 FEEDFORWARD_MODES = FIR_MODES + ("iterative",)
@@ -82,6 +86,26 @@ def default_params_file() -> Path:
     except ImportError:
         return candidate
     return Path(get_package_share_directory("piezo_bringup")) / "config" / "params.yaml"
+
+
+def hardware_params_files(hardware: str) -> list[Path]:
+    """The shipped defaults of a hardware side, given after ``params.yaml`` and before the user's files.
+
+    ``daq``: ``config/daq.yaml``, a sample rate the card makes exactly (62500 Hz; ``params.yaml``'s 63000 Hz
+    runs 63011.97 Hz on a 100 MHz timebase). The others: none (``sim`` keeps 63000 Hz).
+    """
+    return [default_params_file().parent / "daq.yaml"] if hardware == "daq" else []
+
+
+def sample_rate_overrides(sample_rate_hz: float) -> dict:
+    """``{node: {'sample_rate_hz': rate}}`` for every node whose table declares a sample rate (the whole graph)."""
+    return {node: {"sample_rate_hz": float(sample_rate_hz)} for node, table in NODE_PARAMETERS.items()
+            if any(s.name == "sample_rate_hz" for s in table)}
+
+
+def spec_values(spec: NodeSpec, params_files, namespace: str = DEFAULT_NAMESPACE) -> dict:
+    """The parameters ``spec``'s node will have: the files, then the spec's own values (as the launchers give them)."""
+    return resolve(_table_name(spec.name), namespace, params_files, overrides=spec.parameters)
 
 
 # ROS parameters every rclpy node declares (not in the tables); a params file may set them.

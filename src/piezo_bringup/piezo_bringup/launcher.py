@@ -30,6 +30,7 @@ from piezo_model.parameters import parse_overrides
 from piezo_waveform.claim import held_claims
 from piezo_waveform.ros_glue import NAMESPACE_CHECKED_ENV, find_running
 
+from piezo_bringup.card_clock import follow_card_rate
 from piezo_bringup.errors import GraphError, GraphRunning
 from piezo_bringup.graph import (
     DEFAULT_NAMESPACE,
@@ -39,7 +40,9 @@ from piezo_bringup.graph import (
     HARDWARE,
     NodeSpec,
     default_params_file,
+    hardware_params_files,
     positioning_graph,
+    spec_values,
 )
 from piezo_bringup.hosts import with_profile
 from piezo_bringup.lifecycle_client import LifecycleClient
@@ -155,26 +158,51 @@ def graph_from_arguments(args: argparse.Namespace) -> tuple[list[NodeSpec], list
         Bad ``-p``, an unknown node or parameter (in ``-p`` or a file), or ``--nodes`` outside the graph.
 
     """
-    # The shipped defaults, then the user's files (their node-specific sections win), as the launch file does.
-    files = [str(default_params_file())] + [f for f in (args.params_file or []) if Path(f) != default_params_file()]
-    specs = positioning_graph(args.drive_mode, args.feedforward_mode, parse_overrides(args.param),
-                              with_recorder=args.record, hardware=args.hardware, realtime=not args.batch,
-                              params_files=files, namespace=args.namespace)
-    if args.nodes:
-        # The counts (who waits for how many readers) stay those of the whole graph: the other
-        # host's nodes are readers too.
-        wanted = [n.strip() for n in args.nodes.split(",") if n.strip()]
-        unknown = sorted(set(wanted) - {s.name for s in specs})
-        if unknown:
-            raise ValueError(f"--nodes: {unknown} not in this graph (its nodes: {[s.name for s in specs]})")
-        specs = [s for s in specs if s.name in wanted]
-    return specs, files
+    # The shipped defaults (those of the hardware side too), then the user's files (their node-specific
+    # sections win), as the launch file does.
+    shipped = [default_params_file(), *hardware_params_files(args.hardware)]
+    files = [str(f) for f in shipped] + [f for f in (args.params_file or []) if Path(f) not in shipped]
+    overrides = parse_overrides(args.param)
+
+    def graph(extra: dict) -> list[NodeSpec]:
+        return positioning_graph(args.drive_mode, args.feedforward_mode, merge_overrides(overrides, extra),
+                                 with_recorder=args.record, hardware=args.hardware, realtime=not args.batch,
+                                 params_files=files, namespace=args.namespace)
+
+    specs = graph({})
+    wanted = [n.strip() for n in args.nodes.split(",") if n.strip()] if args.nodes else [s.name for s in specs]
+    unknown = sorted(set(wanted) - {s.name for s in specs})
+    if unknown:
+        raise ValueError(f"--nodes: {unknown} not in this graph (its nodes: {[s.name for s in specs]})")
+    driver = next((s for s in specs if s.executable == "daq_driver" and s.name in wanted), None)
+    if driver is not None:
+        # card_rate follow: the card is asked here, where its driver runs (on two hosts, give host A's
+        # nodes the same sample_rate_hz yourself); every node gets the rate it makes.
+        rate, note = follow_card_rate(spec_values(driver, files, args.namespace))
+        if rate:
+            print(f"[launcher] {note}", file=sys.stderr, flush=True)
+            specs = graph(rate)
+    # The counts (who waits for how many readers) stay those of the whole graph: the other host's
+    # nodes are readers too.
+    return [s for s in specs if s.name in wanted], files
+
+
+def merge_overrides(*dicts) -> dict:
+    """``{node: params}`` dicts merged node by node, later ones winning."""
+    out: dict = {}
+    for d in dicts:
+        for node, params in (d or {}).items():
+            out.setdefault(node, {}).update(params)
+    return out
 
 
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     try:
         specs, files = graph_from_arguments(args)
+    except GraphError as exc:  # card_rate follow: the card could not be asked
+        print(f"[launcher] {exc}", file=sys.stderr, flush=True)
+        return EXIT_NODE_FAILED
     except (ValueError, OSError) as exc:
         print(f"[launcher] {exc}", file=sys.stderr, flush=True)
         return EXIT_BAD_ARGUMENTS

@@ -104,3 +104,67 @@ def test_every_shipped_params_file_passes_the_check():
     shipped = sorted(SHIPPED.parent.glob("*.yaml"))
     assert len(shipped) >= 4
     check_params_files(shipped)   # raises on an unknown name
+
+
+def _rates(specs, files) -> dict:
+    """``{node: sample_rate_hz}`` in force for every started node that has one."""
+    from piezo_bringup.graph import spec_values
+
+    return {s.name: spec_values(s, files)["sample_rate_hz"] for s in specs if "sample_rate_hz" in spec_values(s, files)}
+
+
+def test_hardware_daq_defaults_to_a_rate_the_card_makes_and_sim_keeps_63000():
+    specs, files = _launcher_graph("--hardware", "daq")
+    assert files == [str(SHIPPED), str(SHIPPED.parent / "daq.yaml")]
+    assert _rates(specs, files) == {"daq_driver": 62500.0, "feedforward": 62500.0, "trajectory_generator": 62500.0}
+    specs, files = _launcher_graph("--hardware", "sim")
+    assert files == [str(SHIPPED)]
+    assert set(_rates(specs, files).values()) == {63000.0} and len(_rates(specs, files)) == 4
+    # A user's file comes after daq.yaml and wins over it.
+    specs, files = _launcher_graph("--hardware", "daq", "--params-file", str(SHIPPED.parent / "paper.yaml"))
+    assert files[:2] == [str(SHIPPED), str(SHIPPED.parent / "daq.yaml")] and len(files) == 3
+
+
+class _Card:
+    """A fake card for piezo_daq.rate_probe: the rate a 100 MHz timebase makes, and who asked."""
+
+    def __init__(self):
+        self.asked = []
+
+    def __call__(self, values):
+        from piezo_daq.clocks import CardRate
+
+        self.asked.append(values["sample_rate_hz"])
+        made = 1e8 / round(1e8 / values["sample_rate_hz"])
+        return CardRate(values["sample_rate_hz"], made, 1e8)
+
+
+def test_card_rate_follow_gives_every_node_the_rate_the_card_makes(tmp_path, monkeypatch, capsys):
+    import piezo_daq.rate_probe
+
+    card = _Card()
+    monkeypatch.setattr(piezo_daq.rate_probe, "probe_card_rate_of", card)
+    at_63k = _file(tmp_path, "/**:\n  ros__parameters:\n    sample_rate_hz: 63000.0\n")
+    specs, files = _launcher_graph("--hardware", "daq", "--params-file", str(at_63k), "-p",
+                                   "daq_driver.card_rate:=follow")
+    assert card.asked == [63000.0]
+    assert _rates(specs, files) == dict.fromkeys(("daq_driver", "feedforward", "trajectory_generator"), 1e8 / 1587)
+    assert "card_rate follow: the card cannot make sample_rate_hz 63000 Hz: it runs 63011.9723 Hz" in \
+        capsys.readouterr().err
+    # A rate the card makes, or refuse (the default: the driver refuses a mismatch itself): nothing changes.
+    specs, files = _launcher_graph("--hardware", "daq", "-p", "daq_driver.card_rate:=follow")
+    assert card.asked == [63000.0, 62500.0] and set(_rates(specs, files).values()) == {62500.0}
+    specs, files = _launcher_graph("--hardware", "daq", "--params-file", str(at_63k))
+    assert card.asked == [63000.0, 62500.0] and set(_rates(specs, files).values()) == {63000.0}
+    # On a host without the driver (--nodes) the card is not asked there.
+    _launcher_graph("--hardware", "daq", "--params-file", str(at_63k), "-p", "daq_driver.card_rate:=follow",
+                    "--nodes", "feedforward,trajectory_generator")
+    assert len(card.asked) == 2
+
+
+def test_card_rate_follow_with_an_unreachable_card_ends_the_launcher_with_the_reason(tmp_path, capsys):
+    status = main(["--hardware", "daq", "-p", "daq_driver.card_rate:=follow", "-p",
+                   "daq_driver.grpc_address:=127.0.0.1:9", "-p", "daq_driver.sample_rate_hz:=63000.0"])
+    assert status == launcher.EXIT_NODE_FAILED
+    assert "card_rate follow: cannot ask the card which rate it makes: cannot reach an NI gRPC Device Server at " \
+           "127.0.0.1:9" in capsys.readouterr().err
