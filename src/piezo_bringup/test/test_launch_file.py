@@ -27,8 +27,18 @@ class _Recorder:
         self.args, self.kwargs = args, kwargs
 
 
+class _Log:
+    """launch.logging's logger: what the launch file warns about goes to ``created['warnings']``."""
+
+    def __init__(self, created):
+        self.created = created
+
+    def warning(self, text):
+        self.created["warnings"].append(text)
+
+
 def _stub_modules(monkeypatch):
-    created = {"nodes": [], "functions": [], "events": []}
+    created = {"nodes": [], "functions": [], "events": [], "warnings": []}
 
     class Node(_Recorder):
         def __init__(self, **kwargs):
@@ -57,7 +67,7 @@ def _stub_modules(monkeypatch):
 
     mods = {
         "launch": types.SimpleNamespace(events=types.SimpleNamespace(matches_action=lambda node: ("match", node)),
-                                        logging=types.SimpleNamespace(get_logger=lambda name: None),
+                                        logging=types.SimpleNamespace(get_logger=lambda name: _Log(created)),
                                         LaunchDescription=_Recorder),
         "launch.actions": types.SimpleNamespace(DeclareLaunchArgument=_Recorder, EmitEvent=EmitEvent,
                                                 OpaqueFunction=OpaqueFunction, RegisterEventHandler=_Recorder,
@@ -204,3 +214,36 @@ def test_launch_file_refuses_unknown_names_in_the_users_params_file(monkeypatch,
     with pytest.raises(ValueError, match="valid: ") as err:
         _run_setup(monkeypatch, tmp_path, user_params=text)
     assert named in str(err.value)
+
+
+def _card(made_of):
+    """A fake piezo_daq.rate_probe.probe_card_rate_of: ``made_of(requested)`` on a 100 MHz timebase."""
+    from piezo_daq.clocks import CardRate
+
+    return lambda values: CardRate(values["sample_rate_hz"], made_of(values["sample_rate_hz"]), 1e8)
+
+
+def test_launch_file_hardware_daq_runs_a_rate_the_card_makes_or_follows_the_card(monkeypatch, tmp_path):
+    import piezo_daq.rate_probe
+
+    def rates(created) -> dict:
+        from piezo_model.parameters import resolve
+
+        out = {}
+        for n in created["nodes"]:
+            values = resolve(n.kwargs["name"], "/piezo_y", n.kwargs["parameters"])
+            if "sample_rate_hz" in values:
+                out[n.kwargs["name"]] = values["sample_rate_hz"]
+        return out
+
+    created, _ = _run_setup(monkeypatch, tmp_path, hardware="daq")
+    files = created["nodes"][0].kwargs["parameters"]
+    assert files[:3] == [SHIPPED, str(SHARE / "config" / "daq.yaml"), str(tmp_path / "p.yaml")]
+    assert rates(created) == dict.fromkeys(("daq_driver", "feedforward", "trajectory_generator"), 62500.0)
+    # card_rate follow with the graph at 63000 Hz: the card (here a fake) is asked, every node gets its rate.
+    monkeypatch.setattr(piezo_daq.rate_probe, "probe_card_rate_of", _card(lambda r: 1e8 / round(1e8 / r)))
+    follow = "/**:\n  ros__parameters:\n    sample_rate_hz: 63000.0\n/**/daq_driver:\n  ros__parameters:\n" \
+             "    card_rate: follow\n"
+    created, _ = _run_setup(monkeypatch, tmp_path, user_params=follow, hardware="daq")
+    assert rates(created) == dict.fromkeys(("daq_driver", "feedforward", "trajectory_generator"), 1e8 / 1587)
+    assert len(created["warnings"]) == 1 and "it runs 63011.9723 Hz" in created["warnings"][0]

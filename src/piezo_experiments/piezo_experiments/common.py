@@ -16,6 +16,7 @@ from piezo_bringup.graph import (
     NodeSpec,
     check_overrides,
     default_params_file,
+    hardware_params_files,
     write_params_file,
 )
 from piezo_model.parameters import parse_overrides, resolve
@@ -70,10 +71,11 @@ def overrides_file(items, namespace: str = DEFAULT_NAMESPACE) -> Path:
 def run_params(args: argparse.Namespace, default: str | None = None) -> list[Path]:
     """The run's parameter files after the shipped params.yaml: ``--params`` (or ``default``), then the ``-p`` values.
 
-    The ``-p`` values are node-qualified, so they win over ``--params``; what an experiment sets
-    itself (its trajectory, duration) wins over both.
+    With ``--hardware daq`` the shipped ``daq.yaml`` comes first (a sample rate the card makes exactly:
+    :func:`piezo_bringup.graph.hardware_params_files`). The ``-p`` values are node-qualified, so they win
+    over ``--params``; what an experiment sets itself (its trajectory, duration) wins over both.
     """
-    files = params_path(args.params or default)
+    files = hardware_params_files(getattr(args, "hardware", "sim")) + params_path(args.params or default)
     items = getattr(args, "param", None)
     if items:
         files.append(overrides_file(items, getattr(args, "namespace", DEFAULT_NAMESPACE)))

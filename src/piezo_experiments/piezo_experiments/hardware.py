@@ -13,15 +13,22 @@ section the emulator simulates: a run where they differ is refused, naming both 
 Experiments are batch runs: the emulator's clock is paced by the data (``--clock paced``, never an
 underflow whatever the host's load) and the driver waits for every block (``realtime: false``). A
 card given by address runs on its own clock: the driver stays real time.
+
+The rate: ``piezo-experiment --hardware daq`` gives the shipped ``daq.yaml`` first (62500 S/s, a rate
+the card makes exactly); a rate it does not make is refused by the driver, unless the driver's
+``card_rate`` is ``follow``: then the card (the emulator, or the one at the address) is asked before
+the graph starts and every node gets the rate it makes (:func:`piezo_bringup.card_clock.follow_card_rate`).
 """
 
 from __future__ import annotations
 
 import contextlib
 import json
+import sys
 from collections.abc import Iterator
 from pathlib import Path
 
+from piezo_bringup.card_clock import follow_card_rate
 from piezo_bringup.hosts import command_prefix
 from piezo_bringup.launcher import GraphError
 from piezo_daq.emulator.process import EmulatorProcess
@@ -55,7 +62,8 @@ def hardware_side(hardware: str, drive_mode: str, params_files, overrides: dict,
     Yields
     ------
     dict
-        ``{node: {param: value}}`` to merge into the graph's overrides (empty unless ``daq``).
+        ``{node: {param: value}}`` to merge into the graph's overrides (empty unless ``daq``); with
+        ``card_rate: follow`` it gives every node the card's ``sample_rate_hz``.
 
     """
     if hardware != "daq":
@@ -64,7 +72,7 @@ def hardware_side(hardware: str, drive_mode: str, params_files, overrides: dict,
     files = [Path(p) for p in params_files]
     driver = node_params("daq_driver", files, overrides.get("daq_driver"), namespace)
     if driver["grpc_address"].strip():
-        yield {}
+        yield _at_card_rate(driver, {})
         return
     amplifier = node_params("amplifier", files, overrides.get("amplifier"), namespace)
     mismatches = amplifier_mismatches(dict(driver, drive_mode=drive_mode), dict(amplifier, drive_mode=drive_mode))
@@ -85,4 +93,12 @@ def hardware_side(hardware: str, drive_mode: str, params_files, overrides: dict,
         log_path = Path(log_dir) / "daq_emulator.log"
     # On a two-host rig it runs on host B, beside the driver (it listens on loopback there).
     with EmulatorProcess(*args, log_path=log_path, command_prefix=command_prefix("daq_emulator")) as emu:
-        yield {"daq_driver": {"grpc_address": emu.address, "realtime": False}}
+        yield _at_card_rate(driver, {"daq_driver": {"grpc_address": emu.address, "realtime": False}})
+
+
+def _at_card_rate(driver: dict, added: dict) -> dict:
+    """``added``, and with the driver's ``card_rate: follow`` every node's ``sample_rate_hz`` at the card's rate."""
+    rate, note = follow_card_rate({**driver, **added.get("daq_driver", {})})
+    if note:
+        print(f"--hardware daq: {note}", file=sys.stderr, flush=True)
+    return {node: {**rate.get(node, {}), **added.get(node, {})} for node in {*rate, *added}}

@@ -10,7 +10,7 @@ damped 212 Hz mode decays with a 31 ms time constant and the feedforward's causa
 0.2 s long), then ``periods`` whole periods are measured (by default the whole periods in
 ``measure_s`` = 1 s, at least 3: ten at 10 Hz, enough to average the sensor noise out of the
 hysteresis width). The sample rate and block size are the generator's, as the parameter files set
-them.
+them (``--hardware daq`` with the driver's ``card_rate: follow``: the rate the card makes).
 """
 
 from __future__ import annotations
@@ -117,6 +117,12 @@ def run_experiment(cfg: RunConfig, session: GraphSession, namespace: str = "/pie
             progress(state["measured"], expected_blocks)
 
     with hardware_side(cfg.hardware, drive, cfg.params_files, overrides, namespace, log_dir) as hw:
+        if "sample_rate_hz" in hw.get("trajectory_generator", {}):
+            # card_rate follow: the whole graph runs at the card's rate; the run's sample counts follow it.
+            fs = float(hw["trajectory_generator"]["sample_rate_hz"])
+            period = int(round(fs / cfg.frequency_hz)) if cfg.frequency_hz > 0 else None
+            expected_blocks = math.ceil(round(duration_s * fs) / block)
+            needed_end = (cfg.discard_periods + cfg.measured_periods) * period
         specs = positioning_graph(drive, ff, merge(overrides, hw), with_recorder=True, hardware=cfg.hardware,
                                   recorder_parameters={"output": str(bag_dir), "topics": topics},
                                   extra_subscribers={"measured_position": 1}, params_files=params_files,

@@ -40,3 +40,17 @@ def test_p_with_an_unknown_name_or_bad_value_is_refused_before_any_run(item, nam
     assert stop.value.code == 2
     err = capsys.readouterr().err
     assert named in err and ("valid: " in err or "outside" in err or "expected" in err), err
+
+
+def test_hardware_daq_runs_at_a_rate_the_card_makes_unless_the_users_files_say_otherwise(tmp_path):
+    daq = run_params(_args("--hardware", "daq", "--params", "paper.yaml"))
+    assert [f.name for f in daq] == ["daq.yaml", "paper.yaml"]
+    assert node_params("trajectory_generator", daq)["sample_rate_hz"] == 62500.0
+    assert node_params("daq_driver", daq)["sample_rate_hz"] == 62500.0
+    sim = run_params(_args("--hardware", "sim", "--params", "paper.yaml"))
+    assert [f.name for f in sim] == ["paper.yaml"] and node_params("trajectory_generator", sim)["sample_rate_hz"] == \
+        63000.0
+    mine = tmp_path / "mine.yaml"
+    mine.write_text("/**:\n  ros__parameters:\n    sample_rate_hz: 63000.0\n")
+    assert node_params("feedforward", run_params(_args("--hardware", "daq", "--params", str(mine))))[
+        "sample_rate_hz"] == 63000.0
