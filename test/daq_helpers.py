@@ -23,7 +23,9 @@ __all__ = ["ACTIVATE", "BLOCK", "CLEANUP", "CONFIGURE", "DEACTIVATE", "FS", "Fee
            "diag_statuses", "driver", "emulator", "held_total", "measured_samples", "messages", "set_parameters",
            "state", "value", "wait_state"]
 
-FS = 63000.0
+#: The driver's rate in these tests: one the emulated PCIe-6361 makes exactly (1e8 / 1600); the driver refuses
+#: 63000 Hz, which its 100 MHz timebase runs at 63011.97 Hz (card_rate: refuse).
+FS = 62500.0
 BLOCK = 1024
 
 
@@ -41,13 +43,14 @@ def emulator(*args: str, log_path=None):
 def driver(address: str, *params: str, namespace: str = "/piezo", log_path=None):
     """``daq_driver`` (unconfigured) pointed at ``address``; SIGINT (then SIGKILL) afterwards.
 
-    ``params`` are ``name:=value`` strings (``-p`` each). The FIFO holds 32 blocks (0.52 s) unless told
+    ``params`` are ``name:=value`` strings (``-p`` each; they win over the defaults here: ``sample_rate_hz`` is
+    :data:`FS` unless given). The FIFO holds 32 blocks (0.52 s) unless told
     otherwise: on these shared 2-core machines, with CPU stolen by neighbours and hogs beside the suite,
     the driver and the emulator fall behind a 63 kS/s card for hundreds of milliseconds at times, and an
     underflow the test did not ask for is not what it is about (the feeder leads by 1 s, so the input is
     there).
     """
-    args = ["-p", f"grpc_address:={address}", "-p", "prefill_blocks:=32"]
+    args = ["-p", f"grpc_address:={address}", "-p", "prefill_blocks:=32", "-p", f"sample_rate_hz:={FS}"]
     for p in params:
         args += ["-p", p]
     proc = start_executable("piezo_daq", "daq_driver", *args, namespace=namespace, log_path=log_path)

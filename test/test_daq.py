@@ -142,10 +142,10 @@ def test_clipping_and_nonfinite_are_never_written(test_node, tmp_path):
     assert idx[0] != 0 or got[0] == 0.0  # before the first tick the output was at rest
     assert loopback_error(blocks, written) <= 1e-12
     # The stop, seen through the loopback: the last sample written, then the raised cosine over
-    # stop_ramp_s (3150 samples, in 4 blocks) to 0; the slew limit alone would allow 5.3 V per sample.
+    # stop_ramp_s (0.05 s: 3125 samples, in 4 blocks) to 0; the slew limit alone would allow 5.3 V per sample.
     idx, tail = measured_samples(sorted(measured, key=lambda b: b.first_sample)[-4:])
     assert np.array_equal(np.diff(idx), np.ones(len(idx) - 1)) and len(tail) == 4 * BLOCK
-    n = 3150
+    n = round(0.05 * FS)
     cosine = tail[0] * (1 + np.cos(np.pi * np.arange(1, n + 1) / n)) / 2
     assert np.max(np.abs(tail[1:n + 1] - cosine)) <= LSB and np.all(tail[n:] == 0.0)
     assert np.max(np.abs(np.diff(tail))) <= abs(tail[0]) * np.sin(np.pi / (2 * n)) + LSB
