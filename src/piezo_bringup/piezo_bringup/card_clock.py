@@ -20,7 +20,8 @@ from piezo_bringup.graph import sample_rate_overrides
 __all__ = ["follow_card_rate"]
 
 
-def follow_card_rate(driver_values: dict, probe: Callable | None = None) -> tuple[dict, str]:
+def follow_card_rate(driver_values: dict, probe: Callable | None = None, check_refused: bool = False
+                     ) -> tuple[dict, str]:
     """Overrides putting the whole graph on the card's rate, when the driver follows it and the card differs.
 
     Parameters
@@ -29,6 +30,9 @@ def follow_card_rate(driver_values: dict, probe: Callable | None = None) -> tupl
         ``daq_driver``'s parameters as it will have them (files and overrides resolved).
     probe : callable, optional
         ``probe(values) -> CardRate``; default asks the card (:func:`piezo_daq.rate_probe.probe_card_rate_of`).
+    check_refused : bool
+        With ``card_rate: refuse`` ask the card too, and raise what the driver's configure would say
+        (where its log is not in front of the user: an experiment's).
 
     Returns
     -------
@@ -39,18 +43,22 @@ def follow_card_rate(driver_values: dict, probe: Callable | None = None) -> tupl
     Raises
     ------
     GraphError
-        The card cannot be asked (not reachable, no such device or channel): the driver's reason.
+        The card cannot be asked (not reachable, no such device or channel): the driver's reason; with
+        ``check_refused``, the driver's refusal of a rate the card does not make.
 
     """
-    if driver_values.get("card_rate", "refuse") != "follow":
+    follow = driver_values.get("card_rate", "refuse") == "follow"
+    if not (follow or check_refused):
         return {}, ""
     if probe is None:
         from piezo_daq.rate_probe import probe_card_rate_of as probe
     try:
         clock = probe(driver_values)
     except ValueError as exc:  # ConfigureError, or driver parameters that do not hold together
-        raise GraphError(f"card_rate follow: cannot ask the card which rate it makes: {exc}") from None
+        raise GraphError(f"cannot ask the card which rate it makes (card_rate): {exc}") from None
     if clock.matches:
         return {}, ""
+    if not follow:
+        raise GraphError(f"daq_driver would refuse its configure: {clock.refusal()}")
     return sample_rate_overrides(clock.made_hz), (f"card_rate follow: {clock.describe()}; every node of the graph "
                                                   f"runs {clock.made_hz:.9g} Hz")

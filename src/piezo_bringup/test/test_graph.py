@@ -166,5 +166,19 @@ def test_card_rate_follow_with_an_unreachable_card_ends_the_launcher_with_the_re
     status = main(["--hardware", "daq", "-p", "daq_driver.card_rate:=follow", "-p",
                    "daq_driver.grpc_address:=127.0.0.1:9", "-p", "daq_driver.sample_rate_hz:=63000.0"])
     assert status == launcher.EXIT_NODE_FAILED
-    assert "card_rate follow: cannot ask the card which rate it makes: cannot reach an NI gRPC Device Server at " \
+    assert "cannot ask the card which rate it makes (card_rate): cannot reach an NI gRPC Device Server at " \
            "127.0.0.1:9" in capsys.readouterr().err
+
+
+def test_where_the_drivers_log_is_not_seen_a_refused_rate_is_said_before_anything_starts():
+    from piezo_bringup.card_clock import follow_card_rate
+    from piezo_bringup.errors import GraphError
+
+    card = _Card()
+    assert follow_card_rate({"card_rate": "refuse", "sample_rate_hz": 63000.0}, card) == ({}, "")
+    assert card.asked == []   # piezo-launch: the driver refuses, in front of the user
+    with pytest.raises(GraphError, match=r"daq_driver would refuse its configure: the card cannot make sample_rate_hz "
+                                         r"63000 Hz: it runs 63011.9723 Hz .* 62500 Hz and 78125 Hz"):
+        follow_card_rate({"card_rate": "refuse", "sample_rate_hz": 63000.0}, card, check_refused=True)
+    assert follow_card_rate({"card_rate": "refuse", "sample_rate_hz": 62500.0}, card, check_refused=True) == ({}, "")
+    assert card.asked == [63000.0, 62500.0]

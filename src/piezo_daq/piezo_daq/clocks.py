@@ -154,3 +154,8 @@ class CardRate:
         if nearest:
             text += f"; the nearest rates it makes exactly: {' and '.join(dict.fromkeys(nearest))}"
         return text
+
+    def refusal(self) -> str:
+        """Why ``card_rate: refuse`` refuses this rate, and what to do instead (the driver's and the run layers')."""
+        return (f"{self.describe()}. Set sample_rate_hz to a rate it makes exactly for the whole graph, or "
+                "daq_driver card_rate: follow to run the whole graph at the card's rate")

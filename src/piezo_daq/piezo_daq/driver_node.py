@@ -100,8 +100,7 @@ class DaqDriver(ManagedWaveformNode):
             clock = CardRate(self.settings.sample_rate_hz, device.rate_hz, device.timebase_hz)
             if not clock.matches and self.settings.card_rate == "refuse":
                 device.close()
-                raise ConfigureError(f"{clock.describe()}. Set sample_rate_hz to a rate it makes exactly for the whole "
-                                     "graph, or card_rate: follow to run the graph at the card's rate")
+                raise ConfigureError(clock.refusal())
         except (ConfigureError, ValueError, OSError) as exc:
             self.get_logger().error(f"configure refused: {exc}")
             self.diag.event("configure_refused", str(exc), ERROR)

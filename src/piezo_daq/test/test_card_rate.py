@@ -33,6 +33,9 @@ def test_a_rate_the_card_does_not_make_is_described_with_both_rates_the_offset_a
     assert clock.describe() == ("the card cannot make sample_rate_hz 63000 Hz: it runs 63011.9723 Hz (+190.0 ppm, "
                                 "its 100 MHz timebase / 1587); the nearest rates it makes exactly: 62500 Hz and "
                                 "78125 Hz")
+    assert clock.refusal() == clock.describe() + (". Set sample_rate_hz to a rate it makes exactly for the whole "
+                                                  "graph, or daq_driver card_rate: follow to run the whole graph at "
+                                                  "the card's rate")
     # Exact, or within the streams' tolerance (1e-9 relative): nothing to say.
     assert CardRate(62500.0, 62500.0, 100e6).matches and CardRate(62500.0, 62500.0, 100e6).describe() == ""
     assert CardRate(62500.0, 62500.0 * (1 + 5e-10), 100e6).matches

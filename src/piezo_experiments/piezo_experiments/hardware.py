@@ -15,9 +15,10 @@ underflow whatever the host's load) and the driver waits for every block (``real
 card given by address runs on its own clock: the driver stays real time.
 
 The rate: ``piezo-experiment --hardware daq`` gives the shipped ``daq.yaml`` first (62500 S/s, a rate
-the card makes exactly); a rate it does not make is refused by the driver, unless the driver's
-``card_rate`` is ``follow``: then the card (the emulator, or the one at the address) is asked before
-the graph starts and every node gets the rate it makes (:func:`piezo_bringup.card_clock.follow_card_rate`).
+the card makes exactly). The card (the emulator, or the one at the address) is asked which rate it
+makes before the graph starts (:func:`piezo_bringup.card_clock.follow_card_rate`): one it does not
+make is refused with the driver's reason, unless the driver's ``card_rate`` is ``follow``: then every
+node gets the rate the card makes.
 """
 
 from __future__ import annotations
@@ -98,7 +99,8 @@ def hardware_side(hardware: str, drive_mode: str, params_files, overrides: dict,
 
 def _at_card_rate(driver: dict, added: dict) -> dict:
     """``added``, and with the driver's ``card_rate: follow`` every node's ``sample_rate_hz`` at the card's rate."""
-    rate, note = follow_card_rate({**driver, **added.get("daq_driver", {})})
+    # refuse: the driver would fail its configure, with the reason in a log the user does not see; say it here.
+    rate, note = follow_card_rate({**driver, **added.get("daq_driver", {})}, check_refused=True)
     if note:
         print(f"--hardware daq: {note}", file=sys.stderr, flush=True)
     return {node: {**rate.get(node, {}), **added.get(node, {})} for node in {*rate, *added}}
