@@ -2,9 +2,10 @@
 
 The experiment starts ``daq_emulator`` (paced clock, the parameter files' amplifier and tube behind its
 AO channel) and runs ``daq_driver`` in place of ``amplifier`` + ``tube_sim``; the results must match
-``--hardware sim`` with the same seeds. They are close, not equal: the card runs 63011.97 Hz, the rate
-a 100 MHz timebase gives for 63 kS/s, and the emulator's models are discretised at that rate. Each
-tolerance below is the documented difference (README, "Hardware: piezo_daq") with a stated margin.
+``--hardware sim`` with the same seeds. ``--hardware daq`` runs the shipped ``daq.yaml``'s 62500 S/s, a
+rate the card makes exactly; the simulator twin is given the same rate (:data:`SIM_AT_DAQ_RATE`), so
+both run the same rate. The tolerances below are the documented differences (README, "Hardware:
+piezo_daq") of the old runs, where the card ran 63011.97 Hz against the simulator's 63000: upper bounds.
 """
 
 from __future__ import annotations
@@ -15,6 +16,12 @@ import subprocess
 import sys
 
 import pytest
+from piezo_bringup.graph import sample_rate_overrides
+
+#: ``-p`` giving the simulator's every node the rate ``--hardware daq`` runs (config/daq.yaml: 62500 S/s).
+DAQ_RATE_HZ = 62500.0
+SIM_AT_DAQ_RATE = tuple(arg for node in sorted(sample_rate_overrides(DAQ_RATE_HZ)) if node != "daq_driver"
+                        for arg in ("-p", f"{node}.sample_rate_hz:={DAQ_RATE_HZ}"))
 
 
 @pytest.fixture(scope="module")
@@ -48,7 +55,8 @@ def daq_and_sim(tmp_path, second_domain, *args: str, daq_args: tuple = ()) -> tu
     """The experiment through the driver and through the simulator, at once (two domains; both paced)."""
     runs = [subprocess.Popen(_command(tmp_path, hw, (*args, *extra), hw, domain), env=dict(os.environ),
                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-            for hw, extra, domain in (("daq", daq_args, os.environ["ROS_DOMAIN_ID"]), ("sim", (), second_domain))]
+            for hw, extra, domain in (("daq", daq_args, os.environ["ROS_DOMAIN_ID"]),
+                                      ("sim", SIM_AT_DAQ_RATE, second_domain))]
     done = []
     for proc in runs:
         out, err = proc.communicate(timeout=600)
@@ -71,10 +79,11 @@ def test_a_run_through_the_driver_tracks_as_the_simulator_whatever_the_sensor_sc
     assert daq["hardware"] == "daq" and daq["samples_missing"] == 0 and daq["gaps"]["measured_position"] == 0
     rel = abs(daq["rms_error_percent"] - sim["rms_error_percent"]) / sim["rms_error_percent"]
     print(f"rms error: daq {daq['rms_error_percent']:.4f} %, sim {sim['rms_error_percent']:.4f} % ({rel:.3%} apart)")
-    # README: 1.3720 % against 1.3702 %, 0.13 % relative (the card's rate; measured so with this sensor too:
-    # paced and seeded, the run repeats exactly). Twice that allowed; a sensor scaled twice is ~100 % off.
+    # README: 1.3720 % against 1.3702 %, 0.13 % relative, when the card ran 190 ppm off the simulator's rate
+    # (paced and seeded, the run repeats exactly); at one rate they are closer. Twice that allowed; a sensor
+    # scaled twice is ~100 % off.
     assert rel < 0.0026
-    assert daq["rms_error_percent"] != sim["rms_error_percent"]   # really another path (the card's rate)
+    assert daq["sample_rate_hz"] == sim["sample_rate_hz"] == DAQ_RATE_HZ   # like with like
 
 
 def test_a_driver_amplifier_other_than_the_simulated_one_is_refused_with_both_values(tmp_path):
