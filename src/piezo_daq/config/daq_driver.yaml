@@ -1,7 +1,9 @@
 # daq_driver on one axis: a PCIe-6361-like card, AO0 -> amplifier input, sensor -> AI0 (differential).
-# Give it after the graph's params.yaml (node-specific sections win over "/**"):
+# Give it after the graph's params.yaml and daq.yaml (62500 S/s, a rate the card makes exactly; node-specific
+# sections win over "/**"):
 #   ros2 run piezo_daq daq_driver --ros-args -r __ns:=/piezo \
-#     --params-file <share>/piezo_bringup/config/params.yaml --params-file <share>/piezo_daq/config/daq_driver.yaml
+#     --params-file <share>/piezo_bringup/config/params.yaml --params-file <share>/piezo_bringup/config/daq.yaml \
+#     --params-file <share>/piezo_daq/config/daq_driver.yaml
 # Against the emulator instead of a card: `ros2 run piezo_daq daq_emulator --port 31763` and
 # grpc_address: 127.0.0.1:31763 (an NI gRPC Device Server on the card's machine works the same way).
 /**/daq_driver:
@@ -20,5 +22,6 @@
     output_voltage_limit_v: 300.0
     output_current_limit_a: 0.1
     load_capacitance_f: 1.5e-08
-    prefill_blocks: 4           # 65 ms of output queued at 63 kS/s, 1024-sample blocks
+    prefill_blocks: 4           # 66 ms of output queued at 62.5 kS/s, 1024-sample blocks
+    card_rate: refuse           # a sample_rate_hz the card cannot make: refuse, or follow (the graph runs its rate)
     realtime: true
