@@ -121,7 +121,9 @@ def _cell(rows: list, freq_hz: float, method: str) -> float:
 
 
 def test_ilc_through_the_driver_keeps_the_best_wave_table(tmp_path):
-    r = experiment(tmp_path, "daq", "ilc", "--drive", "voltage", "--freq", "75", "--iterations", "2")
+    # 100 Hz: a whole-sample period at the card's 62500 S/s (625 samples); 75 Hz has none there (833.3), and
+    # learning needs one. No rate a 100 MHz timebase makes exactly has one at 75 Hz (3 does not divide 1e8).
+    r = experiment(tmp_path, "daq", "ilc", "--drive", "voltage", "--freq", "100", "--iterations", "2")
     print(f"ilc: {r['rms_per_iteration']}, final raw {r['final_raw_rms_percent']}, "
           f"repeatable {r['initial_repeatable_rms_percent']} -> {r['final_repeatable_rms_percent']}")
     assert r["iterations"] == 2 and r["gaps"] == {"amplifier_input": 0, "measured_position": 0}
