@@ -183,7 +183,8 @@ def test_underflow_when_writes_stop(emu, channel):
         ai.start()
         ao.start()
         w.write_many_sample(np.zeros((2, block)))
-        assert emu.state()["generated"] == 0 and ao.out_stream.space_avail == block
+        # the 3 blocks written went on into the onboard FIFO (8191 samples): the host buffer is all free
+        assert emu.state()["generated"] == 0 and ao.out_stream.space_avail == 4 * block
         emu.resume_clock()
 
 
@@ -262,9 +263,14 @@ def test_write_timeout_when_buffer_full(emu, channel):
         ai.start()
         ao.start()
         emu.freeze_clock()
+        # The 4096 written went on into the onboard FIFO (8191): the FIFO's rest, then the host buffer.
+        ahead = 4096 + 8191 - 4096 + emu.state()["generated"]
+        w.write_many_sample(np.zeros((2, ahead)), timeout=0.2)
+        assert ao.out_stream.space_avail == 0
         with pytest.raises(DaqWriteError) as ei:
             w.write_many_sample(np.zeros((2, 1024)), timeout=0.2)
         assert ei.value.error_code == DAQmxErrors.SAMPLES_CAN_NOT_YET_BE_WRITTEN == -200292
+        assert ei.value.samps_per_chan_written == 0
         emu.resume_clock()
 
 

@@ -12,7 +12,7 @@ import time
 from collections.abc import Callable
 
 import numpy as np
-from nidaqmx.constants import RegenerationMode, TriggerType
+from nidaqmx.constants import RegenerationMode
 from nidaqmx.error_codes import DAQmxErrors
 
 from piezo_daq.emulator.errors import ClientGone, DaqmxStatus
@@ -53,10 +53,7 @@ class AOPath:
             raise DaqmxStatus(DAQmxErrors.PAL_RESOURCE_RESERVED,
                               f"AO sample clock timing engine of {dev.spec.name} is in use by task "
                               f"{dev.ao_engine.task.name!r}.", task_name=task.name)
-        if task.trig_type != TriggerType.NONE.value:
-            raise DaqmxStatus(DAQmxErrors.INVALID_ROUTING_SOURCE_TERMINAL_NAME_ROUTING,
-                              f"[emulator] start triggers on AO tasks are not emulated (source {task.trig_src!r}).",
-                              task_name=task.name)
+        line = self._trigger_line(task, dev)
         if norm_name(task.clk_src) not in ("", "onboardclock"):
             raise DaqmxStatus(DAQmxErrors.INVALID_ROUTING_SOURCE_TERMINAL_NAME_ROUTING,
                               f"[emulator] AO sample clock source {task.clk_src!r} is not emulated (use the onboard "
@@ -83,10 +80,11 @@ class AOPath:
         eng = AOGeneration(task, dev, data, cap, self.clock.now())
         task.engine = eng
         dev.ao_engine = eng
-        # The AO start trigger (its first sample clock edge) starts an armed AI task.
-        ai = dev.ai_task
-        if ai is not None and ai.running and ai.ai_clock == "ao" and ai.first_tick is None:
-            ai.first_tick = 0
+        if line is not None:
+            eng.armed = True
+            self._arm(task, dev, line)
+        else:
+            self._ao_clock_starts(task, dev, eng.t0)  # and with it what waits on the AO start trigger
 
     def write(self, task: Task, data: np.ndarray, auto_start: bool, timeout: float,
               is_active: Callable[[], bool] | None = None) -> int:
@@ -121,7 +119,7 @@ class AOPath:
                 raise task.error.with_counts(samps_written=0)
             if not eng.active:  # finite generation finished
                 raise DaqmxStatus(DAQmxErrors.SAMPLES_WILL_NEVER_BE_GENERATED, samps_written=0, task_name=task.name)
-            space = eng.space()
+            space = eng.room()
             if space >= n:
                 eng.put(data)
                 if self.clock.paced:

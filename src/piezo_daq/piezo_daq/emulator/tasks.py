@@ -148,6 +148,10 @@ class Task:
         self.trig_type = TriggerType.NONE.value
         self.trig_src = ""
         self.trig_edge = Edge.RISING.value
+        self.armed = False  # running, its sample clock waiting for the start trigger (emulator.triggers)
+        self.trig_line = ""  # the armed trigger's source: "pfi0", "ao/starttrigger", ...
+        self.trig_at: float | None = None  # device time of the periodic PFI edge that will fire it
+        self.locked = False  # AI on its own clock whose samples are a same-rate AO generation's ticks
         # streams
         self.regen_mode = RegenerationMode.ALLOW_REGENERATION.value
         self.out_buf_size: int | None = None
@@ -240,10 +244,14 @@ class AOGeneration:
         self.device = device
         self.rows = [ch.index for ch in task.channels]
         self.rate = task.actual_rate
-        self.t0 = t0
+        self.t0 = t0  # device time of sample 0 (provisional while armed)
+        self.armed = False  # started, waiting for its start trigger: no sample clock yet
         self.cap = cap
-        self.ring = np.zeros((len(self.rows), cap))
         self.regen = task.regen_mode == RegenerationMode.ALLOW_REGENERATION.value
+        # Without regeneration the card's onboard FIFO holds samples already taken from the host buffer:
+        # written but not generated may reach cap + fifo, so the ring holds both.
+        self.fifo = 0 if self.regen else device.spec.ao_onboard_buf
+        self.ring = np.zeros((len(self.rows), cap + self.fifo))
         self.written = 0
         self.generated = 0
         self.active = True
@@ -256,8 +264,14 @@ class AOGeneration:
 
     def space(self) -> int:
         # With regeneration a sample may be overwritten once it has been generated; generation runs
-        # ahead of the writes by whole passes over the buffer, then all of it may be.
-        return self.cap - max(0, self.written - self.generated)
+        # ahead of the writes by whole passes over the buffer, then all of it may be. Without, the
+        # card moves written samples from the host buffer into its onboard FIFO as soon as there is
+        # room there: the host buffer holds only what the FIFO cannot take yet.
+        return self.cap - max(0, self.written - self.generated - self.fifo)
+
+    def room(self) -> int:
+        """Samples a write can put now without waiting: the host buffer's space and the FIFO's, together."""
+        return self.cap + self.fifo - max(0, self.written - self.generated)
 
     def buffer(self) -> np.ndarray:
         """The samples in the buffer, in buffer order (what a regenerating task generates again after a restart)."""
@@ -265,8 +279,9 @@ class AOGeneration:
 
     def put(self, data: np.ndarray) -> None:
         n = data.shape[1]
-        start = self.written % self.cap
-        first = min(n, self.cap - start)
+        size = self.ring.shape[1]
+        start = self.written % size
+        first = min(n, size - start)
         self.ring[:, start:start + first] = data[:, :first]
         if n > first:
             self.ring[:, :n - first] = data[:, first:]
@@ -276,7 +291,8 @@ class AOGeneration:
         if self.regen:
             idx = (self.generated + np.arange(n)) % max(1, min(self.written, self.cap))
             return self.ring[:, idx]
-        start = self.generated % self.cap
-        if start + n <= self.cap:
+        size = self.ring.shape[1]
+        start = self.generated % size
+        if start + n <= size:
             return self.ring[:, start:start + n]
-        return np.concatenate([self.ring[:, start:], self.ring[:, :n - (self.cap - start)]], axis=1)
+        return np.concatenate([self.ring[:, start:], self.ring[:, :n - (size - start)]], axis=1)
