@@ -11,7 +11,7 @@ import time
 from collections.abc import Callable
 
 import numpy as np
-from nidaqmx.constants import OverwriteMode, TriggerType
+from nidaqmx.constants import OverwriteMode
 from nidaqmx.error_codes import DAQmxErrors
 
 from piezo_daq.emulator.errors import ClientGone, DaqmxStatus
@@ -74,6 +74,8 @@ class AIPath:
 
     def _samples_wait(self, ai: Task, need: int) -> float:
         """Wall seconds until ``need`` more AI samples can exist (inf: not by the clock alone)."""
+        if ai.armed:  # only the trigger starts the clock: a periodic PFI edge, or a call (which notifies)
+            return math.inf if ai.trig_at is None else self.clock.wall_until(ai.trig_at)
         if self.clock.paced:
             return math.inf  # only a write (which notifies) makes new samples
         if ai.ai_clock == "own":
@@ -99,16 +101,7 @@ class AIPath:
             raise DaqmxStatus(DAQmxErrors.INVALID_ROUTING_SOURCE_TERMINAL_NAME_ROUTING,
                               f"[emulator] sample clock source {task.clk_src!r} is not emulated; use '' (onboard) or "
                               f"'/{dev.spec.name}/ao/SampleClock'.", task_name=task.name)
-        wait_ao_start = False
-        if task.trig_type == TriggerType.DIGITAL_EDGE.value:
-            if norm_name(task.trig_src) != f"{d}/ao/starttrigger":
-                raise DaqmxStatus(DAQmxErrors.INVALID_ROUTING_SOURCE_TERMINAL_NAME_ROUTING,
-                                  f"[emulator] start trigger source {task.trig_src!r} is not emulated; use "
-                                  f"'/{dev.spec.name}/ao/StartTrigger'.", task_name=task.name)
-            wait_ao_start = True
-        elif task.trig_type != TriggerType.NONE.value:
-            raise DaqmxStatus(DAQmxErrors.ATTRIBUTE_NOT_SUPPORTED_IN_TASK_CONTEXT,
-                              f"[emulator] start trigger type {task.trig_type} is not emulated.", task_name=task.name)
+        line = self._trigger_line(task, dev)
         n = len(task.channels)
         max_rate = dev.spec.ai_max_single_chan_rate if n == 1 else dev.spec.ai_max_multi_chan_rate / n
         eng = dev.ao_engine
@@ -117,25 +110,20 @@ class AIPath:
             raise DaqmxStatus(DAQmxErrors.INVALID_ATTRIBUTE_VALUE,
                               f"Property: SampClk.Rate\nRequested Value: {eff_rate}\n"
                               f"Maximum Value: {max_rate} ({n} channels)", task_name=task.name)
-        if task.hw_timed and task.ai_clock == "own" and eng is not None and eng.active:
-            raise DaqmxStatus(DAQmxErrors.ATTRIBUTE_NOT_SUPPORTED_IN_TASK_CONTEXT,
-                              "[emulator] an AI task on its own clock while a hardware-timed AO task runs is not "
-                              f"emulated; clock AI from '/{dev.spec.name}/ao/SampleClock'.", task_name=task.name)
-        if task.hw_timed and task.ai_clock == "own" and wait_ao_start:
-            raise DaqmxStatus(DAQmxErrors.ATTRIBUTE_NOT_SUPPORTED_IN_TASK_CONTEXT,
-                              "[emulator] AI on its own clock triggered by the AO start trigger is not emulated.",
-                              task_name=task.name)
         task.ai_buf = np.zeros((n, task.ai_capacity()))
         task.acquired = 0
         task.read_pos = 0
         task.acq_stopped = False
         task.first_tick = None
         task.start_utc, task.start_dev, task.first_sample_dev = time.time(), self.clock.now(), None
-        if task.hw_timed and task.ai_clock == "own":
-            task.own_t0 = self.clock.now()
-        elif task.ai_clock == "ao" and not wait_ao_start and eng is not None and eng.active:
-            task.first_tick = eng.generated  # the next AO sample clock edge
-        # else: armed; the next AO start sets first_tick = 0
+        if line is not None:
+            self._arm(task, dev, line)  # AI on the AO clock armed on ao/StartTrigger: the AO start fires it
+        else:  # the clock starts now (AI on the AO clock: at its next edge, or the AO's first)
+            try:
+                self._ai_clock_starts(task, dev, task.start_dev, raising=True)
+            except DaqmxStatus:
+                task.ai_buf = None
+                raise
         dev.ai_task = task
 
     def read(self, task: Task, n: int, timeout: float,
@@ -160,7 +148,7 @@ class AIPath:
         self.advance()
         if n < 0:  # DAQmx_Val_Auto: all available (continuous) / all (finite)
             n = task.ai_available() if (task.continuous or task.read_all_avail) else task.samps_per_chan - task.read_pos
-        if self.clock.paced and task.ai_clock == "own" and not task.acq_stopped and not self.clock.frozen:
+        if self.clock.paced and task.ai_clock == "own" and not (task.acq_stopped or task.armed or self.clock.frozen):
             self._acquire_own(task.devices[0], task, n - task.ai_available())
         deadline = math.inf if timeout < 0 else time.monotonic() + timeout
         while True:

@@ -5,6 +5,7 @@ Usage::
     daq_emulator --port 0 [--params-file F ...] [--namespace /piezo | --axes /piezo_x,/piezo_y]
                  [--drive-mode voltage] [-p tube_sim.seed:=3 ...] [--clock wall|paced] [--time-scale X]
                  [--device Dev1] [--sensor-gain-um-per-v 1.0] [--sensor-offset-um 0.0] [--backend plant|loopback]
+                 [--pfi-period PFI0=0.5 ...]
 
 Prints ``PORT <n>`` on stdout once it listens (``--port 0`` picks a free port), then serves until
 SIGINT or SIGTERM. Point the driver at it with ``grpc_address: 127.0.0.1:<n>``.
@@ -19,6 +20,9 @@ values last); with ``--axes`` each AO channel k takes the sections of the k-th n
 writes that come late underflow as on a card. ``--clock paced``: the clock runs on the data (every
 written sample is generated at once, never an underflow), for deterministic batch runs whatever the
 host's speed; pair it with the driver's ``realtime: false``.
+
+``--pfi-period PFI0=0.5``: a square wave of that period (s) on a PFI line, whose edges fire the start
+triggers armed on it; otherwise only the control service's ``fire_pfi`` makes an edge there.
 """
 
 from __future__ import annotations
@@ -49,7 +53,8 @@ def build_emulator(params_files: Sequence[str] = (), namespace: str = "/piezo", 
                    drive_mode: str | None = None, overrides: dict | None = None, device: str = "Dev1",
                    backend: str = "plant", sensor_gain_um_per_v: float = 1.0, sensor_offset_um: float = 0.0,
                    clock: str = "wall", time_scale: float = 1.0, port: int = 0, unlimited_rates: bool = False,
-                   log_rpcs: bool = False, n_ao: int = 2, n_ai: int = 16, exact_rates: bool = False) -> DaqmxEmulator:
+                   log_rpcs: bool = False, n_ao: int = 2, n_ai: int = 16, exact_rates: bool = False,
+                   pfi_periods: dict[str, float] | None = None) -> DaqmxEmulator:
     """The emulator the CLI serves (not started): one card with its backend, from parameter files.
 
     Raises ValueError (bad parameters) like the CLI, which exits with status 2 on it.
@@ -72,8 +77,9 @@ def build_emulator(params_files: Sequence[str] = (), namespace: str = "/piezo", 
         be = PlantBackend(spec.n_ao, spec.n_ai, channels, sensor_gain_um_per_v, sensor_offset_um)
     else:
         raise ValueError(f"backend must be 'plant' or 'loopback', got {backend!r}")
+    periods = {f"{device}/{line}": s for line, s in (pfi_periods or {}).items()}
     return DaqmxEmulator([spec], backends={spec.name: be}, clock=clock, time_scale=time_scale, port=port,
-                         log_rpcs=log_rpcs)
+                         log_rpcs=log_rpcs, pfi_periods=periods)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -97,15 +103,24 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--unlimited-rates", action="store_true", help="lift the card's rate limits")
     parser.add_argument("--exact-rates", action="store_true",
                         help="run any requested rate exactly (a real card coerces it to its 100 MHz timebase)")
+    parser.add_argument("--pfi-period", action="append", default=[], metavar="PFI<n>=SECONDS",
+                        help="a square wave on a PFI line: its edges fire the start triggers armed on it")
     parser.add_argument("--log-rpcs", action="store_true", help="log every call at DEBUG level on stderr")
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.DEBUG if args.log_rpcs else logging.WARNING, stream=sys.stderr,
                         format="%(asctime)s %(name)s %(levelname)s %(message)s")
     try:
+        periods = {}
+        for item in args.pfi_period:
+            line, sep, seconds = item.partition("=")
+            if not sep:
+                raise ValueError(f"--pfi-period wants PFI<n>=SECONDS, got {item!r}")
+            periods[line.strip()] = float(seconds)
         emu = build_emulator(args.params_file, args.namespace, [a for a in args.axes.split(",") if a],
                              args.drive_mode, parse_overrides(args.param), args.device, args.backend,
                              args.sensor_gain_um_per_v, args.sensor_offset_um, args.clock, args.time_scale, args.port,
-                             args.unlimited_rates, args.log_rpcs, exact_rates=args.exact_rates)
+                             args.unlimited_rates, args.log_rpcs, exact_rates=args.exact_rates,
+                             pfi_periods=periods)
         port = emu.start()
     except (ValueError, OSError, KeyError, RuntimeError) as exc:
         print(f"daq_emulator: {exc}", file=sys.stderr, flush=True)

@@ -57,11 +57,12 @@ from piezo_daq.emulator.errors import ClientGone, DaqmxStatus
 from piezo_daq.emulator.events import EventPath
 from piezo_daq.emulator.spec import Backend, DeviceSpec, LoopbackBackend
 from piezo_daq.emulator.tasks import Device, Task, norm_name
+from piezo_daq.emulator.triggers import TriggerPath
 
 __all__ = ["DeviceModel"]
 
 
-class DeviceModel(AOPath, AIPath, EventPath):
+class DeviceModel(AOPath, AIPath, EventPath, TriggerPath):
     """Devices, tasks and the shared clock, with DAQmx semantics (module notes).
 
     Every public method takes :attr:`lock` itself where needed; the gRPC server runs each call
@@ -79,13 +80,20 @@ class DeviceModel(AOPath, AIPath, EventPath):
         Wall-time sample clock, or one paced by the data (module notes).
     driver_version : tuple of int
         What the version attributes answer (nidaqmx checks it at start).
+    pfi_periods : mapping, optional
+        ``{"Dev1/PFI0": period_s}``: a square wave on a PFI line, whose edges fire the start triggers
+        armed on it (:mod:`~piezo_daq.emulator.triggers`); nothing else drives an emulated PFI line
+        but :meth:`fire_pfi`.
 
     """
 
     def __init__(self, devices: Sequence[DeviceSpec] = (DeviceSpec(),), *,
                  backends: Mapping[str, Backend] | None = None, time_scale: float = 1.0, clock: str = "wall",
-                 driver_version: tuple[int, int, int] = (25, 5, 0)):
+                 driver_version: tuple[int, int, int] = (25, 5, 0), pfi_periods: Mapping[str, float] | None = None):
         self.driver_version = driver_version
+        self.pfi_periods = {norm_name(k): float(v) for k, v in (pfi_periods or {}).items()}
+        if any(not v > 0 for v in self.pfi_periods.values()):
+            raise ValueError(f"PFI periods must be > 0 s, got {pfi_periods}")
         self.clock = DeviceTime(time_scale, clock)
         self.lock = threading.RLock()
         self.cond = threading.Condition(self.lock)
@@ -184,8 +192,9 @@ class DeviceModel(AOPath, AIPath, EventPath):
         self._emit_all_events()
 
     def _advance_device(self, dev: Device, now: float) -> None:
+        self._fire_due_triggers(dev, now)
         eng = dev.ao_engine
-        if eng is not None and eng.active:
+        if eng is not None and eng.active and not eng.armed:
             if self.clock.paced:
                 # The clock runs on data: everything written is generated now (never an underflow).
                 target = eng.generated if self.clock.frozen else eng.written
@@ -207,9 +216,10 @@ class DeviceModel(AOPath, AIPath, EventPath):
             if eng.active and eng.finite_n is not None and eng.generated >= eng.finite_n:
                 eng.active = False
                 eng.task.done = True
+        self._unlock_ai(dev)
         ai = dev.ai_task
         if (ai is not None and ai.running and ai.ai_clock == "own" and not ai.acq_stopped and ai.hw_timed
-                and not self.clock.paced):
+                and not ai.armed and not self.clock.paced):
             due = max(0, int(math.floor((now - ai.own_t0) * ai.actual_rate + 1e-9)))
             if not ai.continuous:
                 due = min(due, ai.samps_per_chan)
@@ -259,6 +269,7 @@ class DeviceModel(AOPath, AIPath, EventPath):
         task.error = None
         task.ai_buf = None
         task.first_tick = None
+        task.armed, task.trig_at, task.locked = False, None, False
         self.cond.notify_all()
 
     # ------------------------------------------------------------------ write / read

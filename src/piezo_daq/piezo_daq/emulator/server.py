@@ -10,7 +10,7 @@ the interceptor as the unary calls do (logged, counted, fault injection, UNIMPLE
 
 A second service, ``piezo_daq.EmulatorControl`` (JSON over gRPC, same port), injects faults into a
 running emulator, in-process or in another process: stall every call, stop the sample clock, force an
-underflow, answer UNAVAILABLE, drop the connection (optionally restoring it), reset.
+underflow, answer UNAVAILABLE, drop the connection (optionally restoring it), reset, fire an edge on a PFI line.
 """
 
 from __future__ import annotations
@@ -61,6 +61,10 @@ class DaqmxEmulator:
     unimplemented_rpcs : sequence of str
         Methods to answer with ``UNIMPLEMENTED`` although the emulator serves them, as an older NI gRPC
         Device Server that lacks them does (e.g. ``("RegisterEveryNSamplesEvent",)``).
+    pfi_periods : mapping, optional
+        ``{"Dev1/PFI0": period_s}``: a square wave on a PFI line for the start triggers armed on it; without
+        it (or :meth:`fire_pfi`) a task triggered from a PFI line waits, as a card with nothing wired there
+        (:mod:`~piezo_daq.emulator.triggers`).
 
     Examples
     --------
@@ -71,17 +75,18 @@ class DaqmxEmulator:
 
     #: Commands of the control service (also the fault-injection methods of this class).
     COMMANDS = ("stall", "freeze_clock", "resume_clock", "force_underflow", "force_overflow", "set_unavailable",
-                "drop_connection", "set_time_scale", "reset", "reset_backends", "state")
+                "drop_connection", "set_time_scale", "reset", "reset_backends", "state", "fire_pfi")
 
     def __init__(self, devices: Sequence[DeviceSpec] = (DeviceSpec(),), *,
                  backends: Mapping[str, Backend] | None = None, time_scale: float = 1.0, clock: str = "wall",
                  host: str = "127.0.0.1", port: int = 0,
                  max_workers: int = 16, driver_version: tuple[int, int, int] = (25, 5, 0), log_rpcs: bool = False,
-                 rpc_log_size: int = 100_000, unimplemented_rpcs: Sequence[str] = ()):
+                 rpc_log_size: int = 100_000, unimplemented_rpcs: Sequence[str] = (),
+                 pfi_periods: Mapping[str, float] | None = None):
         if host not in ("127.0.0.1", "localhost", "::1"):
             raise ValueError("the emulator binds to loopback only")
         self.model = DeviceModel(devices, backends=backends, time_scale=time_scale, clock=clock,
-                                 driver_version=driver_version)
+                                 driver_version=driver_version, pfi_periods=pfi_periods)
         self._host = host
         self._requested_port = port
         self._port: int | None = None
@@ -224,6 +229,10 @@ class DaqmxEmulator:
 
     def set_time_scale(self, scale: float) -> None:
         self.model.set_time_scale(scale)
+
+    def fire_pfi(self, line: str = "PFI0", edge: str = "rising", device: str = "Dev1") -> int:
+        """An edge on a PFI line of ``device`` now (what a wire there would bring); returns the tasks it started."""
+        return self.model.fire_pfi(line, edge, device)
 
     def reset(self) -> None:
         """Clear every task (NI's ResetServer)."""
