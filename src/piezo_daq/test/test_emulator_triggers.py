@@ -152,3 +152,44 @@ def test_non_regenerating_ao_written_a_block_at_a_time_is_sustained_by_the_fifo_
             assert err.value.error_code == -200290
             assert f"Generation stopped at sample {total} " in err.value.args[0]
         ch.close()
+
+
+def test_a_reference_trigger_returns_the_pretrigger_samples_before_its_edge_and_the_rest_after(emu, channel):
+    """Finite AI of 400 on the AO clock, 100 pretrigger samples, reference trigger on PFI8: an edge before the
+    100 are in is ignored; until the edge nothing is available and the ring overwrites itself (no -200279);
+    then the read gets AO ticks edge - 100 .. edge + 299 (through the loopback), and the task is done."""
+    rate, n, total, pre = 10_000.0, 1000, 400, 100
+    wave = pattern(n)
+    with tasks(channel, "ao", "ai") as (ao, ai):
+        ao.ao_channels.add_ao_voltage_chan("Dev1/ao0")
+        ao.timing.cfg_samp_clk_timing(rate, sample_mode=AcquisitionType.CONTINUOUS, samps_per_chan=n)
+        ai.ai_channels.add_ai_voltage_chan("Dev1/ai0", min_val=-10, max_val=10)
+        ai.timing.cfg_samp_clk_timing(rate, source="/Dev1/ao/SampleClock", samps_per_chan=total)  # finite
+        ai.triggers.reference_trigger.cfg_dig_edge_ref_trig("/Dev1/PFI8", pretrigger_samples=pre)
+        assert ai.triggers.reference_trigger.pretrig_samples == pre
+        ao.write(wave)
+        emu.freeze_clock()
+        ai.start()
+        ao.start()
+        assert control(emu.address, "fire_pfi", line="PFI8") == 0  # 0 of the 100 pretrigger samples are in
+        emu.resume_clock()
+        wait_for(lambda: emu.state()["generated"] >= 3 * total)
+        assert ai.in_stream.avail_samp_per_chan == 0 and not ai.is_task_done()
+        emu.freeze_clock()
+        edge_tick = emu.state()["generated"]
+        assert control(emu.address, "fire_pfi", line="PFI8") == 1
+        emu.resume_clock()
+        got = np.array(ai.read(number_of_samples_per_channel=-1, timeout=5.0))  # all 400 (DAQmx_Val_Auto)
+        assert ai.is_task_done()
+    ticks = edge_tick - pre + np.arange(total)  # AI sample 0 is AO tick 0 (AI on the AO clock from its start)
+    assert got.shape == (total,) and np.max(np.abs(got - wave[(ticks - 1) % n])) <= 1e-12
+
+
+def test_a_disabled_start_trigger_starts_the_task_at_once(emu, channel):
+    with tasks(channel, "ai") as (ai,):
+        ai.ai_channels.add_ai_voltage_chan("Dev1/ai0")
+        ai.timing.cfg_samp_clk_timing(1000.0, sample_mode=AcquisitionType.FINITE, samps_per_chan=20)
+        ai.triggers.start_trigger.cfg_dig_edge_start_trig("/Dev1/PFI3")  # nothing ever fires PFI3
+        ai.triggers.start_trigger.disable_start_trig()
+        assert len(ai.read(number_of_samples_per_channel=20, timeout=5.0)) == 20
+        assert ai.is_task_done()

@@ -46,19 +46,22 @@ class AIPath:
         if ai.acq_stopped or ai.ai_buf is None:
             return
         data = dev_ai[[ch.index for ch in ai.channels]]  # fancy index: a copy
-        if not ai.continuous:
-            data = data[:, :max(0, ai.samps_per_chan - ai.acquired)]
+        end = ai.acquisition_end()
+        if end < math.inf:
+            data = data[:, :max(0, int(end) - ai.acquired)]
         quantize_rows(data, ai.channels)
         cap = ai.ai_buf.shape[1]
         m = data.shape[1]
-        if ai.overwrite == OverwriteMode.DO_NOT_OVERWRITE_UNREAD_SAMPLES.value:
+        # Waiting for a reference trigger, the buffer is the card's pretrigger ring: it overwrites itself.
+        ring = ai.ref_line and ai.ref_end is None
+        if ai.overwrite == OverwriteMode.DO_NOT_OVERWRITE_UNREAD_SAMPLES.value and not ring:
             free = cap - (ai.acquired - ai.read_pos)
             if m > free:
                 data, m = data[:, :free], free
                 ai.acq_stopped = True
                 ai.error = DaqmxStatus(DAQmxErrors.SAMPLES_NO_LONGER_AVAILABLE, f"Buffer size (per channel): {cap}",
                                        task_name=ai.name)
-        if m > cap:  # overwrite mode: only the newest cap samples survive
+        if m > cap:  # overwrite mode (or the pretrigger ring): only the newest cap samples survive
             data = data[:, -cap:]
             ai.acquired += m - cap
             m = cap
@@ -68,7 +71,7 @@ class AIPath:
         if m > first:
             ai.ai_buf[:, :m - first] = data[:, first:]
         ai.acquired += m
-        if not ai.continuous and ai.acquired >= ai.samps_per_chan:
+        if ai.acquired >= end:
             ai.acq_stopped = True
             ai.done = True
 
@@ -102,6 +105,7 @@ class AIPath:
                               f"[emulator] sample clock source {task.clk_src!r} is not emulated; use '' (onboard) or "
                               f"'/{dev.spec.name}/ao/SampleClock'.", task_name=task.name)
         line = self._trigger_line(task, dev)
+        ref_line = self._ref_trigger_line(task, dev)
         n = len(task.channels)
         max_rate = dev.spec.ai_max_single_chan_rate if n == 1 else dev.spec.ai_max_multi_chan_rate / n
         eng = dev.ao_engine
@@ -115,6 +119,7 @@ class AIPath:
         task.read_pos = 0
         task.acq_stopped = False
         task.first_tick = None
+        task.ref_line, task.ref_at, task.ref_end = ref_line, None, None
         task.start_utc, task.start_dev, task.first_sample_dev = time.time(), self.clock.now(), None
         if line is not None:
             self._arm(task, dev, line)  # AI on the AO clock armed on ao/StartTrigger: the AO start fires it
@@ -147,7 +152,9 @@ class AIPath:
             self.start_task(task)
         self.advance()
         if n < 0:  # DAQmx_Val_Auto: all available (continuous) / all (finite)
-            n = task.ai_available() if (task.continuous or task.read_all_avail) else task.samps_per_chan - task.read_pos
+            first = task.ref_end - task.samps_per_chan if (task.ref_line and task.ref_end is not None) else 0
+            n = (task.ai_available() if (task.continuous or task.read_all_avail)
+                 else task.samps_per_chan - (task.read_pos - first))
         if self.clock.paced and task.ai_clock == "own" and not (task.acq_stopped or task.armed or self.clock.frozen):
             self._acquire_own(task.devices[0], task, n - task.ai_available())
         deadline = math.inf if timeout < 0 else time.monotonic() + timeout

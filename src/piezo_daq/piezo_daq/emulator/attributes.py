@@ -325,6 +325,14 @@ TRIGGER_ATTRS: dict[int, Attr] = {
     _A.TRIGGER_ATTRIBUTE_DIG_EDGE_START_TRIG_EDGE: Attr(
         "Int32", lambda emu, t: t.trig_edge, _set("trig_edge", Edge.RISING.value, int)
     ),
+    _A.TRIGGER_ATTRIBUTE_REF_TRIG_TYPE: Attr(
+        "Int32", lambda emu, t: t.ref_type, _set("ref_type", TriggerType.NONE.value, int)
+    ),
+    _A.TRIGGER_ATTRIBUTE_DIG_EDGE_REF_TRIG_SRC: Attr("String", lambda emu, t: t.ref_src, _set("ref_src", "")),
+    _A.TRIGGER_ATTRIBUTE_DIG_EDGE_REF_TRIG_EDGE: Attr(
+        "Int32", lambda emu, t: t.ref_edge, _set("ref_edge", Edge.RISING.value, int)
+    ),
+    _A.TRIGGER_ATTRIBUTE_REF_TRIG_PRETRIG_SAMPLES: Attr("UInt32", lambda emu, t: t.pretrig, _set("pretrig", 0, int)),
     _A.TRIGGER_ATTRIBUTE_START_TRIG_TERM: Attr(
         "String", lambda emu, t: f"/{t.devices[0].spec.name}/{t.kind}/StartTrigger" if t.devices else ""
     ),

@@ -221,8 +221,7 @@ class DeviceModel(AOPath, AIPath, EventPath, TriggerPath):
         if (ai is not None and ai.running and ai.ai_clock == "own" and not ai.acq_stopped and ai.hw_timed
                 and not ai.armed and not self.clock.paced):
             due = max(0, int(math.floor((now - ai.own_t0) * ai.actual_rate + 1e-9)))
-            if not ai.continuous:
-                due = min(due, ai.samps_per_chan)
+            due = int(min(due, ai.acquisition_end()))
             self._acquire_own(dev, ai, due - ai.acquired)
 
     # ------------------------------------------------------------------ task operations
@@ -270,6 +269,7 @@ class DeviceModel(AOPath, AIPath, EventPath, TriggerPath):
         task.ai_buf = None
         task.first_tick = None
         task.armed, task.trig_at, task.locked = False, None, False
+        task.ref_line, task.ref_at, task.ref_end = "", None, None
         self.cond.notify_all()
 
     # ------------------------------------------------------------------ write / read

@@ -183,6 +183,21 @@ class NiDaqmxServicer(pb_grpc.NiDAQmxServicer):
         task.trig_type = TriggerType.NONE.value
         return pb.DisableStartTrigResponse(status=0)
 
+    def CfgDigEdgeRefTrig(self, request, context):  # noqa: N802
+        task = self._task(request)
+        self.model.check_not_running(task)
+        task.ref_type = TriggerType.DIGITAL_EDGE.value
+        task.ref_src = request.trigger_source
+        task.ref_edge = oneof(request, "trigger_edge_enum", Edge.RISING.value)
+        task.pretrig = int(request.pretrigger_samples)
+        return pb.CfgDigEdgeRefTrigResponse(status=0)
+
+    def DisableRefTrig(self, request, context):  # noqa: N802
+        task = self._task(request)
+        self.model.check_not_running(task)
+        task.ref_type = TriggerType.NONE.value
+        return pb.DisableRefTrigResponse(status=0)
+
     # -- control ------------------------------------------------------------------------------
     def StartTask(self, request, context):  # noqa: N802
         self.model.start_task(self._task(request))

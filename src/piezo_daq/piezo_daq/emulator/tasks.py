@@ -152,6 +152,14 @@ class Task:
         self.trig_line = ""  # the armed trigger's source: "pfi0", "ao/starttrigger", ...
         self.trig_at: float | None = None  # device time of the periodic PFI edge that will fire it
         self.locked = False  # AI on its own clock whose samples are a same-rate AO generation's ticks
+        # reference trigger (finite AI): type, source, edge, pretrigger samples; and this run's state
+        self.ref_type = TriggerType.NONE.value
+        self.ref_src = ""
+        self.ref_edge = Edge.RISING.value
+        self.pretrig = 0
+        self.ref_line = ""  # running with a reference trigger: its source ("pfi8"); "" none
+        self.ref_at: float | None = None  # device time of the periodic PFI edge that will fire it
+        self.ref_end: int | None = None  # fired: acquisition ends at this sample (None: still waiting)
         # streams
         self.regen_mode = RegenerationMode.ALLOW_REGENERATION.value
         self.out_buf_size: int | None = None
@@ -227,7 +235,18 @@ class Task:
         return max(self.samps_per_chan, default_input_buffer(self.rate))
 
     def ai_available(self) -> int:
+        if self.ref_line and self.ref_end is None:
+            return 0  # before the reference trigger the first pretrigger sample is not known
         return self.acquired - self.read_pos
+
+    def acquisition_end(self) -> float:
+        """Samples per channel after which a finite acquisition is done.
+
+        Infinite for a continuous one, and for one whose reference trigger has not come yet.
+        """
+        if self.continuous or (self.ref_line and self.ref_end is None):
+            return math.inf
+        return self.ref_end if self.ref_line else self.samps_per_chan
 
     def space_avail(self) -> int:
         if self.engine is not None:

@@ -26,7 +26,12 @@ and nidaqmx's constants). What a PCIe-6361 has, and what the emulator makes of i
   combination is not emulated: an error naming it, never samples from a plant that was not stepped.
   When that AO generation ends (stop, underflow, finite end) the AI runs on by its own clock.
 
-Reference triggers (``CfgDigEdgeRefTrig``) are not emulated: the RPC answers UNIMPLEMENTED naming it.
+- Reference trigger (``CfgDigEdgeRefTrig``, finite AI only, from a PFI line): after its start (and
+  start trigger) the task fills its buffer (samples per channel) as a ring; an edge counts once the
+  pretrigger samples are in (DAQmx ignores earlier ones); the sample under way at the edge is the
+  first post-trigger sample, and the task is done ``samples per channel - pretrigger samples`` after
+  it. A read returns the samples from the first pretrigger sample on, and waits (nothing available)
+  until the edge. Continuous tasks get -200358; fewer than 2 post-trigger samples -200213.
 """
 
 from __future__ import annotations
@@ -73,6 +78,66 @@ class TriggerPath:
                           f"can come from /{dev.spec.name}/PFI0 .. PFI{_N_PFI - 1} or /{dev.spec.name}/{other}.",
                           task_name=task.name)
 
+    def _pfi_line(self, task: Task, dev: Device, src: str, prop: str) -> str:
+        name = norm_name(src)
+        prefix = norm_name(dev.spec.name) + "/"
+        line = name[len(prefix):] if name.startswith(prefix) else name
+        pfi = _PFI.fullmatch(line)
+        if pfi is None or int(pfi.group(1)) >= _N_PFI:
+            raise DaqmxStatus(DAQmxErrors.INVALID_ROUTING_SOURCE_TERMINAL_NAME_ROUTING,
+                              f"Property: {prop}\nSource Device: {dev.spec.name}\nSource Terminal: {src}\n"
+                              f"[emulator] use /{dev.spec.name}/PFI0 .. PFI{_N_PFI - 1}.", task_name=task.name)
+        return line
+
+    def _ref_trigger_line(self, task: Task, dev: Device) -> str:
+        """The reference trigger's PFI line (``pfi<n>``), checked as DAQmx checks it at the start; "": none."""
+        if task.ref_type == TriggerType.NONE.value:
+            return ""
+        if task.kind != "ai" or not task.hw_timed:
+            raise DaqmxStatus(DAQmxErrors.REF_TRIG_TYPE_NOT_SUPPORTED_GIVEN_TIMING_TYPE, task_name=task.name)
+        if task.continuous:
+            raise DaqmxStatus(DAQmxErrors.REF_TRIG_WHEN_CONTINUOUS, task_name=task.name)
+        if task.ref_type != TriggerType.DIGITAL_EDGE.value:
+            raise DaqmxStatus(DAQmxErrors.ATTRIBUTE_NOT_SUPPORTED_IN_TASK_CONTEXT,
+                              f"[emulator] reference trigger type {task.ref_type} is not emulated (digital edge only).",
+                              task_name=task.name)
+        if task.pretrig + 2 > task.samps_per_chan:  # an X Series card needs 2 post-trigger samples
+            raise DaqmxStatus(DAQmxErrors.TOO_MANY_PRETRIG_PLUS_MIN_POST_TRIG_SAMPS,
+                              f"Pretrigger Samples: {task.pretrig}\nMinimum Posttrigger Samples: 2\n"
+                              f"Samples per Channel: {task.samps_per_chan}", task_name=task.name)
+        return self._pfi_line(task, dev, task.ref_src, "DigEdge.RefTrig.Src")
+
+    def _ref_clock(self, ai: Task, dev: Device) -> tuple[float, float] | None:
+        """(device time of AI sample 0, its rate) once the AI's sample clock runs; None before."""
+        if ai.armed:
+            return None
+        if ai.ai_clock == "own":
+            return ai.own_t0, ai.actual_rate
+        eng = dev.ao_engine
+        if eng is None or eng.armed or ai.first_tick is None:
+            return None
+        return eng.t0 + ai.first_tick / eng.rate, eng.rate
+
+    def _due_ref(self, ai: Task, dev: Device, now: float) -> None:
+        """A periodic PFI edge on the reference trigger's line, once the pretrigger samples are in."""
+        clock = self._ref_clock(ai, dev) if (ai.ref_line and ai.ref_end is None) else None
+        if clock is None:
+            return
+        t0, rate = clock
+        if ai.ref_at is None:
+            ai.ref_at = self._next_periodic_edge(dev, ai.ref_line, ai.ref_edge, t0 + ai.pretrig / rate)
+        if ai.ref_at is not None and ai.ref_at <= now:
+            self._fire_ref(ai, t0, rate, ai.ref_at)
+
+    @staticmethod
+    def _fire_ref(ai: Task, t0: float, rate: float, t_dev: float) -> bool:
+        ref = int(math.floor((t_dev - t0) * rate + 1e-9))  # the first post-trigger sample
+        if ref < ai.pretrig:
+            return False  # before the pretrigger samples are in: DAQmx ignores the edge
+        ai.ref_end = ref + ai.samps_per_chan - ai.pretrig
+        ai.read_pos = ref - ai.pretrig  # reads start at the first pretrigger sample
+        return True
+
     def _arm(self, task: Task, dev: Device, line: str) -> None:
         """The task started with a start trigger: its clock waits for the edge (the next periodic one, if any)."""
         task.armed = True
@@ -102,9 +167,11 @@ class TriggerPath:
         for task in (dev.ao_engine.task if dev.ao_engine is not None else None, dev.ai_task):
             if task is not None and task.armed and task.trig_at is not None and task.trig_at <= now:
                 self._fire(task, dev, task.trig_at)
+        if dev.ai_task is not None:
+            self._due_ref(dev.ai_task, dev, now)
 
     def fire_pfi(self, line: str = "PFI0", edge: str = "rising", device: str = "Dev1") -> int:
-        """An edge on a PFI line now (``edge``: 'rising' or 'falling'); returns how many tasks it started."""
+        """An edge on a PFI line now (``edge``: 'rising' or 'falling'); returns how many triggers it fired."""
         edges = {"rising": Edge.RISING.value, "falling": Edge.FALLING.value}
         if edge not in edges:
             raise ValueError(f"edge must be 'rising' or 'falling', got {edge!r}")
@@ -121,6 +188,10 @@ class TriggerPath:
                 if task is not None and task.armed and task.trig_line == name and task.trig_edge == edges[edge]:
                     self._fire(task, dev, now)
                     started += 1
+            ai = dev.ai_task
+            clock = self._ref_clock(ai, dev) if ai is not None and ai.ref_line and ai.ref_end is None else None
+            if clock is not None and ai.ref_line == name and ai.ref_edge == edges[edge]:
+                started += self._fire_ref(ai, *clock, now)
             self._emit_all_events()
             self.cond.notify_all()
             return started
