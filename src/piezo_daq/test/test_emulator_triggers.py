@@ -193,3 +193,24 @@ def test_a_disabled_start_trigger_starts_the_task_at_once(emu, channel):
         ai.triggers.start_trigger.disable_start_trig()
         assert len(ai.read(number_of_samples_per_channel=20, timeout=5.0)) == 20
         assert ai.is_task_done()
+
+
+def test_a_retriggerable_finite_ai_takes_one_record_per_edge_and_ignores_edges_during_a_record(emu, channel):
+    """Retriggerable finite AI of 50 on PFI0 (the dig_start_retrig example's pattern): each rising edge gives one
+    record of 50; between records no sample comes however long the wait; an edge during a record is ignored."""
+    rate, record = 1000.0, 50
+    with tasks(channel, "ai") as (ai,):
+        ai.ai_channels.add_ai_voltage_chan("Dev1/ai0")
+        ai.timing.cfg_samp_clk_timing(rate, sample_mode=AcquisitionType.FINITE, samps_per_chan=record)
+        ai.triggers.start_trigger.cfg_dig_edge_start_trig("/Dev1/PFI0")
+        ai.triggers.start_trigger.retriggerable = True
+        ai.start()
+        for k in range(1, 3):
+            emu.freeze_clock()
+            assert control(emu.address, "fire_pfi", line="PFI0") == 1
+            assert control(emu.address, "fire_pfi", line="PFI0") == 0  # during the record: ignored
+            emu.resume_clock()
+            t_edge = emu.model.task("ai").own_t0 + (k - 1) * record / rate  # device time of the record's start
+            wait_for(lambda t=t_edge: emu.state()["device_time_s"] > t + 3 * record / rate)
+            assert ai.in_stream.avail_samp_per_chan == record and not ai.is_task_done()
+            assert len(ai.read(number_of_samples_per_channel=record, timeout=1.0)) == record

@@ -71,7 +71,9 @@ class AIPath:
         if m > first:
             ai.ai_buf[:, :m - first] = data[:, first:]
         ai.acquired += m
-        if ai.acquired >= end:
+        if ai.acquired >= end and ai.retriggerable and ai.trig_line:
+            self._rearm(ai)  # the record is in: wait for the next start trigger
+        elif ai.acquired >= end:
             ai.acq_stopped = True
             ai.done = True
 
@@ -153,7 +155,7 @@ class AIPath:
         self.advance()
         if n < 0:  # DAQmx_Val_Auto: all available (continuous) / all (finite)
             first = task.ref_end - task.samps_per_chan if (task.ref_line and task.ref_end is not None) else 0
-            n = (task.ai_available() if (task.continuous or task.read_all_avail)
+            n = (task.ai_available() if (task.continuous or task.read_all_avail or task.retriggerable)
                  else task.samps_per_chan - (task.read_pos - first))
         if self.clock.paced and task.ai_clock == "own" and not (task.acq_stopped or task.armed or self.clock.frozen):
             self._acquire_own(task.devices[0], task, n - task.ai_available())

@@ -325,6 +325,9 @@ TRIGGER_ATTRS: dict[int, Attr] = {
     _A.TRIGGER_ATTRIBUTE_DIG_EDGE_START_TRIG_EDGE: Attr(
         "Int32", lambda emu, t: t.trig_edge, _set("trig_edge", Edge.RISING.value, int)
     ),
+    _A.TRIGGER_ATTRIBUTE_START_TRIG_RETRIGGERABLE: Attr(
+        "Bool", lambda emu, t: t.retriggerable, _set("retriggerable", False, bool)
+    ),
     _A.TRIGGER_ATTRIBUTE_REF_TRIG_TYPE: Attr(
         "Int32", lambda emu, t: t.ref_type, _set("ref_type", TriggerType.NONE.value, int)
     ),

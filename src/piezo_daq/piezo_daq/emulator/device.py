@@ -268,7 +268,7 @@ class DeviceModel(AOPath, AIPath, EventPath, TriggerPath):
         task.error = None
         task.ai_buf = None
         task.first_tick = None
-        task.armed, task.trig_at, task.locked = False, None, False
+        task.armed, task.trig_at, task.locked, task.trig_line = False, None, False, ""
         task.ref_line, task.ref_at, task.ref_end = "", None, None
         self.cond.notify_all()
 

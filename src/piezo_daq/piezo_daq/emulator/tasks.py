@@ -152,6 +152,8 @@ class Task:
         self.trig_line = ""  # the armed trigger's source: "pfi0", "ao/starttrigger", ...
         self.trig_at: float | None = None  # device time of the periodic PFI edge that will fire it
         self.locked = False  # AI on its own clock whose samples are a same-rate AO generation's ticks
+        self.retriggerable = False  # finite AI: a record of samps_per_chan on every start trigger
+        self.record_end = 0  # retriggerable: the current record ends at this sample
         # reference trigger (finite AI): type, source, edge, pretrigger samples; and this run's state
         self.ref_type = TriggerType.NONE.value
         self.ref_src = ""
@@ -246,6 +248,8 @@ class Task:
         """
         if self.continuous or (self.ref_line and self.ref_end is None):
             return math.inf
+        if self.retriggerable:
+            return self.record_end
         return self.ref_end if self.ref_line else self.samps_per_chan
 
     def space_avail(self) -> int:

@@ -26,6 +26,10 @@ and nidaqmx's constants). What a PCIe-6361 has, and what the emulator makes of i
   combination is not emulated: an error naming it, never samples from a plant that was not stepped.
   When that AO generation ends (stop, underflow, finite end) the AI runs on by its own clock.
 
+- Retriggerable start trigger (``StartTrig.Retriggerable``), finite AI on its own clock: each edge
+  acquires one record of samples per channel into a buffer read as a continuous one; edges during a
+  record are ignored (as on a card), then the task waits for the next; it is never done by itself.
+  Other tasks with it: -200452 (not emulated).
 - Reference trigger (``CfgDigEdgeRefTrig``, finite AI only, from a PFI line): after its start (and
   start trigger) the task fills its buffer (samples per channel) as a ring; an edge counts once the
   pretrigger samples are in (DAQmx ignores earlier ones); the sample under way at the edge is the
@@ -68,6 +72,10 @@ class TriggerPath:
         src = norm_name(task.trig_src)
         prefix = norm_name(dev.spec.name) + "/"
         line = src[len(prefix):] if src.startswith(prefix) else src
+        if task.retriggerable and (task.kind != "ai" or task.continuous or task.ai_clock != "own"):
+            raise DaqmxStatus(DAQmxErrors.ATTRIBUTE_NOT_SUPPORTED_IN_TASK_CONTEXT,
+                              "Property: StartTrig.Retriggerable\n[emulator] emulated for finite AI on its own "
+                              "sample clock only.", task_name=task.name)
         other = "ai/starttrigger" if task.kind == "ao" else "ao/starttrigger"
         pfi = _PFI.fullmatch(line)
         if line == other or (pfi is not None and int(pfi.group(1)) < _N_PFI):
@@ -144,6 +152,12 @@ class TriggerPath:
         task.trig_line = line
         task.trig_at = self._next_periodic_edge(dev, line, task.trig_edge, self.clock.now())
 
+    def _rearm(self, ai: Task) -> None:
+        """A retriggerable record is in: the clock waits for the next edge after it."""
+        ai.armed = True
+        ai.trig_at = self._next_periodic_edge(ai.devices[0], ai.trig_line, ai.trig_edge,
+                                              ai.own_t0 + ai.acquired / ai.actual_rate)
+
     def _next_periodic_edge(self, dev: Device, line: str, edge: int, after: float) -> float | None:
         period = self.pfi_periods.get(f"{norm_name(dev.spec.name)}/{line}")
         if not period:
@@ -216,7 +230,8 @@ class TriggerPath:
             if eng is not None and eng.active and not eng.armed:  # the AO tick under way at t_dev
                 task.first_tick = max(eng.generated, math.floor((t_dev - eng.t0) * eng.rate + 1e-9))
             return  # else: the AO's first sample clock edge starts it (_ao_clock_starts)
-        task.own_t0 = t_dev
+        task.own_t0 = t_dev - task.acquired / task.actual_rate  # a retriggered record continues the count
+        task.record_end = task.acquired + task.samps_per_chan
         if eng is not None and eng.armed and eng.task.trig_line == "ai/starttrigger":
             self._fire(eng.task, dev, t_dev)  # the AI start trigger starts the AO on the same tick
         self._lock_ai(task, dev, raising)
