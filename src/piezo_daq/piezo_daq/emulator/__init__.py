@@ -7,8 +7,9 @@ It is also a virtual DAQ for users without hardware.
 - :mod:`~piezo_daq.emulator.device`: the cards, tasks and the sample clock (pure; DAQmx semantics), over
   :mod:`~piezo_daq.emulator.spec` (the card's description, backends), :mod:`~piezo_daq.emulator.clock`
   (device time), :mod:`~piezo_daq.emulator.tasks` (channels, devices, tasks),
-  :mod:`~piezo_daq.emulator.ao_path`, :mod:`~piezo_daq.emulator.ai_path` and
-  :mod:`~piezo_daq.emulator.events` (every N samples, done, sample clock);
+  :mod:`~piezo_daq.emulator.ao_path`, :mod:`~piezo_daq.emulator.ai_path`,
+  :mod:`~piezo_daq.emulator.events` (every N samples, done, sample clock) and
+  :mod:`~piezo_daq.emulator.triggers` (digital edge start and reference triggers, PFI edges);
 - :mod:`~piezo_daq.emulator.attributes`: the DAQmx attributes the cards answer;
 - :mod:`~piezo_daq.emulator.plant`: amplifier, tube and sensor behind each AO channel (pure);
 - :mod:`~piezo_daq.emulator.server`: the gRPC service, fault injection (:class:`DaqmxEmulator`), every call

@@ -27,16 +27,30 @@ Regeneration
     next pass). After a stop, a restart without a new write generates the same buffer again; a write
     after the stop replaces it.
 
+Onboard FIFO
+    With regeneration off, the card moves written samples from the host buffer into its onboard
+    FIFO (``DeviceSpec.ao_onboard_buf``, 8191 samples on a PCIe-6361) as soon as there is room, at
+    the start as while it runs: a write may put as much as the host buffer's space plus the FIFO's
+    without waiting, and ``SpaceAvail`` counts the host buffer only. NI's non-regenerating example
+    (one 1000-sample buffer, a write of 1000 per loop) is sustained by exactly this.
+
 Underflow
-    With regeneration off, a generation whose buffer runs empty stops at the last written sample
-    (the output holds it) with DAQmx error -200290, reported on the next write, read of the AO task,
-    or ``IsTaskDone``, until the task is stopped; an AI task on the AO clock then gets no more samples.
+    With regeneration off, a generation whose host buffer and FIFO are both empty stops at the last
+    written sample (the output holds it) with DAQmx error -200290, reported on the next write, read
+    of the AO task, or ``IsTaskDone``, until the task is stopped; an AI task on the AO clock then
+    gets no more samples.
+
+Triggers
+    Digital edge start triggers (PFI lines, the AO and AI start triggers, retriggerable finite AI)
+    and the reference trigger of finite AI: :mod:`~piezo_daq.emulator.triggers`, which also says
+    where a PFI edge comes from in an emulator (``fire_pfi``, or ``pfi_periods``).
 
 Modules
     :mod:`~piezo_daq.emulator.spec` (the card's description, backends), :mod:`~piezo_daq.emulator.clock`
     (device time), :mod:`~piezo_daq.emulator.tasks` (channels, devices, tasks),
-    :mod:`~piezo_daq.emulator.ao_path`, :mod:`~piezo_daq.emulator.ai_path` and
-    :mod:`~piezo_daq.emulator.events` (DAQmx events; mixed into :class:`DeviceModel`).
+    :mod:`~piezo_daq.emulator.ao_path`, :mod:`~piezo_daq.emulator.ai_path`,
+    :mod:`~piezo_daq.emulator.events` (DAQmx events) and :mod:`~piezo_daq.emulator.triggers` (mixed
+    into :class:`DeviceModel`).
 """
 
 from __future__ import annotations
