@@ -1,4 +1,4 @@
-"""Digital edge start triggers of the emulated cards: PFI lines and the AO and AI start triggers.
+"""Digital edge triggers of the emulated cards: start (PFI lines, the AO and AI start triggers) and reference.
 
 Mixed into :class:`~piezo_daq.emulator.device.DeviceModel` (its lock, clock and devices); pure (numpy
 and nidaqmx's constants). What a PCIe-6361 has, and what the emulator makes of it:
@@ -25,7 +25,8 @@ and nidaqmx's constants). What a PCIe-6361 has, and what the emulator makes of i
   timebase with one divisor started together, and the AI samples are those ticks exactly. Any other
   combination is not emulated: an error naming it, never samples from a plant that was not stepped.
   When that AO generation ends (stop, underflow, finite end) the AI runs on by its own clock.
-
+- AI on the AO sample clock with a PFI start trigger: its sample 0 is the AO tick under way at the
+  edge (with no AO generation running yet: the AO's first tick).
 - Retriggerable start trigger (``StartTrig.Retriggerable``), finite AI on its own clock: each edge
   acquires one record of samples per channel into a buffer read as a continuous one; edges during a
   record are ignored (as on a card), then the task waits for the next; it is never done by itself.
