@@ -41,3 +41,14 @@ def test_the_executable_prints_its_port_and_refuses_bad_arguments(tmp_path):
     bad = subprocess.run(emulator_command() + ["--port", "0", "-p", "feedforward.mode:=x"], capture_output=True,
                          text=True, timeout=60)
     assert bad.returncode == 2 and "bad override" in bad.stderr
+
+
+def test_pfi_period_puts_a_square_wave_on_the_named_line_of_the_device_and_bad_ones_exit_2(capsys):
+    from piezo_daq.emulator.cli import main
+
+    emu = build_emulator(backend="loopback", device="Dev3", pfi_periods={"PFI8": 0.25})
+    assert emu.model.pfi_periods == {"dev3/pfi8": 0.25}
+    assert main(["--backend", "loopback", "--pfi-period", "PFI0"]) == 2
+    assert "--pfi-period wants PFI<n>=SECONDS, got 'PFI0'" in capsys.readouterr().err
+    assert main(["--backend", "loopback", "--pfi-period", "PFI0=-1"]) == 2
+    assert "PFI periods must be > 0 s" in capsys.readouterr().err
