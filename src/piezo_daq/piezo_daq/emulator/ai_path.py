@@ -11,7 +11,7 @@ import time
 from collections.abc import Callable
 
 import numpy as np
-from nidaqmx.constants import OverwriteMode, TriggerType
+from nidaqmx.constants import OverwriteMode
 from nidaqmx.error_codes import DAQmxErrors
 
 from piezo_daq.emulator.errors import ClientGone, DaqmxStatus
@@ -46,19 +46,22 @@ class AIPath:
         if ai.acq_stopped or ai.ai_buf is None:
             return
         data = dev_ai[[ch.index for ch in ai.channels]]  # fancy index: a copy
-        if not ai.continuous:
-            data = data[:, :max(0, ai.samps_per_chan - ai.acquired)]
+        end = ai.acquisition_end()
+        if end < math.inf:
+            data = data[:, :max(0, int(end) - ai.acquired)]
         quantize_rows(data, ai.channels)
         cap = ai.ai_buf.shape[1]
         m = data.shape[1]
-        if ai.overwrite == OverwriteMode.DO_NOT_OVERWRITE_UNREAD_SAMPLES.value:
+        # Waiting for a reference trigger, the buffer is the card's pretrigger ring: it overwrites itself.
+        ring = ai.ref_line and ai.ref_end is None
+        if ai.overwrite == OverwriteMode.DO_NOT_OVERWRITE_UNREAD_SAMPLES.value and not ring:
             free = cap - (ai.acquired - ai.read_pos)
             if m > free:
                 data, m = data[:, :free], free
                 ai.acq_stopped = True
                 ai.error = DaqmxStatus(DAQmxErrors.SAMPLES_NO_LONGER_AVAILABLE, f"Buffer size (per channel): {cap}",
                                        task_name=ai.name)
-        if m > cap:  # overwrite mode: only the newest cap samples survive
+        if m > cap:  # overwrite mode (or the pretrigger ring): only the newest cap samples survive
             data = data[:, -cap:]
             ai.acquired += m - cap
             m = cap
@@ -68,12 +71,16 @@ class AIPath:
         if m > first:
             ai.ai_buf[:, :m - first] = data[:, first:]
         ai.acquired += m
-        if not ai.continuous and ai.acquired >= ai.samps_per_chan:
+        if ai.acquired >= end and ai.retriggerable and ai.trig_line:
+            self._rearm(ai)  # the record is in: wait for the next start trigger
+        elif ai.acquired >= end:
             ai.acq_stopped = True
             ai.done = True
 
     def _samples_wait(self, ai: Task, need: int) -> float:
         """Wall seconds until ``need`` more AI samples can exist (inf: not by the clock alone)."""
+        if ai.armed:  # only the trigger starts the clock: a periodic PFI edge, or a call (which notifies)
+            return math.inf if ai.trig_at is None else self.clock.wall_until(ai.trig_at)
         if self.clock.paced:
             return math.inf  # only a write (which notifies) makes new samples
         if ai.ai_clock == "own":
@@ -99,16 +106,8 @@ class AIPath:
             raise DaqmxStatus(DAQmxErrors.INVALID_ROUTING_SOURCE_TERMINAL_NAME_ROUTING,
                               f"[emulator] sample clock source {task.clk_src!r} is not emulated; use '' (onboard) or "
                               f"'/{dev.spec.name}/ao/SampleClock'.", task_name=task.name)
-        wait_ao_start = False
-        if task.trig_type == TriggerType.DIGITAL_EDGE.value:
-            if norm_name(task.trig_src) != f"{d}/ao/starttrigger":
-                raise DaqmxStatus(DAQmxErrors.INVALID_ROUTING_SOURCE_TERMINAL_NAME_ROUTING,
-                                  f"[emulator] start trigger source {task.trig_src!r} is not emulated; use "
-                                  f"'/{dev.spec.name}/ao/StartTrigger'.", task_name=task.name)
-            wait_ao_start = True
-        elif task.trig_type != TriggerType.NONE.value:
-            raise DaqmxStatus(DAQmxErrors.ATTRIBUTE_NOT_SUPPORTED_IN_TASK_CONTEXT,
-                              f"[emulator] start trigger type {task.trig_type} is not emulated.", task_name=task.name)
+        line = self._trigger_line(task, dev)
+        ref_line = self._ref_trigger_line(task, dev)
         n = len(task.channels)
         max_rate = dev.spec.ai_max_single_chan_rate if n == 1 else dev.spec.ai_max_multi_chan_rate / n
         eng = dev.ao_engine
@@ -117,25 +116,21 @@ class AIPath:
             raise DaqmxStatus(DAQmxErrors.INVALID_ATTRIBUTE_VALUE,
                               f"Property: SampClk.Rate\nRequested Value: {eff_rate}\n"
                               f"Maximum Value: {max_rate} ({n} channels)", task_name=task.name)
-        if task.hw_timed and task.ai_clock == "own" and eng is not None and eng.active:
-            raise DaqmxStatus(DAQmxErrors.ATTRIBUTE_NOT_SUPPORTED_IN_TASK_CONTEXT,
-                              "[emulator] an AI task on its own clock while a hardware-timed AO task runs is not "
-                              f"emulated; clock AI from '/{dev.spec.name}/ao/SampleClock'.", task_name=task.name)
-        if task.hw_timed and task.ai_clock == "own" and wait_ao_start:
-            raise DaqmxStatus(DAQmxErrors.ATTRIBUTE_NOT_SUPPORTED_IN_TASK_CONTEXT,
-                              "[emulator] AI on its own clock triggered by the AO start trigger is not emulated.",
-                              task_name=task.name)
         task.ai_buf = np.zeros((n, task.ai_capacity()))
         task.acquired = 0
         task.read_pos = 0
         task.acq_stopped = False
         task.first_tick = None
+        task.ref_line, task.ref_at, task.ref_end = ref_line, None, None
         task.start_utc, task.start_dev, task.first_sample_dev = time.time(), self.clock.now(), None
-        if task.hw_timed and task.ai_clock == "own":
-            task.own_t0 = self.clock.now()
-        elif task.ai_clock == "ao" and not wait_ao_start and eng is not None and eng.active:
-            task.first_tick = eng.generated  # the next AO sample clock edge
-        # else: armed; the next AO start sets first_tick = 0
+        if line is not None:
+            self._arm(task, dev, line)  # AI on the AO clock armed on ao/StartTrigger: the AO start fires it
+        else:  # the clock starts now (AI on the AO clock: at its next edge, or the AO's first)
+            try:
+                self._ai_clock_starts(task, dev, task.start_dev, raising=True)
+            except DaqmxStatus:
+                task.ai_buf = None
+                raise
         dev.ai_task = task
 
     def read(self, task: Task, n: int, timeout: float,
@@ -159,8 +154,10 @@ class AIPath:
             self.start_task(task)
         self.advance()
         if n < 0:  # DAQmx_Val_Auto: all available (continuous) / all (finite)
-            n = task.ai_available() if (task.continuous or task.read_all_avail) else task.samps_per_chan - task.read_pos
-        if self.clock.paced and task.ai_clock == "own" and not task.acq_stopped and not self.clock.frozen:
+            first = task.ref_end - task.samps_per_chan if (task.ref_line and task.ref_end is not None) else 0
+            n = (task.ai_available() if (task.continuous or task.read_all_avail or task.retriggerable)
+                 else task.samps_per_chan - (task.read_pos - first))
+        if self.clock.paced and task.ai_clock == "own" and not (task.acq_stopped or task.armed or self.clock.frozen):
             self._acquire_own(task.devices[0], task, n - task.ai_available())
         deadline = math.inf if timeout < 0 else time.monotonic() + timeout
         while True:

@@ -27,16 +27,30 @@ Regeneration
     next pass). After a stop, a restart without a new write generates the same buffer again; a write
     after the stop replaces it.
 
+Onboard FIFO
+    With regeneration off, the card moves written samples from the host buffer into its onboard
+    FIFO (``DeviceSpec.ao_onboard_buf``, 8191 samples on a PCIe-6361) as soon as there is room, at
+    the start as while it runs: a write may put as much as the host buffer's space plus the FIFO's
+    without waiting, and ``SpaceAvail`` counts the host buffer only. NI's non-regenerating example
+    (one 1000-sample buffer, a write of 1000 per loop) is sustained by exactly this.
+
 Underflow
-    With regeneration off, a generation whose buffer runs empty stops at the last written sample
-    (the output holds it) with DAQmx error -200290, reported on the next write, read of the AO task,
-    or ``IsTaskDone``, until the task is stopped; an AI task on the AO clock then gets no more samples.
+    With regeneration off, a generation whose host buffer and FIFO are both empty stops at the last
+    written sample (the output holds it) with DAQmx error -200290, reported on the next write, read
+    of the AO task, or ``IsTaskDone``, until the task is stopped; an AI task on the AO clock then
+    gets no more samples.
+
+Triggers
+    Digital edge start triggers (PFI lines, the AO and AI start triggers, retriggerable finite AI)
+    and the reference trigger of finite AI: :mod:`~piezo_daq.emulator.triggers`, which also says
+    where a PFI edge comes from in an emulator (``fire_pfi``, or ``pfi_periods``).
 
 Modules
     :mod:`~piezo_daq.emulator.spec` (the card's description, backends), :mod:`~piezo_daq.emulator.clock`
     (device time), :mod:`~piezo_daq.emulator.tasks` (channels, devices, tasks),
-    :mod:`~piezo_daq.emulator.ao_path`, :mod:`~piezo_daq.emulator.ai_path` and
-    :mod:`~piezo_daq.emulator.events` (DAQmx events; mixed into :class:`DeviceModel`).
+    :mod:`~piezo_daq.emulator.ao_path`, :mod:`~piezo_daq.emulator.ai_path`,
+    :mod:`~piezo_daq.emulator.events` (DAQmx events) and :mod:`~piezo_daq.emulator.triggers` (mixed
+    into :class:`DeviceModel`).
 """
 
 from __future__ import annotations
@@ -57,11 +71,12 @@ from piezo_daq.emulator.errors import ClientGone, DaqmxStatus
 from piezo_daq.emulator.events import EventPath
 from piezo_daq.emulator.spec import Backend, DeviceSpec, LoopbackBackend
 from piezo_daq.emulator.tasks import Device, Task, norm_name
+from piezo_daq.emulator.triggers import TriggerPath
 
 __all__ = ["DeviceModel"]
 
 
-class DeviceModel(AOPath, AIPath, EventPath):
+class DeviceModel(AOPath, AIPath, EventPath, TriggerPath):
     """Devices, tasks and the shared clock, with DAQmx semantics (module notes).
 
     Every public method takes :attr:`lock` itself where needed; the gRPC server runs each call
@@ -79,13 +94,20 @@ class DeviceModel(AOPath, AIPath, EventPath):
         Wall-time sample clock, or one paced by the data (module notes).
     driver_version : tuple of int
         What the version attributes answer (nidaqmx checks it at start).
+    pfi_periods : mapping, optional
+        ``{"Dev1/PFI0": period_s}``: a square wave on a PFI line, whose edges fire the start triggers
+        armed on it (:mod:`~piezo_daq.emulator.triggers`); nothing else drives an emulated PFI line
+        but :meth:`fire_pfi`.
 
     """
 
     def __init__(self, devices: Sequence[DeviceSpec] = (DeviceSpec(),), *,
                  backends: Mapping[str, Backend] | None = None, time_scale: float = 1.0, clock: str = "wall",
-                 driver_version: tuple[int, int, int] = (25, 5, 0)):
+                 driver_version: tuple[int, int, int] = (25, 5, 0), pfi_periods: Mapping[str, float] | None = None):
         self.driver_version = driver_version
+        self.pfi_periods = {norm_name(k): float(v) for k, v in (pfi_periods or {}).items()}
+        if any(not v > 0 for v in self.pfi_periods.values()):
+            raise ValueError(f"PFI periods must be > 0 s, got {pfi_periods}")
         self.clock = DeviceTime(time_scale, clock)
         self.lock = threading.RLock()
         self.cond = threading.Condition(self.lock)
@@ -184,8 +206,9 @@ class DeviceModel(AOPath, AIPath, EventPath):
         self._emit_all_events()
 
     def _advance_device(self, dev: Device, now: float) -> None:
+        self._fire_due_triggers(dev, now)
         eng = dev.ao_engine
-        if eng is not None and eng.active:
+        if eng is not None and eng.active and not eng.armed:
             if self.clock.paced:
                 # The clock runs on data: everything written is generated now (never an underflow).
                 target = eng.generated if self.clock.frozen else eng.written
@@ -207,12 +230,12 @@ class DeviceModel(AOPath, AIPath, EventPath):
             if eng.active and eng.finite_n is not None and eng.generated >= eng.finite_n:
                 eng.active = False
                 eng.task.done = True
+        self._unlock_ai(dev)
         ai = dev.ai_task
         if (ai is not None and ai.running and ai.ai_clock == "own" and not ai.acq_stopped and ai.hw_timed
-                and not self.clock.paced):
+                and not ai.armed and not self.clock.paced):
             due = max(0, int(math.floor((now - ai.own_t0) * ai.actual_rate + 1e-9)))
-            if not ai.continuous:
-                due = min(due, ai.samps_per_chan)
+            due = int(min(due, ai.acquisition_end()))
             self._acquire_own(dev, ai, due - ai.acquired)
 
     # ------------------------------------------------------------------ task operations
@@ -259,6 +282,8 @@ class DeviceModel(AOPath, AIPath, EventPath):
         task.error = None
         task.ai_buf = None
         task.first_tick = None
+        task.armed, task.trig_at, task.locked, task.trig_line = False, None, False, ""
+        task.ref_line, task.ref_at, task.ref_end = "", None, None
         self.cond.notify_all()
 
     # ------------------------------------------------------------------ write / read

@@ -2,7 +2,8 @@
 
 :class:`NiDaqmxServicer` implements the part of the service (the stubs ship inside the ``nidaqmx``
 package) that the driver and common streaming AO/AI use of ``nidaqmx`` need: system and device
-discovery, channels, sample-clock timing, the AO start trigger, start/stop/clear, buffered writes and
+discovery, channels, sample-clock timing, digital edge start and reference triggers
+(:mod:`~piezo_daq.emulator.triggers`), start/stop/clear, buffered writes and
 reads (also as waveforms), ``GetErrorString`` and the DAQmx events (server-streaming: every N samples, done, the sample
 clock's signal event; :mod:`~piezo_daq.emulator.events`). The attribute RPCs and UNIMPLEMENTED for
 the rest are added to it by :mod:`piezo_daq.emulator.attribute_rpcs`; :mod:`piezo_daq.emulator.server`
@@ -182,6 +183,21 @@ class NiDaqmxServicer(pb_grpc.NiDAQmxServicer):
         self.model.check_not_running(task)
         task.trig_type = TriggerType.NONE.value
         return pb.DisableStartTrigResponse(status=0)
+
+    def CfgDigEdgeRefTrig(self, request, context):  # noqa: N802
+        task = self._task(request)
+        self.model.check_not_running(task)
+        task.ref_type = TriggerType.DIGITAL_EDGE.value
+        task.ref_src = request.trigger_source
+        task.ref_edge = oneof(request, "trigger_edge_enum", Edge.RISING.value)
+        task.pretrig = int(request.pretrigger_samples)
+        return pb.CfgDigEdgeRefTrigResponse(status=0)
+
+    def DisableRefTrig(self, request, context):  # noqa: N802
+        task = self._task(request)
+        self.model.check_not_running(task)
+        task.ref_type = TriggerType.NONE.value
+        return pb.DisableRefTrigResponse(status=0)
 
     # -- control ------------------------------------------------------------------------------
     def StartTask(self, request, context):  # noqa: N802

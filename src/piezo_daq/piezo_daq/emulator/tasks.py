@@ -148,6 +148,20 @@ class Task:
         self.trig_type = TriggerType.NONE.value
         self.trig_src = ""
         self.trig_edge = Edge.RISING.value
+        self.armed = False  # running, its sample clock waiting for the start trigger (emulator.triggers)
+        self.trig_line = ""  # the armed trigger's source: "pfi0", "ao/starttrigger", ...
+        self.trig_at: float | None = None  # device time of the periodic PFI edge that will fire it
+        self.locked = False  # AI on its own clock whose samples are a same-rate AO generation's ticks
+        self.retriggerable = False  # finite AI: a record of samps_per_chan on every start trigger
+        self.record_end = 0  # retriggerable: the current record ends at this sample
+        # reference trigger (finite AI): type, source, edge, pretrigger samples; and this run's state
+        self.ref_type = TriggerType.NONE.value
+        self.ref_src = ""
+        self.ref_edge = Edge.RISING.value
+        self.pretrig = 0
+        self.ref_line = ""  # running with a reference trigger: its source ("pfi8"); "" none
+        self.ref_at: float | None = None  # device time of the periodic PFI edge that will fire it
+        self.ref_end: int | None = None  # fired: acquisition ends at this sample (None: still waiting)
         # streams
         self.regen_mode = RegenerationMode.ALLOW_REGENERATION.value
         self.out_buf_size: int | None = None
@@ -223,7 +237,20 @@ class Task:
         return max(self.samps_per_chan, default_input_buffer(self.rate))
 
     def ai_available(self) -> int:
+        if self.ref_line and self.ref_end is None:
+            return 0  # before the reference trigger the first pretrigger sample is not known
         return self.acquired - self.read_pos
+
+    def acquisition_end(self) -> float:
+        """Samples per channel after which a finite acquisition is done.
+
+        Infinite for a continuous one, and for one whose reference trigger has not come yet.
+        """
+        if self.continuous or (self.ref_line and self.ref_end is None):
+            return math.inf
+        if self.retriggerable:
+            return self.record_end
+        return self.ref_end if self.ref_line else self.samps_per_chan
 
     def space_avail(self) -> int:
         if self.engine is not None:
@@ -240,10 +267,14 @@ class AOGeneration:
         self.device = device
         self.rows = [ch.index for ch in task.channels]
         self.rate = task.actual_rate
-        self.t0 = t0
+        self.t0 = t0  # device time of sample 0 (provisional while armed)
+        self.armed = False  # started, waiting for its start trigger: no sample clock yet
         self.cap = cap
-        self.ring = np.zeros((len(self.rows), cap))
         self.regen = task.regen_mode == RegenerationMode.ALLOW_REGENERATION.value
+        # Without regeneration the card's onboard FIFO holds samples already taken from the host buffer:
+        # written but not generated may reach cap + fifo, so the ring holds both.
+        self.fifo = 0 if self.regen else device.spec.ao_onboard_buf
+        self.ring = np.zeros((len(self.rows), cap + self.fifo))
         self.written = 0
         self.generated = 0
         self.active = True
@@ -256,8 +287,14 @@ class AOGeneration:
 
     def space(self) -> int:
         # With regeneration a sample may be overwritten once it has been generated; generation runs
-        # ahead of the writes by whole passes over the buffer, then all of it may be.
-        return self.cap - max(0, self.written - self.generated)
+        # ahead of the writes by whole passes over the buffer, then all of it may be. Without, the
+        # card moves written samples from the host buffer into its onboard FIFO as soon as there is
+        # room there: the host buffer holds only what the FIFO cannot take yet.
+        return self.cap - max(0, self.written - self.generated - self.fifo)
+
+    def room(self) -> int:
+        """Samples a write can put now without waiting: the host buffer's space and the FIFO's, together."""
+        return self.cap + self.fifo - max(0, self.written - self.generated)
 
     def buffer(self) -> np.ndarray:
         """The samples in the buffer, in buffer order (what a regenerating task generates again after a restart)."""
@@ -265,8 +302,9 @@ class AOGeneration:
 
     def put(self, data: np.ndarray) -> None:
         n = data.shape[1]
-        start = self.written % self.cap
-        first = min(n, self.cap - start)
+        size = self.ring.shape[1]
+        start = self.written % size
+        first = min(n, size - start)
         self.ring[:, start:start + first] = data[:, :first]
         if n > first:
             self.ring[:, :n - first] = data[:, first:]
@@ -276,7 +314,8 @@ class AOGeneration:
         if self.regen:
             idx = (self.generated + np.arange(n)) % max(1, min(self.written, self.cap))
             return self.ring[:, idx]
-        start = self.generated % self.cap
-        if start + n <= self.cap:
+        size = self.ring.shape[1]
+        start = self.generated % size
+        if start + n <= size:
             return self.ring[:, start:start + n]
-        return np.concatenate([self.ring[:, start:], self.ring[:, :n - (self.cap - start)]], axis=1)
+        return np.concatenate([self.ring[:, start:], self.ring[:, :n - (size - start)]], axis=1)
