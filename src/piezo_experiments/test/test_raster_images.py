@@ -7,7 +7,7 @@ from piezo_experiments.raster.gwy import read_gwy, write_gwy
 from piezo_experiments.raster.images import measured_image, open_loop_image, truth_image
 from piezo_experiments.raster.metrics import crossings, line_fit, pair_metrics
 from piezo_feedforward.raster import RasterScan
-from piezo_model.sample import Grating
+from piezo_model.sample import Grating, HeightMap
 
 GRATING = Grating()          # 1 um pitch, 0.5 um pits, 100 nm deep, 8 edges per axis in +-2 um
 
@@ -108,6 +108,26 @@ def _invert(f, value, lo=-3.0, hi=3.0):
         mid = 0.5 * (lo + hi)
         lo, hi = (mid, hi) if f(mid, False) < value else (lo, mid)
     return 0.5 * (lo + hi)
+
+
+def test_measured_image_places_each_sample_where_the_sensor_saw_it(scan):
+    # A tilted plane, h = 0.02 x - 0.01 y + 0.003 (a 2 x 2 height map spanning more than the scan is
+    # exactly that plane): linear interpolation from the samples' own positions reproduces it at every
+    # pixel centre, however irregular the tip's path; placing samples at their pixel centres would not.
+    def plane(x, y):
+        return 0.02 * x - 0.01 * y + 0.003
+
+    corners = np.array([-2.5, 2.5])
+    sample = HeightMap(plane(corners[None, :], corners[:, None]), size_um=(10.0, 10.0), corner_um=(-5.0, -5.0))
+    n = scan.image_samples
+    xd, yd = scan.samples(0, n)
+    ix = scan.index(0, n)
+    xt, yt = xd + 0.1 * np.sin(2 * xd), yd + 0.03 * np.cos(5 * xd)
+    img = measured_image(scan, ix, xt, yt, sample.height_um(xt, yt), "retrace")
+    want = plane(scan.x_centres_um[None, :], scan.y_centres_um[:, None])
+    ok = np.isfinite(img.height_um)
+    assert ok.mean() > 0.9          # NaN only at the ends the tip falls short of
+    np.testing.assert_allclose(img.height_um[ok], want[ok], rtol=0, atol=1e-9)
 
 
 def test_measured_image_is_nan_where_the_tip_never_went(scan):

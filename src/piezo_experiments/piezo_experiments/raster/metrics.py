@@ -11,11 +11,11 @@ exactly only for an edge at the pixel's centre or boundary). NaN pixels break a 
 crossing is interpolated across them).
 
 Only profiles that run through a whole row of features are used, judged by the share of their
-pixels on the features' side of half depth (in the pits, or on the pillars): in the truth image,
-the profiles whose share is within 0.02 of the largest; in an image, the profiles whose share is
-within 0.05 of the truth's. A profile along the band's border, which the tip enters and leaves
-as the slow axis rings or creeps, has features missing or cut and would add crossings that are
-no edges; it is left out.
+pixels on the features' side of half depth (in the pits, or on the pillars): at least 0.8 of the
+largest share among the image's profiles (relative, so that an image whose scale is off keeps
+its rows). A profile along a band's border, which the tip enters and leaves as the slow axis
+rings or creeps, has features missing or cut and would add crossings that are no edges: it is
+mostly left out, and the median over the profiles discards the rest.
 
 Each crossing is matched to an edge of the same polarity (rising or falling) of the *true sample
 rendered on the same grid* (:func:`~piezo_experiments.raster.images.truth_image`), the nearest
@@ -47,23 +47,17 @@ import numpy as np
 __all__ = ["EdgeSet", "axis_edges", "crossings", "image_metrics", "line_fit", "pair_metrics",
            "rms_height_error_nm", "trace_retrace_offset_nm"]
 
-FULL_ROW_TOLERANCE = 0.02  # a truth profile through a row of features: its feature share within this of the largest
-FRACTION_TOLERANCE = 0.05  # an image's profile: its feature share within this of the truth's (1/8 of 4 pitches: 0.06)
+FULL_ROW_SHARE = 0.8      # a profile through a whole row of features: its feature share this much of the largest
 MIN_FOUND_FRACTION = 0.5  # of the profiles: an edge found less often is dropped
 
 
 @dataclasses.dataclass(frozen=True)
 class EdgeSet:
-    """Edges of one image along one axis.
-
-    Positions [um] (NaN where not found), polarity, profiles used, and the share of a used
-    profile's pixels on the features' side (their median).
-    """
+    """Edges of one image along one axis: positions [um] (NaN where not found), polarity, profiles used."""
 
     positions_um: np.ndarray
     polarity: np.ndarray
     profiles: int
-    feature_fraction: float
 
     @property
     def found(self) -> int:
@@ -123,24 +117,20 @@ def axis_edges(image, grating, axis: str, reference: EdgeSet | None = None) -> E
         ref_pos, ref_pol = reference.positions_um, reference.polarity
     tolerance = grating.pitch_um[a] / 2
     fraction = _feature_fraction(profiles, threshold, grating.kind == "pits")
-    if reference is None:
-        full = float(np.max(fraction)) if len(fraction) else 0.0
-        used = np.flatnonzero((fraction > 0) & (fraction >= full - FULL_ROW_TOLERANCE))
-    else:
-        full = reference.feature_fraction
-        used = np.flatnonzero(np.abs(fraction - full) <= FRACTION_TOLERANCE)
+    full = float(np.max(fraction)) if len(fraction) else 0.0
+    used = np.flatnonzero((fraction > 0) & (fraction >= FULL_ROW_SHARE * full))
     found = np.full((len(used), len(ref_pos)), np.nan)
     for row, j in enumerate(used):
         pos, pol = crossings(profiles[j], coords, threshold)
         found[row] = _match(pos, pol, ref_pos, ref_pol, tolerance)
     if not len(used):
-        return EdgeSet(np.full(len(ref_pos), np.nan), np.asarray(ref_pol, dtype=float), 0, full)
+        return EdgeSet(np.full(len(ref_pos), np.nan), np.asarray(ref_pol, dtype=float), 0)
     hits = np.count_nonzero(np.isfinite(found), axis=0)
     enough = hits >= max(1, MIN_FOUND_FRACTION * len(used))
     median = np.full(len(ref_pos), np.nan)
     if np.any(enough):
         median[enough] = np.nanmedian(found[:, enough], axis=0)
-    return EdgeSet(median, np.asarray(ref_pol, dtype=float), len(used), float(np.median(fraction[used])))
+    return EdgeSet(median, np.asarray(ref_pol, dtype=float), len(used))
 
 
 def line_fit(reference_um, measured_um, scan_size_um: float) -> tuple[float, float]:
