@@ -182,7 +182,10 @@ class RasterScan:
     offset_um : float or (float, float)
         Centre of the scan (x, y) [um].
     fast_shape : {'triangle', 'smoothed'}
+        Linear ramps, or the paper's triangle filtered to ``harmonics`` odd harmonics (no corners:
+        what Table 3 tracks; a sharp triangle's corners ring the 213 Hz mode under DC-gain input).
     slow_shape : {'staircase', 'ramp'}
+        One level per line, or a constant speed.
     step_fraction : float
         Duration of a staircase step, in lines, in (0, 1).
     flyback_lines : int
@@ -190,6 +193,7 @@ class RasterScan:
     harmonics : int
         Odd harmonics of the smoothed triangle (paper: 3).
     sample_rate_hz : float
+        The clock both axes share [Hz].
 
     """
 
