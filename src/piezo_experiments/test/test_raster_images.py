@@ -60,6 +60,7 @@ def test_a_perfect_scan_has_no_error(scan):
     m = metrics(images(scan, lambda x, back: x), "open_loop")
     for d in ("trace", "retrace"):
         assert m[d]["edges_x"] == m[d]["edges_x_truth"] == 8 and m[d]["edges_y"] == 8
+        assert not m[d]["folded_x"] and not m[d]["folded_y"]
         for key in ("pitch_error_x_percent", "linearity_x_percent", "pitch_error_y_percent", "linearity_y_percent",
                     "rms_height_error_nm"):
             assert abs(m[d][key]) < 1e-9
@@ -101,6 +102,13 @@ def test_a_bow_is_a_linearity_error_and_the_measured_positions_remove_it(scan):
     r = metrics(imgs, "measured")
     assert r["trace"]["linearity_x_percent"] < 0.1 * linearity
     assert abs(r["trace"]["pitch_error_x_percent"]) < 0.1
+
+
+def test_a_tip_moving_backwards_folds_the_image(scan):
+    # A 0.3 um, 5-cycle ripple along the line: the tip runs backwards where the ripple's slope beats the
+    # scan's, and crosses some edges three times.
+    m = metrics(images(scan, lambda x, back: x + 0.3 * np.sin(2 * np.pi * 5 * (x + 2) / 4)), "open_loop")
+    assert m["trace"]["folded_x"] and not m["trace"]["folded_y"]
 
 
 def _invert(f, value, lo=-3.0, hi=3.0):

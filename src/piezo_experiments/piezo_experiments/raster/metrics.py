@@ -25,7 +25,9 @@ the truth image's own crossings, found the same way, so a perfect scan has zero 
 moved sits elsewhere in its pixel, so differences are good to about 0.1 pixel. An image distorted
 by more than half a pitch (or folded: the tip moving backwards within a line, as when the 213 Hz
 mode rings) loses edges (``edges_*`` says how many were found): its linearity error is then a
-lower bound.
+lower bound. A folded image also has more crossings per profile than the truth (``folded_*``):
+a crossing matched within half a pitch may then belong to another pass over the edge, and the
+linearity error is no more than an indication.
 
 **Per image and axis** (x fast, y slow): fit the image's edge positions m_k against the truth's
 e_k with a straight line, m = a + b e (least squares):
@@ -53,11 +55,16 @@ MIN_FOUND_FRACTION = 0.5  # of the profiles: an edge found less often is dropped
 
 @dataclasses.dataclass(frozen=True)
 class EdgeSet:
-    """Edges of one image along one axis: positions [um] (NaN where not found), polarity, profiles used."""
+    """Edges of one image along one axis.
+
+    Positions [um] (NaN where not found), polarity, profiles used, and the median number of
+    crossings per profile (more than the truth's: the image is folded).
+    """
 
     positions_um: np.ndarray
     polarity: np.ndarray
     profiles: int
+    crossings: int = 0
 
     @property
     def found(self) -> int:
@@ -120,9 +127,11 @@ def axis_edges(image, grating, axis: str, reference: EdgeSet | None = None) -> E
     full = float(np.max(fraction)) if len(fraction) else 0.0
     used = np.flatnonzero((fraction > 0) & (fraction >= FULL_ROW_SHARE * full))
     found = np.full((len(used), len(ref_pos)), np.nan)
+    counts = np.zeros(len(used), dtype=np.int64)
     for row, j in enumerate(used):
         pos, pol = crossings(profiles[j], coords, threshold)
         found[row] = _match(pos, pol, ref_pos, ref_pol, tolerance)
+        counts[row] = len(pos)
     if not len(used):
         return EdgeSet(np.full(len(ref_pos), np.nan), np.asarray(ref_pol, dtype=float), 0)
     hits = np.count_nonzero(np.isfinite(found), axis=0)
@@ -130,7 +139,7 @@ def axis_edges(image, grating, axis: str, reference: EdgeSet | None = None) -> E
     median = np.full(len(ref_pos), np.nan)
     if np.any(enough):
         median[enough] = np.nanmedian(found[:, enough], axis=0)
-    return EdgeSet(median, np.asarray(ref_pol, dtype=float), len(used))
+    return EdgeSet(median, np.asarray(ref_pol, dtype=float), len(used), int(np.median(counts)))
 
 
 def line_fit(reference_um, measured_um, scan_size_um: float) -> tuple[float, float]:
@@ -173,6 +182,7 @@ def image_metrics(image, truth, grating) -> tuple[dict, dict]:
         out[f"linearity_{axis}_percent"] = linearity
         out[f"edges_{axis}"] = got.found
         out[f"edges_{axis}_truth"] = ref.found
+        out[f"folded_{axis}"] = bool(got.crossings > ref.crossings)
         edges[axis] = got
     out["rms_height_error_nm"] = rms_height_error_nm(image, truth)
     out["valid_pixel_fraction"] = float(np.mean(np.isfinite(image.height_um)))
