@@ -139,7 +139,9 @@ class GeneratorCore:
     def _describe(self, first_sample: int, transition: int) -> TrajectoryDescription:
         t = self.trajectory
         period = int(t.period_samples or 0)
-        freq = self.fs / period if period else 0.0
+        # The period is the whole-sample repeat: k = cycles_per_period cycles of the fundamental f
+        # (k = 1 where fs / f is an integer), so f = k fs / P; consumers get k back as P f / fs.
+        freq = t.cycles_per_period * self.fs / period if period else 0.0
         return TrajectoryDescription(self.params["trajectory"], self.fs, float(freq), period, int(first_sample),
                                      int(transition), float(self.params["amplitude_um"]),
                                      float(self.params["offset_um"]))

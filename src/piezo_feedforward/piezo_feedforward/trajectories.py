@@ -2,14 +2,17 @@
 
 Every trajectory answers ``samples(first_sample, n)`` with y_d[first_sample : first_sample + n],
 computed from the sample index alone (no state), so any block is reproducible and consecutive
-blocks are contiguous by construction. Periodic trajectories with an integer period
+blocks are contiguous by construction. Periodic trajectories with a whole-sample period
 (``period_samples``) are evaluated from ``n mod period_samples``: they repeat exactly, however
 long the run, which is what the periodic (FFT) inverse and frequency-response identification
-need.
+need. That period is the smallest whole-sample REPEAT, L = k fs / f samples for the smallest
+whole number k of cycles (``cycles_per_period``; k <= 64) that makes it an integer: 75 Hz at
+62.5 kS/s (the NI card's 1e8 / 1600) has no whole-sample cycle (833.33 samples) but repeats
+every 3 cycles, L = 2500. Where fs / f is an integer, k = 1 and the period is one cycle.
 
 The paper's trajectory (Sec. 3.1) is :class:`FilteredTriangle`: a ±2 um triangle wave filtered to
 the first three components of its Fourier expansion. The default sample rate, 63 kHz, gives an
-integer number of samples per period at every frequency of Table 3 (10, 25, ..., 250 Hz).
+integer number of samples per cycle at every frequency of Table 3 (10, 25, ..., 250 Hz).
 """
 
 from __future__ import annotations
@@ -31,6 +34,7 @@ __all__ = [
     "Staircase",
     "Trajectory",
     "make_trajectory",
+    "whole_sample_repeat",
 ]
 
 
@@ -48,11 +52,31 @@ def _check_finite(name: str, value) -> float:
     return value
 
 
-def _integer_period(frequency_hz: float, sample_rate_hz: float) -> int | None:
-    """Return fs / f if it is an integer (to 1e-9 relative), else None."""
-    ratio = sample_rate_hz / frequency_hz
-    p = round(ratio)
-    return int(p) if p >= 1 and abs(ratio - p) <= 1e-9 * ratio else None
+#: Most cycles a whole-sample repeat may span (a longer repeat is not worth a period).
+MAX_CYCLES_PER_PERIOD = 64
+
+
+def whole_sample_repeat(frequency_hz: float, sample_rate_hz: float,
+                        max_cycles: int = MAX_CYCLES_PER_PERIOD) -> tuple[int, int] | None:
+    """The smallest whole-sample repeat of a frequency: ``(L, k)`` with L = k fs / f an integer.
+
+    k is the smallest number of whole cycles (1 .. ``max_cycles``) whose length is an integer
+    number of samples (to 1e-9 relative); None if there is none. 75 Hz at 62 500 S/s: (2500, 3);
+    at 63 000 S/s: (840, 1).
+    """
+    ratio = float(sample_rate_hz) / float(frequency_hz)   # samples per cycle
+    for k in range(1, int(max_cycles) + 1):
+        length = k * ratio
+        n = round(length)
+        if n >= 1 and abs(length - n) <= 1e-9 * length:
+            return int(n), k
+    return None
+
+
+def _integer_period(frequency_hz: float, sample_rate_hz: float) -> tuple[int | None, int]:
+    """``(period_samples, cycles_per_period)``: the whole-sample repeat, or (None, 1) if there is none."""
+    repeat = whole_sample_repeat(frequency_hz, sample_rate_hz)
+    return repeat if repeat is not None else (None, 1)
 
 
 class Trajectory:
@@ -63,7 +87,11 @@ class Trajectory:
     sample_rate_hz : float
         Sample rate the sample index refers to.
     period_samples : int or None
-        Exact integer period, or None if the trajectory is not periodic on the sample grid.
+        Exact integer period: the smallest whole-sample repeat (``cycles_per_period`` cycles of
+        the fundamental), or None if the trajectory is not periodic on the sample grid.
+    cycles_per_period : int
+        Cycles k of the fundamental in one period (1 unless fs / f is not an integer; 1 for
+        trajectories defined by their period: multisine, chirp, file).
     max_frequency_hz : float
         Highest frequency the trajectory contains (by design).
 
@@ -71,6 +99,7 @@ class Trajectory:
 
     sample_rate_hz: float = DEFAULT_SAMPLE_RATE_HZ
     period_samples: int | None = None
+    cycles_per_period: int = 1
     max_frequency_hz: float = 0.0
 
     def samples(self, first_sample: int, n: int) -> np.ndarray:
@@ -83,9 +112,10 @@ class Trajectory:
         return self._at(idx)
 
     def one_period(self) -> np.ndarray:
-        """Samples 0 .. period_samples - 1 (for the periodic FFT inverse)."""
+        """Samples 0 .. period_samples - 1: one whole-sample repeat (``cycles_per_period`` cycles)."""
         if self.period_samples is None:
-            raise ValueError(f"{type(self).__name__} has no integer period at {self.sample_rate_hz} Hz")
+            raise ValueError(f"{type(self).__name__} has no integer period (no whole-sample repeat within "
+                             f"{MAX_CYCLES_PER_PERIOD} cycles) at {self.sample_rate_hz} Hz")
         return self.samples(0, self.period_samples)
 
     def _at(self, idx: np.ndarray) -> np.ndarray:  # pragma: no cover - abstract
@@ -102,14 +132,16 @@ class _TableTrajectory(Trajectory):
 
 
 class _PhaseTrajectory(Trajectory):
-    """Helper: phase in cycles of a base frequency, exact modulo an integer period."""
+    """Helper: phase in cycles of a base frequency, exact modulo the whole-sample repeat."""
 
     frequency_hz: float
 
     def _cycles(self, idx: np.ndarray) -> np.ndarray:
         if self.period_samples is not None:
-            # Reduce the index first: exact periodicity and no precision loss on long runs.
-            return np.mod(idx, self.period_samples) / self.period_samples
+            # Fraction of a cycle, k (n mod L) / L mod 1, in integers until the one division:
+            # exact periodicity over L, no precision loss on long runs (k = 1: (n mod L) / L).
+            p = self.period_samples
+            return np.mod(self.cycles_per_period * np.mod(idx, p), p) / p
         return np.mod(idx * (self.frequency_hz / self.sample_rate_hz), 1.0)
 
 
@@ -151,7 +183,7 @@ class FilteredTriangle(_PhaseTrajectory):
             raise ValueError(
                 f"highest harmonic {2 * self.harmonics - 1} x {self.frequency_hz} Hz = {self.max_frequency_hz} Hz "
                 f"is not below the Nyquist frequency {self.sample_rate_hz / 2} Hz")
-        self.period_samples = _integer_period(self.frequency_hz, self.sample_rate_hz)
+        self.period_samples, self.cycles_per_period = _integer_period(self.frequency_hz, self.sample_rate_hz)
         k = np.arange(self.harmonics)
         self._orders = 2 * k + 1
         self._coeffs = (-1.0) ** k / self._orders**2
@@ -177,7 +209,7 @@ class Sine(_PhaseTrajectory):
         self.offset_um = _check_finite("offset_um", offset_um)
         self.phase_rad = _check_finite("phase_rad", phase_rad)
         self.max_frequency_hz = self.frequency_hz
-        self.period_samples = _integer_period(self.frequency_hz, self.sample_rate_hz)
+        self.period_samples, self.cycles_per_period = _integer_period(self.frequency_hz, self.sample_rate_hz)
 
     def _at(self, idx):
         return self.amplitude_um * np.sin(2 * np.pi * self._cycles(idx) + self.phase_rad) + self.offset_um
@@ -380,7 +412,7 @@ class Ramp(_PhaseTrajectory):
         self.flyback_fraction = _check_finite("flyback_fraction", flyback_fraction)
         if not 0 < self.flyback_fraction < 1:
             raise ValueError(f"flyback_fraction must be in (0, 1), got {flyback_fraction!r}")
-        self.period_samples = _integer_period(self.frequency_hz, self.sample_rate_hz)
+        self.period_samples, self.cycles_per_period = _integer_period(self.frequency_hz, self.sample_rate_hz)
         # The flyback's raised cosine has its energy below about 1 / (flyback time).
         self.max_frequency_hz = self.frequency_hz / self.flyback_fraction
 
@@ -413,7 +445,7 @@ class Staircase(_PhaseTrajectory):
         self.flyback_fraction = _check_finite("flyback_fraction", flyback_fraction)
         if not 0 < self.flyback_fraction < 1:
             raise ValueError(f"flyback_fraction must be in (0, 1), got {flyback_fraction!r}")
-        self.period_samples = _integer_period(self.frequency_hz, self.sample_rate_hz)
+        self.period_samples, self.cycles_per_period = _integer_period(self.frequency_hz, self.sample_rate_hz)
         self.max_frequency_hz = self.frequency_hz * self.steps / self.flyback_fraction
 
     def _at(self, idx):

@@ -63,12 +63,14 @@ def test_blocks_are_contiguous_and_reproducible():
 
 
 def test_non_integer_period():
-    tri = FilteredTriangle(77.7)
-    assert tri.period_samples is None
+    # 77.77 Hz at 63 kS/s: 900000 / 1111 samples per cycle, a whole number only every 1111 cycles
+    # (more than the 64 a period may span). (77.7 Hz has one: 30000 samples, 37 cycles.)
+    tri = FilteredTriangle(77.77)
+    assert tri.period_samples is None and tri.cycles_per_period == 1
     with pytest.raises(ValueError, match="no integer period"):
         tri.one_period()
     t = np.arange(100) / FS_HZ
-    w = 2 * np.pi * 77.7 * t
+    w = 2 * np.pi * 77.77 * t
     expected = 2.0 / (1 + 1 / 9 + 1 / 25) * (np.sin(w) - np.sin(3 * w) / 9 + np.sin(5 * w) / 25)
     assert np.allclose(tri.samples(0, 100), expected, atol=1e-12)
 
