@@ -245,7 +245,8 @@ def bag_trajectory(bag_dir, desired: WaveformSeries) -> dict:
     Returns
     -------
     dict
-        ``frequency_hz``, ``period_samples``, ``range_um``, ``kind``, ``holds_from_sample``
+        ``frequency_hz``, ``period_samples`` (the whole-sample repeat), ``cycles_per_period`` (cycles
+        of ``frequency_hz`` in it), ``range_um``, ``kind``, ``holds_from_sample``
         (first sample the description is valid for), ``phase_origin_sample`` (a sample where a
         period starts) and ``source`` (``"trajectory topic"`` or ``"desired signal"``).
 
@@ -256,12 +257,16 @@ def bag_trajectory(bag_dir, desired: WaveformSeries) -> dict:
         info = infos[-1]
         f = float(info.frequency_hz)
         period = int(info.period_samples) or int(round(fs / f))   # 0: no whole-sample period; as run_window
-        return {"frequency_hz": f, "period_samples": period, "range_um": 2 * float(info.amplitude_um),
+        # The period is the whole-sample repeat, k = P f / fs cycles (k = 1 where fs / f is an integer).
+        cycles = max(1, round(period * f / fs)) if info.period_samples else 1
+        return {"frequency_hz": f, "period_samples": period, "cycles_per_period": cycles,
+                "range_um": 2 * float(info.amplitude_um),
                 "kind": str(info.kind), "holds_from_sample": int(info.first_sample) + int(info.transition_samples),
                 "phase_origin_sample": 0, "source": "trajectory topic"}
     period = estimate_period(desired.samples)
     finite = desired.samples[np.isfinite(desired.samples)]
-    return {"frequency_hz": fs / period, "period_samples": period, "range_um": float(finite.max() - finite.min()),
+    return {"frequency_hz": fs / period, "period_samples": period, "cycles_per_period": 1,
+            "range_um": float(finite.max() - finite.min()),
             "kind": "unknown", "holds_from_sample": desired.first_sample,
             "phase_origin_sample": desired.first_sample, "source": "desired signal"}
 

@@ -14,15 +14,17 @@ import numpy as np
 __all__ = ["branch_crossings", "crossing_fit_half_width"]
 
 
-def crossing_fit_half_width(period_samples: int | None) -> int:
-    """Neighbourhood for the width fit: 1/16 of a period, at most 32 samples (0.5 ms at 63 kS/s).
+def crossing_fit_half_width(period_samples: int | None, cycles_per_period: int = 1) -> int:
+    """Neighbourhood for the width fit: 1/16 of a cycle, at most 32 samples (0.5 ms at 63 kS/s).
 
-    Near a zero crossing the filtered triangle is straight for about a quarter period on
-    each side, so 1/16 of a period adds no curvature bias while averaging the noise.
+    Near a zero crossing the filtered triangle is straight for about a quarter cycle on
+    each side, so 1/16 of a cycle adds no curvature bias while averaging the noise. A period
+    that is a whole-sample repeat of ``cycles_per_period`` cycles (fs / f not an integer) is
+    divided by that count first: the fit must not reach past the straight part of one cycle.
     """
     if not period_samples:
         return 1
-    return int(max(1, min(32, period_samples // 16)))
+    return int(max(1, min(32, period_samples // (16 * max(1, int(cycles_per_period))))))
 
 
 def branch_crossings(

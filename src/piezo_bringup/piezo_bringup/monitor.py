@@ -3,9 +3,11 @@
 :class:`MonitorCore` is what the ``tracking_monitor`` node runs. It aligns the two streams by
 ``first_sample`` (:class:`~piezo_bringup.tracking.TrackingAligner`) on windows of whole periods of
 the trajectory the generator announces (``trajectory`` topic): period P, and the sample from which
-it holds. Windows start on the period grid k P after that sample and its cross-fade, and the first
-``discard_periods`` are skipped (the transient). Until a trajectory is announced, windows are
-``window_samples`` long.
+it holds. Windows start on the period grid j P after that sample and its cross-fade, and the first
+``discard_periods`` are skipped (the transient). P is the trajectory's whole-sample repeat, P f / fs
+cycles of its frequency f (one where fs / f is an integer): windows and the discarded transient are
+whole repeats, the crossing fit of the hysteresis width spans part of one cycle. Until a
+trajectory is announced, windows are ``window_samples`` long.
 
 It resynchronises by itself: a stream that restarts (its sequencer says so) or jumps ahead by more
 than the aligner can hold starts a new segment at the next period boundary, so one block with an
@@ -53,6 +55,7 @@ class MonitorCore:
         self.intakes = {s: BlockIntake(BlockSequencer(None, {"position": {"um"}}), self.report, stream=s,
                                        hold_nonfinite=False) for s in STREAMS}
         self.period_samples: int | None = None
+        self.cycles_per_period = 1
         self.trajectory_first = 0
         self.transition = 0
         self.sample_rate: float | None = None
@@ -66,8 +69,8 @@ class MonitorCore:
         if self.params["window_periods"]:
             return int(self.params["window_periods"])
         if self.period_samples and self.sample_rate:
-            f = self.sample_rate / self.period_samples
-            return max(1, math.ceil(0.2 * f))
+            repeat_hz = self.sample_rate / self.period_samples   # whole periods of about 0.2 s
+            return max(1, math.ceil(0.2 * repeat_hz))
         return 1
 
     def _aligner(self, from_sample: int) -> _Segment:
@@ -77,7 +80,7 @@ class MonitorCore:
             aligner = TrackingAligner(p, window_periods=self._window_periods(), range_um=self.params["range_um"],
                                       offset_um=self.params["offset_um"], phase_origin_sample=origin,
                                       discard_samples=self.params["discard_periods"] * p,
-                                      fit_half_width=crossing_fit_half_width(p))
+                                      fit_half_width=crossing_fit_half_width(p, self.cycles_per_period))
         else:
             origin = int(from_sample)
             aligner = TrackingAligner(None, window_samples=self.params["window_samples"],
@@ -86,12 +89,18 @@ class MonitorCore:
         return _Segment(aligner, origin)
 
     def set_trajectory(self, period_samples: int, first_sample: int, transition_samples: int = 0,
-                       sample_rate: float | None = None) -> list[TrackingStats]:
-        """A trajectory announced by the generator: new windows from where it takes full effect."""
+                       sample_rate: float | None = None, frequency_hz: float = 0.0) -> list[TrackingStats]:
+        """A trajectory announced by the generator: new windows from where it takes full effect.
+
+        ``frequency_hz`` (TrajectoryInfo's) gives the cycles per period, round(P f / fs); 0: one.
+        """
         self.period_samples = int(period_samples) or None
         self.trajectory_first, self.transition = int(first_sample), int(transition_samples)
         if sample_rate:
             self.sample_rate = float(sample_rate)
+        cycles = (self.period_samples * float(frequency_hz) / self.sample_rate
+                  if self.period_samples and frequency_hz and self.sample_rate else 1.0)
+        self.cycles_per_period = max(1, round(cycles))
         start = self.trajectory_first + self.transition
         out = []
         for seg in self.segments:

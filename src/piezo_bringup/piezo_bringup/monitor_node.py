@@ -48,9 +48,10 @@ class TrackingMonitor(Node):
 
     def _on_trajectory(self, msg: TrajectoryInfo) -> None:
         for stats in self.core.set_trajectory(msg.period_samples, msg.first_sample, msg.transition_samples,
-                                              msg.sample_rate):
+                                              msg.sample_rate, msg.frequency_hz):
             self._publish(stats)
-        self.get_logger().info(f"trajectory {msg.kind}: period {msg.period_samples} samples from sample "
+        self.get_logger().info(f"trajectory {msg.kind}: period {msg.period_samples} samples "
+                               f"({self.core.cycles_per_period} cycles of {msg.frequency_hz:g} Hz) from sample "
                                f"{msg.first_sample}")
 
     def _on_block(self, stream: str, msg: Waveform) -> None:
