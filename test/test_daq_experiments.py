@@ -121,11 +121,12 @@ def _cell(rows: list, freq_hz: float, method: str) -> float:
 
 
 def test_ilc_through_the_driver_keeps_the_best_wave_table(tmp_path):
-    # 100 Hz: a whole-sample period at the card's 62500 S/s (625 samples); 75 Hz has none there (833.3), and
-    # learning needs one. No rate a 100 MHz timebase makes exactly has one at 75 Hz (3 does not divide 1e8).
-    r = experiment(tmp_path, "daq", "ilc", "--drive", "voltage", "--freq", "100", "--iterations", "2")
+    # 75 Hz at the card's 62500 S/s: 833.33 samples a cycle (no rate a 100 MHz timebase makes exactly gives
+    # a whole one: 3 does not divide 1e8), so the learner's period is the whole-sample repeat, 3 cycles.
+    r = experiment(tmp_path, "daq", "ilc", "--drive", "voltage", "--freq", "75", "--iterations", "2")
     print(f"ilc: {r['rms_per_iteration']}, final raw {r['final_raw_rms_percent']}, "
           f"repeatable {r['initial_repeatable_rms_percent']} -> {r['final_repeatable_rms_percent']}")
+    assert (r["period_samples"], r["cycles_per_period"]) == (2500, 3)
     assert r["iterations"] == 2 and r["gaps"] == {"amplifier_input": 0, "measured_position": 0}
     # Learning keeps the best table (README, "Learning"): the final run replays the iteration with the least
     # repeatable error, and measures it again within 1 % (the sensor noise differs between the two runs).

@@ -123,7 +123,11 @@ def analyse(bag, periods: int | None = None, first_sample: int | None = None) ->
         raise AnalysisError(f"{bag}: no message on {', '.join(empty)} (recorded but empty)")
     desired, measured = _series(loaded, "desired_position"), _series(loaded, "measured_position")
     traj = bag_trajectory(bag, desired)
-    f, period = traj["frequency_hz"], traj["period_samples"]
+    f, repeat = traj["frequency_hz"], traj["period_samples"]
+    # Windows of whole cycles, as analyse_bag's run_window places them: one cycle rounded to the
+    # sample grid (the bag's period itself where that is one cycle; a repeat of k > 1 cycles,
+    # fs / f not an integer, would count k cycles as one).
+    period = repeat if traj["cycles_per_period"] == 1 else int(round(desired.sample_rate / f))
     discard = max(2, math.ceil(SETTLE_S * f))
     wanted = int(periods) if periods else max(3, int(MEASURE_S * f))
     if first_sample is None:
@@ -140,7 +144,8 @@ def analyse(bag, periods: int | None = None, first_sample: int | None = None) ->
     _, _, arrays, _ = run_window(bag, f, discard, n_periods, first_sample)
     drive = _drive_of(bag, loaded)
     dc = _is_dc_gain(arrays["amplifier_input"], arrays["desired_position"])
-    result.update({"bag": str(bag), "frequency_hz": f, "period_samples": period, "sample_rate_hz": desired.sample_rate,
+    result.update({"bag": str(bag), "frequency_hz": f, "period_samples": repeat,
+                   "cycles_per_period": traj["cycles_per_period"], "sample_rate_hz": desired.sample_rate,
                    "range_um": traj["range_um"], "trajectory_kind": traj["kind"], "trajectory_source": traj["source"],
                    "window_first_sample": int(first_sample), "drive": drive, "input": "dc" if dc else "feedforward",
                    "method": f"{drive}_{'dc' if dc else 'ff'}" if drive else None})
@@ -175,8 +180,11 @@ def cmd_analyse(args) -> int:
     label = (paper.METHOD_LABELS.get(method) or f"{result['drive'] or 'unknown'} drive, "
              f"{'DC gain' if result['input'] == 'dc' else 'feedforward'}")
     print(f"{result['bag']}: {result['trajectory_kind']} trajectory at {result['frequency_hz']:g} Hz (period "
-          f"{result['period_samples']} samples, from the {result['trajectory_source']}); {result['measured_periods']} "
-          f"periods from sample {result['window_first_sample']} after {result['discarded_periods']} discarded")
+          f"{result['period_samples']} samples"
+          + (f" = {result['cycles_per_period']} cycles" if result["cycles_per_period"] > 1 else "")
+          + f", from the {result['trajectory_source']}); {result['measured_periods']} "
+          f"{'cycles' if result['cycles_per_period'] > 1 else 'periods'} from sample {result['window_first_sample']} "
+          f"after {result['discarded_periods']} discarded")
     print_run_report(f"{label}, {result['frequency_hz']:g} Hz", result, result["range_um"])
     print(replay_line(result["replay"]))
     if args.out:

@@ -73,7 +73,7 @@ import scipy.signal
 from piezo_bringup.analysis import complete_windows, load_run
 from piezo_bringup.graph_run import GraphSession
 from piezo_bringup.tracking import branch_crossings, crossing_fit_half_width
-from piezo_feedforward.trajectories import Chirp
+from piezo_feedforward.trajectories import Chirp, whole_sample_repeat
 from piezo_model.builders.amplifier import amplifier_from_params
 from piezo_model.drives import model_for_drive
 from piezo_model.lti import load_model
@@ -320,7 +320,10 @@ def cmd_hysteresis(args) -> int:
     np.savetxt(csv_path, np.column_stack([np.arange(start, stop), yd, y]), delimiter=",",
                header="sample,desired_um,measured_um", comments="", fmt=["%d", "%.6f", "%.6f"])
     png_path = out / f"{stem}.png"
-    _loop_png(png_path, yd, y, rising, falling, run, args, period)
+    # The loop average needs a whole-sample repeat: one cycle where fs / f is an integer (then
+    # it is ``period``), else k cycles (75 Hz at 62 500 S/s: 2500 samples, 3 cycles).
+    repeat = whole_sample_repeat(args.freq, s["desired_position"].sample_rate) or (period, 1)
+    _loop_png(png_path, yd, y, rising, falling, run, args, repeat)
     paper_pct = paper.HYSTERESIS_10HZ_PERCENT.get(args.drive) if args.freq == 10 else None
     print(f"{args.drive} drive, DC gain, {args.freq:g} Hz: hysteresis {run['hysteresis_width_um']:.4f} um = "
           f"{run['hysteresis_width_percent']:.2f} % of the {cfg.range_um:g} um range"
@@ -341,12 +344,14 @@ def cmd_hysteresis(args) -> int:
     return 0
 
 
-def _loop_png(path: Path, yd, y, rising, falling, run, args, period: int) -> None:
+def _loop_png(path: Path, yd, y, rising, falling, run, args, repeat: tuple[int, int]) -> None:
+    """The loop; ``repeat`` = (samples, cycles) of the whole-sample repeat the average is taken over."""
     fig, ax = plt.subplots(figsize=(5.6, 5.6))
+    period, cycles = repeat
     n = len(yd) // period
-    ax.plot(yd, y, "-", color="0.75", lw=0.4, label=f"measured, {n} periods")
+    ax.plot(yd, y, "-", color="0.75", lw=0.4, label=f"measured, {args.periods} periods")
     ax.plot(yd[:period], np.nanmean(y[:n * period].reshape(n, period), axis=0), "-", color="k", lw=1.2,
-            label="period average")
+            label="period average" if cycles == 1 else f"average over {cycles}-cycle repeats")
     ax.plot([-2.2, 2.2], [-2.2, 2.2], ":", color="0.6", lw=0.8, label="output = input")
     hi, lo = float(np.mean(falling)), float(np.mean(rising))
     ax.plot([0, 0], [lo, hi], "o", color="C3", ms=4, label="output at zero input")

@@ -14,7 +14,11 @@ segmented into the runs of identical periods each table produced; per table, the
 periods after the settling time give the raw rms error (sensor noise included: its rms is the
 floor, ``noise_floor_percent``) and the repeatable error (rms of the period-averaged error; also
 debiased: the across-period noise variance / M removed). The final numbers are the last table's,
-over ``--final-periods`` periods (default max(40, 1 s)).
+over ``--final-periods`` periods (default: whole periods of at least 40 cycles and 1 s).
+
+A period is the trajectory's whole-sample repeat (``period_samples`` of the JSON): one cycle where
+fs / f is an integer, else the fewest whole cycles that are (``cycles_per_period``; 75 Hz at the
+NI card's 62 500 S/s: 2500 samples, 3 cycles).
 """
 
 from __future__ import annotations
@@ -30,6 +34,7 @@ from piezo_bringup.analysis import AnalysisError, complete_windows, load_run
 from piezo_bringup.graph import default_params_file, positioning_graph
 from piezo_bringup.graph_run import GraphSession, run_until
 from piezo_feedforward.learning import period_statistics
+from piezo_feedforward.trajectories import MAX_CYCLES_PER_PERIOD, whole_sample_repeat
 from piezo_waveform.ros_glue import waveform_qos
 
 from piezo_experiments.common import (
@@ -181,11 +186,15 @@ def run_ilc(drive: str, frequency_hz: float, iterations: int = 15, params_files=
     label = label or f"ilc_{drive}_{frequency_hz:g}Hz"
     gen = node_params("trajectory_generator", params_files)
     fs, block = float(gen["sample_rate_hz"]), int(gen["block_size"])
-    ratio = fs / frequency_hz
-    p = int(round(ratio))
-    if abs(ratio - p) > 1e-9 * ratio:
-        raise ValueError(f"{frequency_hz} Hz has no integer period at {fs} Hz")
-    final_periods = int(final_periods or max(40, round(frequency_hz)))
+    # The learner's period is the trajectory's whole-sample repeat (generator and feedforward
+    # agree on it through the trajectory topic): k cycles, k = 1 where fs / f is an integer.
+    repeat = whole_sample_repeat(frequency_hz, fs)
+    if repeat is None:
+        raise ValueError(f"{frequency_hz} Hz has no whole-sample repeat within {MAX_CYCLES_PER_PERIOD} cycles "
+                         f"at {fs} Hz")
+    p, cycles = repeat
+    # Default: at least 40 cycles and 1 s, in whole periods.
+    final_periods = int(final_periods or -(-max(40, round(frequency_hz)) // cycles))
     bag_dir = out / f"bag_{label}"
     if bag_dir.exists():
         shutil.rmtree(bag_dir)
@@ -236,6 +245,7 @@ def run_ilc(drive: str, frequency_hz: float, iterations: int = 15, params_files=
     a = analyse_ilc_bag(bag_dir, p, settle_samples, final_periods, RANGE_UM)
     result = _ilc_result(a, drive, frequency_hz, p, iterations, noise_floor_percent(params_files), table_file,
                          bag_dir, wall)
+    result["cycles_per_period"] = cycles
     if not keep_bag:
         shutil.rmtree(bag_dir, ignore_errors=True)
         result["bag"] = None
@@ -341,7 +351,8 @@ def register(sub) -> None:
     p.add_argument("--drive", choices=DRIVE_CHOICES, default="charge")
     p.add_argument("--freq", type=float, default=75.0)
     p.add_argument("--iterations", type=int, default=15, help="most updates of the table")
-    p.add_argument("--final-periods", type=int, default=None, help="periods of the final measurement")
+    p.add_argument("--final-periods", type=int, default=None,
+                   help="periods (whole-sample repeats of the trajectory) of the final measurement")
     p.add_argument("--blocks-ahead", type=int, default=16, help="latency: generator blocks ahead of measured")
     p.add_argument("--learning-gain", type=float, default=None)
     add_common(p)
