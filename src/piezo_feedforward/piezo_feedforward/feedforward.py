@@ -87,7 +87,11 @@ class FeedforwardCore:
         return self._maybe_start_learning()
 
     def set_trajectory(self, period_samples: int, first_sample: int = 0) -> list[dict]:
-        """The generator's trajectory (``trajectory`` topic); a new period restarts the learning."""
+        """The generator's trajectory (``trajectory`` topic); a new period restarts the learning.
+
+        The period is the trajectory's whole-sample repeat (several cycles of its frequency where
+        fs / f is not an integer): the learner's table, its FFT grid and its "periods" are that repeat.
+        """
         period = int(period_samples)
         if period == self.period_samples:
             return []

@@ -89,7 +89,11 @@ def parse_topic_counts(entries) -> list[tuple[str, int]]:
 
 @dataclasses.dataclass(frozen=True)
 class TrajectoryDescription:
-    """What ``piezo_msgs/TrajectoryInfo`` carries (see that message)."""
+    """What ``piezo_msgs/TrajectoryInfo`` carries (see that message).
+
+    ``period_samples`` is the whole-sample repeat, ``frequency_hz`` the fundamental f: the repeat
+    holds round(period_samples * frequency_hz / sample_rate) cycles (1 where fs / f is an integer).
+    """
 
     kind: str
     sample_rate: float

@@ -3,7 +3,10 @@
 The feedforward node's ``iterative`` mode keeps a one-period wave table u (amplifier input
 [V]; streamed by :class:`~piezo_feedforward.learning_stream.LearningStream`, saved and loaded by
 :mod:`~piezo_feedforward.wave_table`) and improves it after each measured iteration, in the frequency domain, on the
-harmonics k fs / P of the period P:
+harmonics k fs / P of the period P (the trajectory's whole-sample repeat: where fs / f is not an
+integer, P spans c cycles of f and the grid fs / P = f / c also holds the bins between the
+trajectory's harmonics, learned like the others: the zero-order-held input repeats only every P
+samples, so the error may hold them too):
 
     U_{j+1}(k) = U_j(k) + L(k) E_j(k),     E_j = Y_d - mean over the iteration's periods of Y_j,
     L(k) = rho * G_m*(k) / (|G_m(k)|^2 + R(k))      (R = 0: L = rho / G_m, the model inverse)

@@ -7,6 +7,7 @@ cycle, k = 1, and the samples are those of the one-cycle formula, bit for bit.
 
 import numpy as np
 import pytest
+from piezo_feedforward.generator import GeneratorCore
 from piezo_feedforward.trajectories import (
     FilteredTriangle,
     Ramp,
@@ -16,6 +17,7 @@ from piezo_feedforward.trajectories import (
 )
 from piezo_model.inverse import inverse_response, periodic_inverse
 from piezo_model.lti import load_model
+from piezo_model.parameters import defaults
 
 CARD_RATE_HZ = 62500.0
 SIM_RATE_HZ = 63000.0
@@ -106,3 +108,15 @@ def test_periodic_inverse_of_a_three_cycle_repeat_is_the_one_cycle_inverse(table
         spec = np.abs(np.fft.rfft(u))
         lines = np.array([1, 3, 5]) * tri.cycles_per_period
         assert np.max(np.delete(spec, lines)) < 1e-9 * np.max(spec)
+
+
+@pytest.mark.parametrize("fs, f_hz, length, cycles", [(CARD_RATE_HZ, 75.0, 2500, 3), (CARD_RATE_HZ, 175.0, 2500, 7),
+                                                     (SIM_RATE_HZ, 75.0, 840, 1)])
+def test_generator_announces_the_repeat_and_the_trajectory_frequency(fs, f_hz, length, cycles):
+    """TrajectoryInfo: period_samples = the repeat, frequency_hz = f; round(P f / fs) = the cycles."""
+    gen = GeneratorCore({**defaults("trajectory_generator"), "sample_rate_hz": fs, "frequency_hz": f_hz}, 0)
+    info = gen.describe()
+    assert (info.period_samples, info.frequency_hz) == (length, f_hz)
+    assert round(info.period_samples * info.frequency_hz / info.sample_rate) == cycles
+    first, y = gen.next_block()
+    assert first == 0 and np.array_equal(y, FilteredTriangle(f_hz, sample_rate_hz=fs).samples(0, len(y)))
