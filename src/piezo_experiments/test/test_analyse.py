@@ -27,8 +27,8 @@ BLOCK = 100
 OFFSET_UM = 0.04
 
 
-def triangle(n):
-    p = np.mod(n, PERIOD) / PERIOD
+def triangle(n, cycle=PERIOD):
+    p = np.mod(n, cycle) / cycle
     return np.where(p < 0.5, 2 * (4 * p - 1), 2 * (3 - 4 * p)), p < 0.5
 
 
@@ -40,21 +40,25 @@ def waveform(first, samples, quantity, unit):
 
 def rosbags_bag(path, storage="mcap", first=0, periods=30, topics=("desired_position", "amplifier_input",
                 "measured_position", "drive"), trajectory=False, log_step_ns=10**7,
-                measured_gap=(0, 0)):
-    """A bag written by the rosbags library, then named as rosbag2 names its files (``<bag>_0.<ext>``)."""
+                measured_gap=(0, 0), cycle_samples=PERIOD, info_period=PERIOD):
+    """A bag written by the rosbags library, then named as rosbag2 names its files (``<bag>_0.<ext>``).
+
+    The triangle has ``cycle_samples`` (any float) a cycle; the trajectory topic announces ``info_period``.
+    """
     writer = Writer(path, version=9, storage_plugin=StoragePlugin.MCAP if storage == "mcap" else StoragePlugin.SQLITE3)
     writer.open()
     conns = {t: writer.add_connection(f"/piezo/{t}", WAVEFORM_MSGTYPE, typestore=TS) for t in topics}
     if trajectory:
         info_type = "piezo_msgs/msg/TrajectoryInfo"
         info = TS.types[info_type](header=Header(stamp=Time(sec=0, nanosec=0), frame_id=""), kind="triangle",
-                                   sample_rate=FS, frequency_hz=FS / PERIOD, period_samples=PERIOD, first_sample=0,
+                                   sample_rate=FS, frequency_hz=FS / cycle_samples, period_samples=info_period,
+                                   first_sample=0,
                                    transition_samples=0, amplitude_um=2.0, offset_um=0.0)
         conn = writer.add_connection("/piezo/trajectory", info_type, typestore=TS)
         writer.write(conn, 1, TS.serialize_cdr(info, info_type))
     for k, start in enumerate(range(first, first + periods * PERIOD, BLOCK)):
         n = np.arange(start, start + BLOCK)
-        yd, rising = triangle(n)
+        yd, rising = triangle(n, cycle_samples)
         streams = {"desired_position": (yd, "position", "um"), "amplifier_input": (yd / 2.0, "voltage", "V"),
                    "measured_position": (yd + np.where(rising, OFFSET_UM, -OFFSET_UM), "position", "um"),
                    "drive": (yd * 1e-7, "charge", "C")}
@@ -97,6 +101,18 @@ def test_analyse_takes_the_trajectory_topic_and_starts_on_a_period_boundary(tmp_
     assert r["trajectory_source"] == "trajectory topic" and r["trajectory_kind"] == "triangle"
     assert r["window_first_sample"] == 4400          # ceil((1234 + 15 * 200) / 200) * 200
     assert r["measured_periods"] == 4 and r["samples_compared"] == 4 * PERIOD
+    assert r["rms_error_percent"] == pytest.approx(1.0, abs=1e-9)
+    assert r["hysteresis_width_percent"] == pytest.approx(2.0, abs=1e-6)
+
+
+def test_analyse_a_period_of_three_cycles_windows_whole_cycles(tmp_path):
+    # 30 Hz at 10 kS/s: 333.33 samples a cycle; the trajectory's period is its repeat, 1000 samples = 3 cycles.
+    bag = rosbags_bag(tmp_path / "repeat", periods=100, trajectory=True, cycle_samples=FS / 30.0, info_period=1000)
+    r = analyse(bag, periods=20)
+    assert (r["period_samples"], r["cycles_per_period"], r["frequency_hz"]) == (1000, 3, 30.0)
+    # Discarded and measured in cycles (333 samples, as analyse_bag's window): max(2, ceil(0.3 * 30)) = 9.
+    assert (r["discarded_periods"], r["measured_periods"], r["window_first_sample"]) == (9, 20, 9 * 333)
+    assert r["samples_compared"] == 20 * 333 and r["samples_missing"] == 0
     assert r["rms_error_percent"] == pytest.approx(1.0, abs=1e-9)
     assert r["hysteresis_width_percent"] == pytest.approx(2.0, abs=1e-6)
 
