@@ -11,10 +11,12 @@ string kind
 # Sample rate of the stream [Hz].
 float64 sample_rate
 
-# Fundamental frequency [Hz] (1 / period); 0 if aperiodic.
+# Fundamental frequency f [Hz]; 0 if aperiodic. period_samples spans
+# round(period_samples * f / sample_rate) cycles of it.
 float64 frequency_hz
 
-# Period on the sample grid [samples]; 0 if the trajectory has no whole-sample period.
+# Period on the sample grid [samples]: the smallest whole-sample repeat (k cycles of f, k = 1
+# where sample_rate / f is an integer); 0 if none within 64 cycles.
 uint64 period_samples
 
 # The sample where this description takes effect (the stream's start, or the block boundary of
