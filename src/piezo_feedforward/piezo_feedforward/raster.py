@@ -208,9 +208,11 @@ class RasterScan:
         self.line_rate_hz = _check_finite("line_rate_hz", line_rate_hz)
         if not 0 < self.line_rate_hz < fs / 2:
             raise ValueError(f"line_rate_hz must be in (0, {fs / 2}), got {line_rate_hz!r}")
-        period = _integer_period(self.line_rate_hz, fs)
+        # A line must be one whole cycle (a whole-sample repeat of k > 1 lines would put the lines'
+        # turns between samples, each line on its own sample grid).
+        period, cycles = _integer_period(self.line_rate_hz, fs)
         multiple = 4 if fast_shape == "smoothed" else 2
-        if period is None or period % multiple:
+        if period is None or cycles != 1 or period % multiple:
             raise ValueError(f"line_rate_hz {self.line_rate_hz} Hz gives {fs / self.line_rate_hz:g} samples per line "
                              f"at {fs} Hz: it must be a whole multiple of {multiple}")
         self.line_samples = period
