@@ -19,16 +19,33 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 
 import numpy as np
 from piezo_waveform.fades import fade_weight
 
+from piezo_feedforward.raster import RASTER_KINDS, raster_axis
 from piezo_feedforward.trajectories import make_trajectory
 
 __all__ = ["GeneratorCore", "TrajectoryDescription", "build_trajectory", "parse_topic_counts"]
 
 TRAJECTORY_PARAMS = ("trajectory", "frequency_hz", "amplitude_um", "offset_um", "harmonics", "f_min_hz", "f_max_hz",
-                     "n_lines", "period_s", "seed", "waveform_file", "steps", "flyback_fraction")
+                     "n_lines", "period_s", "seed", "waveform_file", "steps", "flyback_fraction", "raster_lines",
+                     "raster_pixels_per_line", "raster_line_rate_hz", "raster_scan_size_um", "raster_offset_um",
+                     "raster_fast_shape", "raster_slow_shape", "raster_step_fraction", "raster_flyback_lines")
+#: RasterScan's arguments that the generator's ``raster_*`` parameters set (the rest: sample rate, harmonics).
+_RASTER_ARGS = ("lines", "pixels_per_line", "line_rate_hz", "fast_shape", "slow_shape", "step_fraction",
+                "flyback_lines", "scan_size_um", "offset_um")
+_RASTER_NAMES = re.compile(r"(?<![\w])(" + "|".join(_RASTER_ARGS) + r")(?![\w])")
+
+
+def _build_raster(kind: str, params: dict):
+    """One axis of the raster the ``raster_*`` parameters describe; RasterScan's reasons, in the parameters' names."""
+    raster = {name: params["raster_" + name] for name in _RASTER_ARGS}
+    try:
+        return raster_axis(kind, harmonics=params["harmonics"], sample_rate_hz=params["sample_rate_hz"], **raster)
+    except ValueError as exc:
+        raise ValueError(f"trajectory {kind!r}: " + _RASTER_NAMES.sub(r"raster_\1", str(exc))) from None
 
 
 def build_trajectory(params: dict):
@@ -58,6 +75,8 @@ def build_trajectory(params: dict):
     if kind == "staircase":
         return make_trajectory("staircase", frequency_hz=params["frequency_hz"], steps=params["steps"],
                                flyback_fraction=params["flyback_fraction"], **common)
+    if kind in RASTER_KINDS:
+        return _build_raster(kind, params)
     raise ValueError(f"unknown trajectory {kind!r}")
 
 
@@ -146,9 +165,11 @@ class GeneratorCore:
         # The period is the whole-sample repeat: k = cycles_per_period cycles of the fundamental f
         # (k = 1 where fs / f is an integer), so f = k fs / P; consumers get k back as P f / fs.
         freq = t.cycles_per_period * self.fs / period if period else 0.0
+        amplitude, offset = self.params["amplitude_um"], self.params["offset_um"]
+        if self.params["trajectory"] in RASTER_KINDS:   # the raster's own: half its scan size, its centre
+            amplitude, offset = t.amplitude_um, t.offset_um
         return TrajectoryDescription(self.params["trajectory"], self.fs, float(freq), period, int(first_sample),
-                                     int(transition), float(self.params["amplitude_um"]),
-                                     float(self.params["offset_um"]))
+                                     int(transition), float(amplitude), float(offset))
 
     def describe(self) -> TrajectoryDescription:
         return self.description

@@ -46,10 +46,13 @@ from piezo_feedforward.trajectories import (
     _raised,
 )
 
-__all__ = ["FAST_SHAPES", "SLOW_SHAPES", "RasterFastAxis", "RasterIndex", "RasterScan", "RasterSlowAxis"]
+__all__ = ["FAST_SHAPES", "RASTER_KINDS", "SLOW_SHAPES", "RasterAxis", "RasterFastAxis", "RasterIndex", "RasterScan",
+           "RasterSlowAxis", "raster_axis"]
 
 FAST_SHAPES = ("triangle", "smoothed")
 SLOW_SHAPES = ("staircase", "ramp")
+#: The generator's trajectory kinds: one axis each of the same :class:`RasterScan`.
+RASTER_KINDS = ("raster_fast", "raster_slow")
 
 
 def _positive_int(name: str, value, minimum: int) -> int:
@@ -271,3 +274,63 @@ class RasterScan:
         left = self.offset_um[0] - self.scan_size_um[0] / 2
         pixel = np.clip(np.floor((x - left) / self.pixel_size_um[0]), 0, self.pixels_per_line - 1).astype(np.int64)
         return RasterIndex(line=line.astype(np.int64), pixel=pixel, retrace=retrace)
+
+
+class RasterAxis(Trajectory):
+    """One axis of a :class:`RasterScan` as a trajectory of its own, periodic over the whole frame.
+
+    What the ``trajectory_generator`` plays for ``trajectory: raster_fast`` (x) or ``raster_slow``
+    (y): two generators given the same raster and the same ``start_sample`` put out the scan's two
+    axes at every sample index. Both announce the frame as their period (the fast axis repeats
+    every line too, a divisor of the frame), so the period grid of both axes is the frame's:
+    ``cycles_per_period`` is the frame's lines (image and flyback) for the fast axis, 1 for the slow.
+
+    Parameters
+    ----------
+    scan : RasterScan
+        The raster.
+    kind : {'raster_fast', 'raster_slow'}
+        Which axis.
+
+    """
+
+    def __init__(self, scan: RasterScan, kind: str):
+        if kind not in RASTER_KINDS:
+            raise ValueError(f"kind must be one of {RASTER_KINDS}, got {kind!r}")
+        self.scan, self.kind = scan, kind
+        fast = kind == "raster_fast"
+        self._axis = scan.fast if fast else scan.slow
+        axis = 0 if fast else 1
+        self.sample_rate_hz = scan.sample_rate_hz
+        self.period_samples = scan.frame_samples
+        self.cycles_per_period = scan.lines + scan.flyback_lines if fast else 1
+        self.max_frequency_hz = self._axis.max_frequency_hz
+        self.amplitude_um = scan.scan_size_um[axis] / 2
+        self.offset_um = scan.offset_um[axis]
+
+    def _at(self, idx):
+        return self._axis._at(idx)
+
+
+def raster_axis(kind: str, scan_size_um: float, offset_um: float, **raster) -> RasterAxis:
+    """One axis of a raster from that axis's own scan size and offset (what one generator knows).
+
+    Parameters
+    ----------
+    kind : {'raster_fast', 'raster_slow'}
+        The fast (x) or the slow (y) axis.
+    scan_size_um, offset_um : float
+        This axis's scan size and centre [um].
+    **raster
+        The other :class:`RasterScan` arguments, the same on both axes.
+
+    Notes
+    -----
+    Every check of :class:`RasterScan` depends on the raster's shared arguments only (the fast
+    axis' speed per pixel is independent of its scan size), so both axes refuse the same rasters;
+    and each axis of ``RasterScan(scan_size_um=(sx, sy), offset_um=(ox, oy))`` uses only its own
+    size and offset, so the axes built here equal that scan's sample for sample.
+
+    """
+    scan = RasterScan(scan_size_um=(scan_size_um, scan_size_um), offset_um=(offset_um, offset_um), **raster)
+    return RasterAxis(scan, kind)

@@ -32,6 +32,7 @@ from piezo_waveform.ros_glue import (
 from rclpy.node import Node
 
 from piezo_feedforward.generator import TRAJECTORY_PARAMS, GeneratorCore, build_trajectory, parse_topic_counts
+from piezo_feedforward.raster import RASTER_KINDS
 from piezo_msgs.msg import TrajectoryInfo, Waveform
 
 WAIT_WARN_S = 30.0  # a wait this long is a warning on /diagnostics [s]
@@ -70,9 +71,13 @@ class TrajectoryGenerator(Node):
         # The latched description goes out on the first tick, not here: nothing is published
         # before run_node's check for a second graph has passed.
         self._info_sent = False
-        self.get_logger().info(
-            f"{v['trajectory']} at {v['frequency_hz']} Hz, +-{v['amplitude_um']} um, {self.core.fs:.0f} S/s in "
-            f"blocks of {self.core.block}, {'real time' if v['realtime'] else 'batch'}, from sample {start}")
+        what = f"{v['trajectory']} at {v['frequency_hz']} Hz, +-{v['amplitude_um']} um"
+        if v["trajectory"] in RASTER_KINDS:
+            what = (f"{v['trajectory']}: {v['raster_lines']} lines at {v['raster_line_rate_hz']} Hz, "
+                    f"{v['raster_scan_size_um']} um about {v['raster_offset_um']} um, frame of "
+                    f"{self.core.describe().period_samples} samples")
+        self.get_logger().info(f"{what}, {self.core.fs:.0f} S/s in blocks of {self.core.block}, "
+                               f"{'real time' if v['realtime'] else 'batch'}, from sample {start}")
 
     def _clock_index(self) -> int:
         """The wall clock as a sample index, on the block grid."""

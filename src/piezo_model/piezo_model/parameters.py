@@ -32,7 +32,7 @@ __all__ = [
 ]
 
 UINT62 = 2**62
-TRAJECTORY_KINDS = ("triangle", "sine", "multisine", "chirp", "file", "ramp", "staircase")
+TRAJECTORY_KINDS = ("triangle", "sine", "multisine", "chirp", "file", "ramp", "staircase", "raster_fast", "raster_slow")
 FEEDFORWARD_MODES = FIR_MODES + ("iterative",)
 
 
@@ -90,14 +90,16 @@ GENERATOR = (
     _p("sample_rate_hz", SAMPLE_RATE_HZ, "Sample rate of the shared sample clock [Hz]", _RATE),
     _p("block_size", BLOCK_SIZE, "Samples per published block", _BLOCK),
     _p("trajectory", "triangle", "Waveform: triangle (filtered, first `harmonics` odd harmonics), sine, multisine, "
-       "chirp, file, ramp (saw with a smooth flyback) or staircase (`steps` levels)", choices=TRAJECTORY_KINDS,
-       dynamic=True),
+       "chirp, file, ramp (saw with a smooth flyback), staircase (`steps` levels), or one axis of a raster scan "
+       "(`raster_*`): raster_fast (x: a triangle line scan, trace and retrace) or raster_slow (y: one step or a "
+       "ramp per line); two generators with the same `raster_*` and `start_sample` play the same raster",
+       choices=TRAJECTORY_KINDS, dynamic=True),
     _p("frequency_hz", 10.0, "Fundamental frequency of triangle, sine, ramp and staircase [Hz]", (1.0e-3, 1.0e6),
        dynamic=True),
     _p("amplitude_um", AMPLITUDE_UM, "Peak amplitude about the offset [um]", (0.0, 1.0e3), dynamic=True),
     _p("offset_um", 0.0, "Offset of the waveform [um]", (-1.0e3, 1.0e3), dynamic=True),
-    _p("harmonics", TRIANGLE_HARMONICS, "Odd harmonics kept in the filtered triangle (paper: 3)", (1, 1000),
-       dynamic=True),
+    _p("harmonics", TRIANGLE_HARMONICS, "Odd harmonics kept in the filtered triangle (paper: 3), also of "
+       "raster_fast_shape smoothed", (1, 1000), dynamic=True),
     _p("f_min_hz", 10.0, "Lowest line of the multisine / start of the chirp [Hz]", (1.0e-3, 1.0e6), dynamic=True),
     _p("f_max_hz", 5000.0, "Highest line of the multisine / end of the chirp [Hz]", (1.0e-3, 1.0e6), dynamic=True),
     _p("n_lines", 200, "Number of multisine lines", (1, 100000), dynamic=True),
@@ -106,6 +108,25 @@ GENERATOR = (
     _p("flyback_fraction", 0.1, "ramp: fraction of the period spent returning (raised cosine); staircase: "
        "fraction of each step spent moving to the next level", (0.01, 0.9), dynamic=True),
     _p("seed", 0, "Seed of the multisine phases", (0, 2**31 - 1), dynamic=True),
+    # One raster for both axes: the x generator (raster_fast) and the y generator (raster_slow) take the same values,
+    # but for the scan size and offset, each its own axis's. The frame, (lines + flyback) line periods, is the period.
+    _p("raster_lines", 128, "raster: image lines per frame", (2, 100000), dynamic=True),
+    _p("raster_pixels_per_line", 128, "raster: pixels per line; refused if the fast axis would move more than a "
+       "pixel per sample", (2, 100000), dynamic=True),
+    _p("raster_line_rate_hz", 10.0, "raster: lines per second, one trace and one retrace each; sample_rate_hz / "
+       "line rate must be a whole even number of samples (a multiple of 4 for smoothed) [Hz]", (1.0e-3, 1.0e6),
+       dynamic=True),
+    _p("raster_scan_size_um", 4.0, "raster: scan size along this generator's axis [um]", (1.0e-6, 2.0e3),
+       dynamic=True),
+    _p("raster_offset_um", 0.0, "raster: centre of the scan along this generator's axis [um]", (-1.0e3, 1.0e3),
+       dynamic=True),
+    _p("raster_fast_shape", "triangle", "raster: fast axis as a triangle (linear ramps) or smoothed (the paper's "
+       "filtered triangle, `harmonics` odd harmonics)", choices=("triangle", "smoothed"), dynamic=True),
+    _p("raster_slow_shape", "staircase", "raster: slow axis as a staircase (one level per line, raised-cosine "
+       "steps at the line's start) or a ramp (constant speed)", choices=("staircase", "ramp"), dynamic=True),
+    _p("raster_step_fraction", 0.05, "raster: duration of a staircase step, in lines", (0.01, 0.99), dynamic=True),
+    _p("raster_flyback_lines", 8, "raster: line periods of the slow axis' return to the first line, after the "
+       "image lines", (1, 100000), dynamic=True),
     _p("waveform_file", "", "CSV or .npy file played periodically (trajectory: file); checked when set", dynamic=True),
     _p("duration_s", 0.0, "Stop after this much signal [s], rounded up to whole blocks; 0 streams for ever",
        (0.0, 1.0e7)),
