@@ -1,7 +1,9 @@
 # daq_driver for a two-axis raster: x and y in one AO task and one AI task (one clock, aligned indices).
-# Each axis is a namespace with its own generator and feedforward (fast triangle in x, slow ramp or
-# staircase in y); the driver subscribes /piezo_x/amplifier_input and /piezo_y/amplifier_input and
-# publishes /piezo_x/measured_position and /piezo_y/measured_position (and drive_limits in each).
+# Each axis is a namespace with its own generator and feedforward: x plays the raster's fast axis
+# (trajectory: raster_fast), y its slow axis (raster_slow), both from the same raster_* values, so
+# x[n] and y[n] are one raster's two axes at every sample n. The driver subscribes
+# /piezo_x/amplifier_input and /piezo_y/amplifier_input and publishes /piezo_x/measured_position
+# and /piezo_y/measured_position (and drive_limits in each).
 /**/daq_driver:
   ros__parameters:
     axes: [/piezo_x, /piezo_y]  # channel order: x on ao0/ai0, y on ao1/ai1
@@ -9,12 +11,20 @@
     ai_channel: ai0:1
     device: Dev1
     grpc_address: ''
+/**/trajectory_generator:
+  ros__parameters:
+    # 64 lines and 8 of flyback at 62.5 Hz: 1000 samples per line at the card's 62.5 kS/s
+    # (1008 at the simulator's 63 kS/s), a frame of 72 lines, 1.15 s.
+    raster_lines: 64
+    raster_pixels_per_line: 64
+    raster_line_rate_hz: 62.5
+    raster_scan_size_um: 4.0
+    raster_fast_shape: smoothed
+    raster_slow_shape: staircase
+    raster_flyback_lines: 8
 /piezo_x/trajectory_generator:
   ros__parameters:
-    trajectory: triangle
-    frequency_hz: 50.0
+    trajectory: raster_fast
 /piezo_y/trajectory_generator:
   ros__parameters:
-    trajectory: staircase
-    frequency_hz: 0.78125       # 64 lines per frame, one line per 50 Hz period
-    steps: 64
+    trajectory: raster_slow
