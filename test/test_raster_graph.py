@@ -1,0 +1,88 @@
+"""A raster through the graph: /piezo_x plays the fast axis, /piezo_y the slow axis of one raster, sample-aligned.
+
+Two real ``trajectory_generator`` processes (as ``ros2 run`` starts them) in two namespaces, with the
+shipped ``config/raster.yaml`` after ``params.yaml``; batch mode without flow control, so the test
+waits for a count of blocks, never for time. The checks are on the topics only.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from graph_helpers import start_executable, stop_process
+from piezo_bringup.graph import default_params_file
+from piezo_feedforward.generator import GeneratorCore
+from piezo_feedforward.raster import RasterScan
+from piezo_model.parameters import resolve
+from piezo_waveform.ros_glue import latched_qos
+
+from piezo_msgs.msg import TrajectoryInfo, Waveform
+
+FS = 63000.0
+BLOCK = 1024
+LINE = 840                       # 63000 / 75 Hz
+FRAME = LINE * (128 + 8)         # image lines and flyback lines
+AXES = {"/piezo_x": "raster_fast", "/piezo_y": "raster_slow"}
+SHIPPED = [default_params_file(), Path(default_params_file()).parent / "raster.yaml"]
+N_BLOCKS = 10
+START = 2 * FRAME - 5000         # the stream crosses into frame 2 at its sample 5000
+
+
+def test_the_shipped_raster_config_gives_each_axis_one_axis_of_the_same_scan():
+    scan = RasterScan(lines=128, pixels_per_line=128, line_rate_hz=75.0, scan_size_um=4.0, offset_um=0.0,
+                      fast_shape="smoothed", slow_shape="staircase", sample_rate_hz=FS)
+    for ns, axis in zip(AXES, (scan.fast, scan.slow)):
+        values = resolve("trajectory_generator", ns, SHIPPED)
+        core = GeneratorCore(values, START)
+        assert core.describe().kind == AXES[ns] and core.describe().period_samples == FRAME == scan.frame_samples
+        np.testing.assert_array_equal(core.trajectory.samples(START, 3 * BLOCK), axis.samples(START, 3 * BLOCK))
+
+
+def test_two_generators_in_two_namespaces_stream_one_raster_sample_aligned(test_node, tmp_path):
+    # After the shipped files, this test's own: a stream of N_BLOCKS from START, as fast as it goes.
+    overlay = tmp_path / "overlay.yaml"
+    overlay.write_text("".join(
+        f"{ns}/trajectory_generator:\n  ros__parameters:\n    start_sample: {START}\n"
+        f"    duration_s: {N_BLOCKS * BLOCK / FS!r}\n    realtime: false\n    max_blocks_ahead: 0\n"
+        f"    wait_for_topics: [desired_position]\n" for ns in AXES))
+    got = {ns: test_node.collect(Waveform, f"{ns}/desired_position") for ns in AXES}
+    infos = {ns: test_node.collect(TrajectoryInfo, f"{ns}/trajectory", qos=latched_qos()) for ns in AXES}
+    files = [a for f in [*SHIPPED, overlay] for a in ("--params-file", str(f))]
+    procs = {ns: start_executable("piezo_feedforward", "trajectory_generator", *files, namespace=ns,
+                                  log_path=tmp_path / f"{ns.strip('/')}.log") for ns in AXES}
+    try:
+        def done():
+            return all(len(got[ns]) >= N_BLOCKS and infos[ns] for ns in AXES)
+
+        assert test_node.spin_until(lambda: done() or any(p.poll() is not None for p in procs.values()), 120), \
+            {ns: len(b) for ns, b in got.items()}
+        assert done(), {ns: (len(got[ns]), procs[ns].poll()) for ns in AXES}
+        test_node.spin_for(0.3)   # a block too many would show now
+    finally:
+        codes = {ns: stop_process(p) for ns, p in procs.items()}
+    assert codes == dict.fromkeys(AXES, 0), codes
+
+    for ns, kind in AXES.items():
+        assert [b.first_sample for b in got[ns]] == [START + k * BLOCK for k in range(N_BLOCKS)], ns
+        info = infos[ns][-1]
+        assert (info.kind, info.period_samples, info.first_sample) == (kind, FRAME, START)
+        assert info.frequency_hz == pytest.approx(75.0 if kind == "raster_fast" else 75.0 / 136, rel=1e-12)
+    x = np.concatenate([b.samples for b in got["/piezo_x"]])
+    y = np.concatenate([b.samples for b in got["/piezo_y"]])
+    scan = RasterScan(lines=128, pixels_per_line=128, line_rate_hz=75.0, scan_size_um=4.0, fast_shape="smoothed",
+                      slow_shape="staircase", sample_rate_hz=FS)
+    want_x, want_y = scan.samples(START, N_BLOCKS * BLOCK)
+    np.testing.assert_array_equal(x, want_x)
+    np.testing.assert_array_equal(y, want_y)
+    # Known pixels at known indices, from the geometry: frame 2's line j starts at the left edge (-2 um)
+    # and turns at the right edge (+2 um) half a line later, with y on row j, -2 + (j + 1/2) 4 / 128 um;
+    # the sample before the frame is the end of the flyback, back on row 0.
+    at = 2 * FRAME - START
+    for j in range(5):
+        line = at + j * LINE
+        assert x[line] == pytest.approx(-2.0, abs=1e-12) and x[line + LINE // 2] == pytest.approx(2.0, abs=1e-12)
+        assert y[line + LINE // 2] == pytest.approx(-2.0 + (j + 0.5) * 4.0 / 128, abs=1e-12), j
+    assert y[at - 1] == pytest.approx(-2.0 + 0.5 * 4.0 / 128, abs=1e-6)
+    assert y[at - 4 * LINE] == pytest.approx(0.0, abs=1e-9)   # the flyback's middle: half way down the scan
