@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 from graph_helpers import start_executable, stop_process
 from piezo_bringup.graph import default_params_file
+from piezo_bringup.monitor import MonitorCore
 from piezo_feedforward.generator import GeneratorCore
 from piezo_feedforward.raster import RasterScan
 from piezo_model.parameters import resolve
@@ -38,6 +39,27 @@ def test_the_shipped_raster_config_gives_each_axis_one_axis_of_the_same_scan():
         core = GeneratorCore(values, START)
         assert core.describe().kind == AXES[ns] and core.describe().period_samples == FRAME == scan.frame_samples
         np.testing.assert_array_equal(core.trajectory.samples(START, 3 * BLOCK), axis.samples(START, 3 * BLOCK))
+
+
+@pytest.mark.parametrize("ns", list(AXES))
+def test_the_tracking_monitor_windows_a_raster_in_whole_frames(ns):
+    """The monitor's core on what each generator announces: after 2 frames discarded, one report per frame."""
+    gen = GeneratorCore(resolve("trajectory_generator", ns, SHIPPED), 0)
+    d = gen.describe()
+    monitor = MonitorCore(resolve("tracking_monitor", ns, SHIPPED))
+    assert monitor.params["discard_periods"] == 2 and monitor.params["range_um"] == 4.0
+    monitor.set_trajectory(d.period_samples, d.first_sample, d.transition_samples, d.sample_rate, d.frequency_hz)
+    stats = []
+    for _ in range(int(4.2 * FRAME) // BLOCK):
+        first, y_d = gen.next_block()
+        stats += monitor.add("desired", first, y_d, FS)
+        stats += monitor.add("measured", first, y_d + 0.04, FS)   # 40 nm off: 1 % of the 4 um range
+    assert [(s.first_sample, s.periods, s.samples_compared) for s in stats] == [(2 * FRAME, 1, FRAME),
+                                                                                 (3 * FRAME, 1, FRAME)]
+    for s in stats:
+        assert s.rms_error_percent == pytest.approx(1.0, rel=1e-9)
+        # Zero crossings of the desired position per frame: twice a line on x, up and down once on y.
+        assert (s.rising_crossings, s.falling_crossings) == ((136, 136) if ns == "/piezo_x" else (1, 1))
 
 
 def test_two_generators_in_two_namespaces_stream_one_raster_sample_aligned(test_node, tmp_path):
