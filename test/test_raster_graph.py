@@ -41,6 +41,21 @@ def test_the_shipped_raster_config_gives_each_axis_one_axis_of_the_same_scan():
         np.testing.assert_array_equal(core.trajectory.samples(START, 3 * BLOCK), axis.samples(START, 3 * BLOCK))
 
 
+def test_the_daq_drivers_two_axes_config_plays_one_raster_at_the_cards_rate_and_the_simulators():
+    config = Path(default_params_file()).parent
+    two_axes = Path(__file__).resolve().parents[1] / "src/piezo_daq/config/raster_two_axes.yaml"
+    for files, fs in (([default_params_file(), config / "daq.yaml", two_axes], 62500.0),
+                      ([default_params_file(), two_axes], 63000.0)):
+        scan = RasterScan(lines=64, pixels_per_line=64, line_rate_hz=62.5, scan_size_um=4.0, fast_shape="smoothed",
+                          slow_shape="staircase", sample_rate_hz=fs)
+        for ns, axis in zip(AXES, (scan.fast, scan.slow)):
+            core = GeneratorCore(resolve("trajectory_generator", ns, files), 0)
+            assert core.fs == fs and core.describe().kind == AXES[ns]
+            assert core.describe().period_samples == scan.frame_samples == round(fs / 62.5) * 72
+            np.testing.assert_array_equal(core.trajectory.samples(0, scan.frame_samples + BLOCK),
+                                          axis.samples(0, scan.frame_samples + BLOCK))
+
+
 @pytest.mark.parametrize("ns", list(AXES))
 def test_the_tracking_monitor_windows_a_raster_in_whole_frames(ns):
     """The monitor's core on what each generator announces: after 2 frames discarded, one report per frame."""
