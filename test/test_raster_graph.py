@@ -11,13 +11,15 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from graph_helpers import start_executable, stop_process
+from graph_helpers import run_executable, start_executable, stop_process
 from piezo_bringup.graph import default_params_file
 from piezo_bringup.monitor import MonitorCore
 from piezo_feedforward.generator import GeneratorCore
 from piezo_feedforward.raster import RasterScan
 from piezo_model.parameters import resolve
 from piezo_waveform.ros_glue import latched_qos
+from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
+from rcl_interfaces.srv import GetParameters, SetParameters
 
 from piezo_msgs.msg import TrajectoryInfo, Waveform
 
@@ -123,3 +125,31 @@ def test_two_generators_in_two_namespaces_stream_one_raster_sample_aligned(test_
         assert y[line + LINE // 2] == pytest.approx(-2.0 + (j + 0.5) * 4.0 / 128, abs=1e-12), j
     assert y[at - 1] == pytest.approx(-2.0 + 0.5 * 4.0 / 128, abs=1e-6)
     assert y[at - 4 * LINE] == pytest.approx(0.0, abs=1e-9)   # the flyback's middle: half way down the scan
+
+
+def test_the_generator_refuses_an_invalid_raster_at_start_and_at_run_time_with_the_reason(test_node, tmp_path):
+    reason = "raster_line_rate_hz 11.0 Hz gives 5727.27 samples per line at 63000.0 Hz"
+    code, out = run_executable("piezo_feedforward", "trajectory_generator", "-p", "trajectory:=raster_fast",
+                               "-p", "raster_line_rate_hz:=11.0", timeout_s=60.0)
+    assert code is not None and code > 0 and reason in out, (code, out)
+
+    fqn = "/piezo_x/trajectory_generator"
+    files = [a for f in SHIPPED for a in ("--params-file", str(f))]
+    proc = start_executable("piezo_feedforward", "trajectory_generator", *files, namespace="/piezo_x",
+                            log_path=tmp_path / "generator.log")   # waits for a reader: streams nothing
+    lc = test_node.lifecycle()
+
+    def line_rate():
+        res = lc._call(GetParameters, f"{fqn}/get_parameters", GetParameters.Request(names=["raster_line_rate_hz"]),
+                       30.0)
+        return res.values[0].double_value
+
+    try:
+        assert line_rate() == 75.0
+        value = ParameterValue(type=ParameterType.PARAMETER_DOUBLE, double_value=11.0)
+        res = lc._call(SetParameters, f"{fqn}/set_parameters",
+                       SetParameters.Request(parameters=[Parameter(name="raster_line_rate_hz", value=value)]), 30.0)
+        assert not res.results[0].successful and reason in res.results[0].reason, res.results[0].reason
+        assert line_rate() == 75.0 and proc.poll() is None
+    finally:
+        assert stop_process(proc) == 0
