@@ -181,8 +181,10 @@ class AIPath:
             self.advance()
         k = min(n, task.ai_available())
         cap = task.ai_buf.shape[1]
-        idx = (task.read_pos + np.arange(k)) % cap
-        data = task.ai_buf[:, idx]
+        start = task.read_pos % cap  # the ring's unread samples: one slice, or two where it wraps
+        head = min(k, cap - start)
+        data = task.ai_buf[:, start:start + head]
+        data = np.concatenate([data, task.ai_buf[:, :k - head]], axis=1) if k > head else data.copy()
         if task.read_chans is not None:
             data = data[[task.channels.index(c) for c in task.read_chans]]
         task.read_pos += k

@@ -43,7 +43,7 @@ from piezo_daq.emulator.errors import DaqmxStatus, error_string
 from piezo_daq.emulator.events import DONE, EVENT_KINDS, SIGNAL, EventRegistration
 from piezo_daq.emulator.tasks import Channel, Task, norm_name, pick_ai_range
 
-__all__ = ["SERVICE", "SERVICE_FULL_NAME", "GrpcAbort", "NiDaqmxServicer", "oneof"]
+__all__ = ["SERVICE", "SERVICE_FULL_NAME", "GrpcAbort", "NiDaqmxServicer", "oneof", "packed_doubles"]
 
 
 SERVICE = pb.DESCRIPTOR.services_by_name["NiDAQmx"]
@@ -62,6 +62,31 @@ class GrpcAbort(Exception):
 def oneof(request, group: str, default=None):
     which = request.WhichOneof(group)
     return getattr(request, which) if which else default
+
+
+def _varint(value: int) -> bytes:
+    out = bytearray()
+    while value > 0x7F:
+        out.append((value & 0x7F) | 0x80)
+        value >>= 7
+    out.append(value)
+    return bytes(out)
+
+
+def packed_doubles(field_number: int, values: np.ndarray) -> bytes:
+    """``values`` as a packed ``repeated double`` field of protobuf's wire format (little-endian IEEE 754).
+
+    Parsed into a message (``MergeFromString``), it fills the field with one copy of the bytes, where
+    building the field from a list or an array converts every sample to a Python float and back
+    (about 120 ns a sample; the read path's largest per-sample cost in the emulator).
+    """
+    raw = np.ascontiguousarray(values, dtype="<f8").tobytes()
+    if not raw:
+        return b""  # an empty packed field is not sent at all
+    return _varint(field_number << 3 | 2) + _varint(len(raw)) + raw  # wire type 2: length-delimited
+
+
+_READ_ARRAY = pb.ReadAnalogF64Response.DESCRIPTOR.fields_by_name["read_array"].number
 
 
 class NiDaqmxServicer(pb_grpc.NiDAQmxServicer):
@@ -251,7 +276,9 @@ class NiDaqmxServicer(pb_grpc.NiDAQmxServicer):
         else:
             out[:k * nch] = data.T.ravel()
         context.set_trailing_metadata((("ni-samps-per-chan-read", str(k)),))
-        return pb.ReadAnalogF64Response(status=status, read_array=out.tolist(), samps_per_chan_read=k)
+        reply = pb.ReadAnalogF64Response(status=status, samps_per_chan_read=k)
+        reply.MergeFromString(packed_doubles(_READ_ARRAY, out))
+        return reply
 
     def ReadAnalogScalarF64(self, request, context):  # noqa: N802
         task = self._task(request)
