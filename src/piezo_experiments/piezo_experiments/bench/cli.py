@@ -28,9 +28,11 @@ Measurements
   hardware side (amplifier, tube_sim) on host B across the link, per ``--split-blocks``; per-hop
   latency across the link; and the best split rate again with Fast DDS's defaults instead of the
   shipped profile. The split rate is reported as a ratio to the loopback graph rate of the same run.
-- DAQ driver (``piezo_daq.bench``): the highest rate ``daq_driver``'s I/O path (the real ``nidaqmx``
-  client over gRPC) and ``daq_emulator`` (wall-clock card, amplifier and tube behind it) sustain with
-  zero underflows, confirmed for ``--confirm-s``, and a ``--confirm-s`` run at 63 kS/s.
+- DAQ driver (``piezo_daq.bench``), on one axis and on two: the highest rate per axis ``daq_driver``'s
+  I/O path (the real ``nidaqmx`` client over gRPC) and ``daq_emulator`` (wall-clock card, amplifier and
+  tube behind it) sustain with zero underflows, confirmed for ``--confirm-s``; each trial right after
+  the emulator alone with a trivial client (write one block, read one block, as fast as it goes: the
+  pair's limit), and their ratio; and a ``--confirm-s`` run at 63 kS/s in 1024-sample blocks.
 
 Output: a Markdown table on stdout and in ``<out>/bench.md``, everything in ``<out>/bench.json``, and,
 as the last line on stdout, one JSON object with the headline numbers. Every ROS process runs with
@@ -139,19 +141,29 @@ def run(args) -> dict:
             _write(out, results)
         _fixed_rate_trials(bench, args, results, out)
         if not args.skip_daq:
-            bench.log("daq driver: highest rate with 0 underflows (driver I/O path + daq_emulator over gRPC)")
-            results["daq_driver"] = sustained_rate(block_size=1024, trial_s=args.trial_s, confirm_s=args.confirm_s,
-                                                   quick=args.quick, prefill_blocks=args.daq_prefill_blocks)
-            d = results["daq_driver"]
-            bench.log(f"daq driver: {d['highest_sustained_hz']} S/s sustained; at 63 kS/s: "
-                      f"{(d.get('at_confirm_hz') or {}).get('ok')}")
-            _write(out, results)
+            _daq_trials(bench, args, results, out)
         _batch_trials(bench, args, results)
     finally:
         bench.close()
     results["summary"] = headline(results)
     _write(out, results)
     return results
+
+
+def _daq_trials(bench: Bench, args, results: dict, out: Path) -> None:
+    """The DAQ driver + emulator on one axis and on two, every trial right after the emulator alone (its limit)."""
+    for key, axes, start in (("daq_driver", 1, TARGETS["daq_1axis_sps"]), ("daq_driver_2axes", 2,
+                                                                           TARGETS["daq_2axes_sps"])):
+        bench.log(f"daq driver, {axes} axis(es): highest rate with 0 underflows (driver I/O path + daq_emulator over "
+                  "gRPC), each trial after the emulator alone with a trivial client")
+        results[key] = d = sustained_rate(start_hz=start, axes=axes, trial_s=args.trial_s, confirm_s=args.confirm_s,
+                                          quick=args.quick, prefill_blocks=args.daq_prefill_blocks,
+                                          confirm_hz=63_000.0 if axes == 1 else None)
+        bench.log(f"daq driver, {axes} axis(es): {d['highest_sustained_hz']} S/s per axis sustained "
+                  f"(short trials {d['highest_in_short_trials_hz']}); emulator alone {d['emulator_alone_sps']} S/s; "
+                  f"ratio {d['ratio']}; load {d['load']}"
+                  + (f"; at 63 kS/s: {(d.get('at_confirm_hz') or {}).get('ok')}" if axes == 1 else ""))
+        _write(out, results)
 
 
 def _streaming_block(bench: Bench, args, block: int, results: dict) -> dict:

@@ -10,7 +10,7 @@ from piezo_experiments.bench.stats import format_table
 __all__ = ["TARGETS", "headline", "render"]
 
 TARGETS = {"max_rate_sps": 200_000.0, "ratio": 0.5, "batch_realtime_factor": 20.0, "p99_hop_latency_ms": 2.0,
-           "stall_return_s": 1.0}
+           "stall_return_s": 1.0, "daq_1axis_sps": 500_000.0, "daq_2axes_sps": 250_000.0}
 
 
 def _worst_hop(latency: dict, key: str = "p99_ms") -> float | None:
@@ -46,6 +46,7 @@ def headline(results: dict) -> dict:
         "confirmed": bool(g.get("confirmed")),
         "soak_ok": (results.get("soak") or {}).get("ok"),
         **_daq_headline(results.get("daq_driver")),
+        **_daq_headline(results.get("daq_driver_2axes"), "daq_driver_2axes"),
         **_split_headline(results.get("split")),
     }
 
@@ -66,17 +67,70 @@ def _split_headline(split: dict | None) -> dict:
             "split_defaults_ok_at_rate_4096": (e4.get("defaults_at_rate") or {}).get("ok")}
 
 
-def _daq_headline(d: dict | None) -> dict:
-    """The DAQ driver's row: its highest sustained rate and the run at 63 kS/s (underflows = fault trials)."""
+def _daq_headline(d: dict | None, key: str = "daq_driver") -> dict:
+    """A DAQ driver row (``key``): its highest sustained rate per axis, the emulator alone, their ratio, the load.
+
+    With the run at 63 kS/s (underflows = fault trials) where there is one.
+    """
     if not d:
         return {}
+    out = {f"{key}_max_rate_sps": d.get("highest_sustained_hz"),
+           f"{key}_short_trials_max_rate_sps": d.get("highest_in_short_trials_hz"),
+           f"{key}_alone_sps": d.get("emulator_alone_sps"), f"{key}_ratio": d.get("ratio"),
+           f"{key}_load": d.get("load"), f"{key}_block": d.get("block_size_at_best"),
+           f"{key}_confirm_s": d.get("confirm_s"), f"{key}_prefill_blocks": d.get("prefill_blocks")}
     at63 = d.get("at_confirm_hz") or {}
-    return {"daq_driver_max_rate_sps": d.get("highest_sustained_hz"),
-            "daq_driver_short_trials_max_rate_sps": d.get("highest_in_short_trials_hz"),
-            "daq_driver_63ksps_s": at63.get("duration_s"),
-            "daq_driver_63ksps_underflows": (at63.get("faults") or []).count("ao_underflow") if at63 else None,
-            "daq_driver_63ksps_ok": at63.get("ok"),
-            "daq_driver_prefill_blocks": d.get("prefill_blocks")}
+    if key == "daq_driver":
+        out.update(daq_driver_63ksps_s=at63.get("duration_s"),
+                   daq_driver_63ksps_underflows=(at63.get("faults") or []).count("ao_underflow") if at63 else None,
+                   daq_driver_63ksps_ok=at63.get("ok"))
+    return out
+
+
+def _daq_rows(h: dict) -> list[list]:
+    """Summary rows of the DAQ driver per axis count: the emulator alone, the driver against its target, the ratio."""
+    rows = []
+    for key, axes, target in (("daq_driver", 1, TARGETS["daq_1axis_sps"]),
+                              ("daq_driver_2axes", 2, TARGETS["daq_2axes_sps"])):
+        best, short = h.get(f"{key}_max_rate_sps"), h.get(f"{key}_short_trials_max_rate_sps")
+        if best is None and short is None:
+            continue
+        what = "1 axis" if axes == 1 else f"{axes} axes, per axis"
+        load = f"load {h.get(f'{key}_load')}"
+        secs = h.get(f"{key}_confirm_s")
+        span = f"{secs:g} s" if secs else "the confirmation"
+        verdict = ("met" if best >= target else f"missed by {(target - best) / target:.0%}") if best else \
+            f"not confirmed (short trials: {short})"
+        rows += [[f"DAQ emulator alone, trivial client, {what}, {h.get(f'{key}_block')}-sample blocks [S/s] ({load})",
+                  h.get(f"{key}_alone_sps"), "", "the pair's limit"],
+                 [f"DAQ driver + emulator, {what}: highest rate with 0 underflows for {span} "
+                  f"[S/s] ({load})", best, f">= {target:,.0f}", verdict],
+                 [f"DAQ driver / emulator alone, {what}", h.get(f"{key}_ratio"), "", ""]]
+    if h.get("daq_driver_63ksps_s") is not None:
+        rows.append([f"DAQ driver + emulator, {h.get('daq_driver_63ksps_s')} s at 63 kS/s: underflows",
+                     h.get("daq_driver_63ksps_underflows"), "0",
+                     {True: "met", False: "missed", None: "not measured"}[h.get("daq_driver_63ksps_ok")]])
+    return rows
+
+
+def _daq_lines(results: dict) -> list[str]:
+    """Every DAQ trial next to the emulator-alone run before it (same rate, block size and axes; one run)."""
+    rows = []
+    for key in ("daq_driver", "daq_driver_2axes"):
+        for t in (results.get(key) or {}).get("trials", []):
+            alone = t.get("emulator_alone") or {}
+            sps = alone.get("samples_per_s")
+            rows.append([t["axes"], t["rate_hz"], t["block_size"], t["duration_s"],
+                         "pass" if t["ok"] else ("fail (busy machine)" if t.get("inconclusive") else "fail"),
+                         sps, round(t["rate_hz"] / sps, 3) if sps else None, t.get("writes_per_block"),
+                         t["driver_cpu_pct"], t["emulator_cpu_pct"], t["others_cpu_pct"], t.get("load")])
+    if not rows:
+        return []
+    return ["DAQ driver + emulator trials, each after the emulator alone (a trivial client, data-paced: its S/s is "
+            "the pair's limit at that block size; rates per axis; cpu in % of one core; load = 1-minute load "
+            "average):", "",
+            format_table(rows, ["axes", "S/s", "block", "s", "driver", "alone S/s", "ratio", "writes/block",
+                                "driver cpu", "emulator cpu", "others cpu", "load"]), ""]
 
 
 def _ratio(v) -> str:
@@ -120,15 +174,7 @@ def _summary_rows(results: dict) -> list[list]:
         ["simulator with hysteresis [ns/sample]", h["simulator_ns_per_sample"], "", ""],
         ["batch lost blocks", b.get("lost_blocks"), "0", ""],
     ]
-    if h.get("daq_driver_short_trials_max_rate_sps") is not None or h.get("daq_driver_max_rate_sps") is not None:
-        summary += [
-            ["DAQ driver + emulator, highest rate with 0 underflows [S/s]", h.get("daq_driver_max_rate_sps"),
-             "", "confirmed" if h.get("daq_driver_max_rate_sps") else
-             f"short trials only: {h.get('daq_driver_short_trials_max_rate_sps')}"],
-            [f"DAQ driver + emulator, {h.get('daq_driver_63ksps_s')} s at 63 kS/s: underflows",
-             h.get("daq_driver_63ksps_underflows"), "0",
-             {True: "met", False: "missed", None: "not measured"}[h.get("daq_driver_63ksps_ok")]],
-        ]
+    summary += _daq_rows(h)
     if h.get("split_max_rate_sps") is not None or h.get("split_p99_hop_latency_ms") is not None:
         summary += [
             ["two hosts, 1024 blocks [S/s] (ratio to loopback, same run)", h.get("split_max_rate_sps"),
@@ -200,6 +246,7 @@ def render(results: dict) -> str:
         lines += ["CPU per node at the highest passing rate (% of one core):", "",
                   format_table(cpu_rows, ["block", "chain", "S/s", "node", "cpu %"]), ""]
     lines += _node_cost_lines(results.get("node_costs"))
+    lines += _daq_lines(results)
     summary = _summary_rows(results)
     lines += ["Summary:", "", format_table(summary, ["figure", "value", "target", "verdict"]), ""]
     return "\n".join(lines)
