@@ -14,11 +14,12 @@ emulator-alone run at the same rate, block size and axes, so that both see the s
   trial passes when, over its whole length, the card did not underflow (no fault) and no block was held
   (every block was there when its turn came), and every written block was measured.
 
-The block size grows with the rate (:func:`block_for_rate`: a block period of about 64 ms; a PCIe-6361's
-host buffer is the driver's ``prefill_blocks`` blocks, so its FIFO then holds about 0.26 s), and the
+The block size grows with the rate (:func:`block_for_rate`: a block period of at least 64 ms; the driver
+keeps ``prefill_blocks`` (4) blocks in the card's buffer, which then hold at least 0.26 s), and the
 search stays within what the card makes (:func:`card_max_rate_hz`; the emulator refuses more, as the
 card does). :func:`sustained_rate` starts at ``start_hz``, doubles until a trial fails, bisects to
-``tolerance``, then confirms the best rate with a ``confirm_s`` trial (and ``confirm_hz``, 63 kS/s in
+``tolerance``, then confirms the best rate with a ``confirm_s`` trial, or one below it (at most three
+rates down to ``start_hz``: a loaded machine fails long trials more often), and ``confirm_hz`` (63 kS/s in
 1024-sample blocks, by default). What is left out here is ROS: the driver node's subscription and
 publication cost (the graph benchmark has it).
 
@@ -44,7 +45,8 @@ from piezo_daq.emulator.process import EmulatorProcess
 from piezo_daq.emulator.spec import pcie_6361
 from piezo_daq.parameters import driver_settings
 
-__all__ = ["block_for_rate", "card_max_rate_hz", "emulator_alone", "stream_trial", "sustained_rate", "trial_passed"]
+__all__ = ["block_for_rate", "card_max_rate_hz", "confirmation_ladder", "emulator_alone", "stream_trial",
+           "sustained_rate", "trial_passed"]
 
 
 def _cpu_s() -> float:
@@ -66,12 +68,12 @@ def _load() -> float:
 
 
 def block_for_rate(rate_hz: float, block_period_s: float = 0.064, smallest: int = 1024, largest: int = 1 << 20) -> int:
-    """The power of two nearest ``rate_hz * block_period_s`` samples, within ``[smallest, largest]``.
+    """The smallest power of two of at least ``rate_hz * block_period_s`` samples, within ``[smallest, largest]``.
 
     Per block the driver makes two calls (one write for all axes, one read) whatever its size, and each
     costs a few hundred microseconds on a loaded host: at high rates, large blocks keep the calls few.
     """
-    n = 2 ** int(round(np.log2(max(1.0, rate_hz * block_period_s))))
+    n = 2 ** int(np.ceil(np.log2(max(1.0, rate_hz * block_period_s)) - 1e-9))
     return int(min(max(n, smallest), largest))
 
 
@@ -286,6 +288,20 @@ def _search(trial, start_hz: float, max_hz: float, tolerance: float) -> tuple[fl
     return lo, hi
 
 
+def confirmation_ladder(best: float | None, start_hz: float) -> list[float]:
+    """The rates a confirmation tries, highest first: the best short trial's, halfway (geometric) down, the start.
+
+    Three at most, so that a loaded machine, on which a long trial fails more often than a short one,
+    bounds the benchmark's time and still confirms the start rate (the target) when the driver holds it.
+    """
+    if best is None:
+        return []
+    if best <= start_hz:
+        return [best]
+    mid = round(np.sqrt(best * start_hz) / 1000) * 1000
+    return [best] + [r for r in (mid, start_hz) if start_hz <= r < best]
+
+
 def sustained_rate(start_hz: float = 500_000.0, block_size: int | None = None, trial_s: float = 10.0,
                    confirm_s: float = 60.0, tolerance: float = 0.1, max_hz: float | None = None,
                    confirm_hz: float | None = 63_000.0, confirm_block: int = 1024, emulator_args: tuple = (),
@@ -299,10 +315,11 @@ def sustained_rate(start_hz: float = 500_000.0, block_size: int | None = None, t
     (confirmed; None if not), ``emulator_alone_sps`` (the run before the confirmation), ``ratio`` (the
     first over the second), ``trials`` (every :func:`stream_trial` result), ``confirmation`` and
     ``at_confirm_hz`` (the ``confirm_s`` runs at the best rate and at ``confirm_hz`` in ``confirm_block``
-    blocks). ``quick`` skips the confirmations. A trial that fails while the rest of the machine used
-    more than ``retry_if_others_pct`` % of a core is repeated (twice at most); if it still fails so, it
-    counts as a failure for the search, is marked ``inconclusive``, and the confirmation does not step
-    down on it (the machine, not the driver, was the limit).
+    blocks). A failed confirmation goes down :func:`confirmation_ladder`. ``quick`` skips the
+    confirmations (``highest_sustained_hz`` is then the short trials'). A trial that fails while the rest
+    of the machine used more than ``retry_if_others_pct`` % of a core is repeated (twice at most); if it
+    still fails so, it counts as a failure and is marked ``inconclusive`` (the machine, not the driver,
+    was the limit).
     """
     trials = []
     max_hz = card_max_rate_hz(axes) if max_hz is None else float(max_hz)
@@ -324,17 +341,13 @@ def sustained_rate(start_hz: float = 500_000.0, block_size: int | None = None, t
     lo, hi = _search(trial, start_hz, max_hz, tolerance)
     out = {"axes": axes, "block_size": block_size, "trial_s": trial_s, "confirm_s": confirm_s, "first_failing_hz": hi,
            "max_hz": max_hz, "trials": trials, "confirmation": None, "at_confirm_hz": None}
-    best = lo
-    if not quick and best is not None:
-        # Step down until a long trial holds (the short ones bracket; the long one is the claim).
-        while best is not None:
-            res = trial(best, confirm_s)
-            out["confirmation"] = res
-            if res["ok"] or res["inconclusive"]:
-                break
-            best = best * 0.9 if best * 0.9 >= start_hz / 8 else None
-    if out["confirmation"] is not None and not out["confirmation"]["ok"]:
-        best = None  # not confirmed (inconclusive: see the trials' others_cpu_pct)
+    best = lo if quick else None  # quick: the short trials' best, unconfirmed
+    for rate in ([] if quick else confirmation_ladder(lo, start_hz)):
+        # The short trials bracket; a long one is the claim. Down the ladder until one holds.
+        out["confirmation"] = trial(rate, confirm_s)
+        best = rate if out["confirmation"]["ok"] else None
+        if best is not None:
+            break
     out["highest_sustained_hz"] = best
     out["highest_in_short_trials_hz"] = lo
     out["prefill_blocks"] = prefill_blocks
@@ -342,8 +355,7 @@ def sustained_rate(start_hz: float = 500_000.0, block_size: int | None = None, t
     alone = (claim or {}).get("emulator_alone") or {}
     out["block_size_at_best"] = claim["block_size"] if claim else None
     out["emulator_alone_sps"] = alone.get("samples_per_s")
-    rate = best if not quick else lo
-    out["ratio"] = round(rate / alone["samples_per_s"], 3) if rate and alone.get("samples_per_s") else None
+    out["ratio"] = round(best / alone["samples_per_s"], 3) if best and alone.get("samples_per_s") else None
     out["load"] = claim.get("load") if claim else None
     if not quick and confirm_hz:
         out["at_confirm_hz"] = trial(confirm_hz, confirm_s, confirm_block)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from nidaqmx._stubs import nidaqmx_pb2 as pb
-from piezo_daq.bench import _search, block_for_rate, card_max_rate_hz, emulator_alone
+from piezo_daq.bench import _search, block_for_rate, card_max_rate_hz, confirmation_ladder, emulator_alone
 from piezo_daq.daqmx_io import DaqmxDevice
 from piezo_daq.device_seam import DeviceFault
 from piezo_daq.emulator import DaqmxEmulator, pcie_6361
@@ -71,8 +71,11 @@ def test_two_axes_stream_in_one_write_per_block_and_reads_that_wrap_the_ring_los
 
 
 def test_the_bench_block_grows_with_the_rate_and_its_search_brackets_the_limit():
-    assert [block_for_rate(r) for r in (10_000, 63_000, 250_000, 500_000, 1e6, 1e8)] == \
-        [1024, 4096, 16384, 32768, 65536, 1 << 20]
+    assert [block_for_rate(r) for r in (10_000, 63_000, 250_000, 500_000, 1e6, 1.3e6, 1e8)] == \
+        [1024, 4096, 16384, 32768, 65536, 131072, 1 << 20]  # a block period of at least 64 ms
+    assert confirmation_ladder(1.3e6, 500_000.0) == [1.3e6, 806_000.0, 500_000.0]
+    assert confirmation_ladder(600_000.0, 500_000.0) == [600_000.0, 548_000.0, 500_000.0]
+    assert confirmation_ladder(400_000.0, 500_000.0) == [400_000.0] and confirmation_ladder(None, 1.0) == []
     assert card_max_rate_hz(1) == 2.0e6 and card_max_rate_hz(2) == 5.0e5  # AI: 2 MS/s alone, 1 MS/s shared
     tried = []
 
