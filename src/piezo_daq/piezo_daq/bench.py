@@ -313,8 +313,10 @@ def sustained_rate(start_hz: float = 500_000.0, block_size: int | None = None, t
     Every driver trial is preceded by an :func:`emulator_alone` run of ``alone_s`` at the same rate, block
     size and axes (in the trial's ``emulator_alone``). Returns a dict: ``highest_sustained_hz``
     (confirmed; None if not), ``emulator_alone_sps`` (the run before the confirmation), ``ratio`` (the
-    first over the second), ``trials`` (every :func:`stream_trial` result), ``confirmation`` and
-    ``at_confirm_hz`` (the ``confirm_s`` runs at the best rate and at ``confirm_hz`` in ``confirm_block``
+    first over the second), ``emulator_alone_median_sps`` and ``ratio_to_median`` (the median of the
+    ``emulator_alone_runs`` runs at the confirmation's block size), ``trials`` (every
+    :func:`stream_trial` result), ``confirmation`` and ``at_confirm_hz`` (the ``confirm_s`` runs at the
+    best rate and at ``confirm_hz`` in ``confirm_block``
     blocks). A failed confirmation goes down :func:`confirmation_ladder`. ``quick`` skips the
     confirmations (``highest_sustained_hz`` is then the short trials'). A trial that fails while the rest
     of the machine used more than ``retry_if_others_pct`` % of a core is repeated (twice at most); if it
@@ -356,6 +358,12 @@ def sustained_rate(start_hz: float = 500_000.0, block_size: int | None = None, t
     out["block_size_at_best"] = claim["block_size"] if claim else None
     out["emulator_alone_sps"] = alone.get("samples_per_s")
     out["ratio"] = round(best / alone["samples_per_s"], 3) if best and alone.get("samples_per_s") else None
+    # The emulator alone is as noisy as the machine: its median over every run at the claim's block size too.
+    same = [t["emulator_alone"]["samples_per_s"] for t in trials
+            if t.get("emulator_alone") and claim and t["block_size"] == claim["block_size"]]
+    out["emulator_alone_median_sps"] = round(float(np.median(same))) if same else None
+    out["emulator_alone_runs"] = len(same)
+    out["ratio_to_median"] = round(best / out["emulator_alone_median_sps"], 3) if best and same else None
     out["load"] = claim.get("load") if claim else None
     if not quick and confirm_hz:
         out["at_confirm_hz"] = trial(confirm_hz, confirm_s, confirm_block)

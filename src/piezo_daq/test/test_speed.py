@@ -117,3 +117,29 @@ def test_the_emulator_alone_moves_blocks_through_a_trivial_client():
     assert r["blocks"] >= 3 and r["axes"] == 2 and r["block_size"] == 1024
     assert r["samples_per_s"] > 0 and r["write_us"] > 0 and r["read_us"] > 0
     assert r["samples_per_s"] <= r["blocks"] * 1024 / 0.3  # samples over at least the 0.3 s it ran
+
+
+def test_the_search_confirms_down_its_ladder_and_sets_each_rate_beside_the_emulator_alone(monkeypatch):
+    from piezo_daq import bench
+
+    alone_sps = iter([2.0e6, 3.0e6, 1.0e6, 4.0e6, 5.0e6, 6.0e6, 7.0e6, 8.0e6])
+    runs = []
+
+    def alone(rate, block, axes, seconds, emulator_args):
+        runs.append(("alone", rate, block))
+        return {"samples_per_s": next(alone_sps)}
+
+    def trial(rate, seconds, block, prefill, emulator_args, axes):
+        runs.append(("driver", rate, block, seconds))
+        # Short trials pass up to 1 MS/s; a long one only at the start rate (a loaded machine).
+        ok = rate <= 1.0e6 if seconds < 60 else rate <= 500_000
+        return {"ok": ok, "others_cpu_pct": 0.0, "rate_hz": rate, "block_size": block, "load": 1.5}
+
+    monkeypatch.setattr(bench, "emulator_alone", alone)
+    monkeypatch.setattr(bench, "stream_trial", trial)
+    out = bench.sustained_rate(start_hz=500_000.0, max_hz=1.0e6, confirm_hz=None, tolerance=0.1)
+    assert [r[0] for r in runs] == ["alone", "driver"] * 5  # every driver trial right after the emulator alone
+    assert [r[1] for r in runs[1::2]] == [500_000.0, 1.0e6, 1.0e6, 707_000.0, 500_000.0]  # cap, then the ladder
+    assert out["highest_sustained_hz"] == 500_000.0 and out["block_size_at_best"] == 32768
+    assert out["emulator_alone_sps"] == 5.0e6 and out["ratio"] == 0.1  # the run before the confirmation
+    assert out["emulator_alone_runs"] == 2 and out["emulator_alone_median_sps"] == 3.5e6  # 32768-sample runs

@@ -77,6 +77,8 @@ def _daq_headline(d: dict | None, key: str = "daq_driver") -> dict:
     out = {f"{key}_max_rate_sps": d.get("highest_sustained_hz"),
            f"{key}_short_trials_max_rate_sps": d.get("highest_in_short_trials_hz"),
            f"{key}_alone_sps": d.get("emulator_alone_sps"), f"{key}_ratio": d.get("ratio"),
+           f"{key}_alone_median_sps": d.get("emulator_alone_median_sps"),
+           f"{key}_alone_runs": d.get("emulator_alone_runs"), f"{key}_ratio_to_median": d.get("ratio_to_median"),
            f"{key}_load": d.get("load"), f"{key}_block": d.get("block_size_at_best"),
            f"{key}_confirm_s": d.get("confirm_s"), f"{key}_prefill_blocks": d.get("prefill_blocks")}
     at63 = d.get("at_confirm_hz") or {}
@@ -102,10 +104,13 @@ def _daq_rows(h: dict) -> list[list]:
         verdict = ("met" if best >= target else f"missed by {(target - best) / target:.0%}") if best else \
             f"not confirmed (short trials: {short})"
         rows += [[f"DAQ emulator alone, trivial client, {what}, {h.get(f'{key}_block')}-sample blocks [S/s] ({load})",
-                  h.get(f"{key}_alone_sps"), "", "the pair's limit"],
+                  h.get(f"{key}_alone_sps"), "", "the pair's limit (the run before the driver's)"],
+                 [f"DAQ emulator alone, same, median of {h.get(f'{key}_alone_runs')} runs in this search [S/s]",
+                  h.get(f"{key}_alone_median_sps"), "", ""],
                  [f"DAQ driver + emulator, {what}: highest rate with 0 underflows for {span} "
                   f"[S/s] ({load})", best, f">= {target:,.0f}", verdict],
-                 [f"DAQ driver / emulator alone, {what}", h.get(f"{key}_ratio"), "", ""]]
+                 [f"DAQ driver / emulator alone, {what} (to the run before / to the median)",
+                  f"{_fmt(h.get(f'{key}_ratio'))} / {_fmt(h.get(f'{key}_ratio_to_median'))}", "", ""]]
     if h.get("daq_driver_63ksps_s") is not None:
         rows.append([f"DAQ driver + emulator, {h.get('daq_driver_63ksps_s')} s at 63 kS/s: underflows",
                      h.get("daq_driver_63ksps_underflows"), "0",
