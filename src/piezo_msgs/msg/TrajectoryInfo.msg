@@ -5,7 +5,7 @@
 
 std_msgs/Header header
 
-# triangle, sine, multisine, chirp, file, ramp or staircase.
+# triangle, sine, multisine, chirp, file, ramp, staircase, raster_fast or raster_slow.
 string kind
 
 # Sample rate of the stream [Hz].
@@ -16,7 +16,7 @@ float64 sample_rate
 float64 frequency_hz
 
 # Period on the sample grid [samples]: the smallest whole-sample repeat (k cycles of f, k = 1
-# where sample_rate / f is an integer); 0 if none within 64 cycles.
+# where sample_rate / f is an integer; a raster_fast axis announces its whole frame); 0 if none.
 uint64 period_samples
 
 # The sample where this description takes effect (the stream's start, or the block boundary of
