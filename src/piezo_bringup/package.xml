@@ -17,7 +17,9 @@
   <exec_depend>piezo_feedforward</exec_depend>
   <exec_depend>piezo_charge_amp</exec_depend>
   <exec_depend>piezo_plant_sim</exec_depend>
-  <!-- hardware:=daq starts piezo_daq's daq_driver, an optional package (it needs nidaqmx): install it for that. -->
+  <!-- hardware:=daq starts piezo_daq's daq_driver (which needs nidaqmx, installed by pip); with
+       card_rate follow the run layer asks the card its rate through piezo_daq.rate_probe first. -->
+  <exec_depend>piezo_daq</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-rosbags</exec_depend>
