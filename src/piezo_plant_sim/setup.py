@@ -28,6 +28,7 @@ setup(
     entry_points={
         "console_scripts": [
             "tube_sim = piezo_plant_sim.tube_sim_node:main",
+            "probe_sim = piezo_plant_sim.probe_sim_node:main",
         ],
     },
 )

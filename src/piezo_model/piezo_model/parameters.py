@@ -235,6 +235,36 @@ TUBE_SIM = (
     _p("max_block_samples", 1 << 20, "Larger drive blocks are refused", (1, 1 << 26)),
     _p("wait_for_subscribers", 1, "Hold the first blocks until measured_position has this many subscriptions",
        (0, 100)),
+    _p("publish_true_position", False, "Also publish true_position [um]: the simulated tip position before the "
+       "sensor's noise, low-pass and ADC, with measured_position's first_sample (the ground truth probe_sim reads "
+       "the height at; simulation only, a DAQ driver has no such topic); held like measured_position until "
+       "wait_for_subscribers readers are matched"),
+)
+
+#: The simulated z signal of a scanning probe (piezo_plant_sim's probe_sim): the height at the tip's true x, y.
+PROBE_SIM = (
+    _p("sample_rate_hz", SAMPLE_RATE_HZ, "Expected sample rate of both true_position streams [Hz]", _RATE),
+    _p("x_topic", "/piezo_x/true_position", "True position of the fast (x) axis, a tube_sim's true_position"),
+    _p("y_topic", "/piezo_y/true_position", "True position of the slow (y) axis, a tube_sim's true_position"),
+    _p("sample", "grating", "grating (square pits or pillars of pitch_um, duty_cycle, depth_nm), steps (terraces "
+       "along x: pitch_um wide, depth_nm high) or file (height_map_file)", choices=("grating", "steps", "file")),
+    _p("pitch_um", 1.0, "Grating pitch on both axes / terrace width of steps [um]", (1.0e-3, 1.0e4)),
+    _p("duty_cycle", 0.5, "Grating: feature side / pitch", (0.01, 0.99)),
+    _p("depth_nm", 100.0, "Grating: depth of the pits (height of the pillars); steps: height of each step [nm]",
+       (1.0e-3, 1.0e6)),
+    _p("feature", "pits", "Grating: pits (below the surface) or pillars (above)", choices=("pits", "pillars")),
+    _p("height_map_file", "", "sample file: a .gwy (size and offset from the file) or .npy height map [um]; "
+       "checked when set"),
+    _p("height_map_size_um", 0.0, "sample file: side of the (square) map [um]; 0 takes the .gwy file's size "
+       "(a .npy needs it)", (0.0, 1.0e4)),
+    _p("z_noise_rms_nm", 0.0, "White noise of the z sensor, added after the z loop [nm rms]", (0.0, 1.0e5)),
+    _p("z_loop_bandwidth_hz", 0.0, "-3 dB bandwidth of the first-order z loop [Hz]; 0 = ideal (off); below "
+       "Nyquist", (0.0, 5.0e6)),
+    _p("seed", 2, "Seed of the z noise (runs are reproducible)", (0, 2**31 - 1)),
+    _p("max_unpaired_samples", 1 << 20, "Samples one axis may hold while it waits for the other; beyond this "
+       "the oldest are dropped and reported (their partner never came)", (1, 1 << 26)),
+    _p("max_block_samples", 1 << 20, "Larger true_position blocks are refused", (1, 1 << 26)),
+    _p("wait_for_subscribers", 1, "Hold the first blocks until topography has this many subscriptions", (0, 100)),
 )
 
 MONITOR = (
@@ -321,6 +351,7 @@ NODE_PARAMETERS: dict[str, tuple[ParameterSpec, ...]] = {
     "feedforward": FEEDFORWARD,
     "amplifier": AMPLIFIER,
     "tube_sim": TUBE_SIM,
+    "probe_sim": PROBE_SIM,
     "tracking_monitor": MONITOR,
     "recorder": RECORDER,
     "relay": RELAY,

@@ -74,8 +74,23 @@ class TubeSimCore:
 
     def simulate(self, drive) -> np.ndarray:
         """Drive samples -> measured position [um] (absurd drive values clamped first, and reported)."""
+        return self.simulate_with_truth(drive)[1]
+
+    def simulate_with_truth(self, drive) -> tuple[np.ndarray, np.ndarray]:
+        """Drive samples -> (true position, measured position) [um]; absurd drive values clamped and reported.
+
+        The true position is the tube's output before the sensor (noise, optional low-pass, ADC):
+        the simulation's ground truth, which a real rig never sees. It costs nothing to have, since
+        the measured position is computed from it either way; these are the steps of
+        ``piezo_model.builders.plant.Plant.process``, split so the intermediate is kept.
+        """
         drive = np.asarray(drive, dtype=float)
-        measured, clamped = self.plant.process(self.quantity, drive)
+        plant = self.plant
+        lim = plant.drive_limits[self.quantity]
+        clamped = int(np.count_nonzero(np.abs(drive) > lim))
+        clipped = np.clip(drive, -lim, lim) if clamped else drive
+        true = plant.tubes[self.quantity].process(clipped)
+        measured = plant.sensor.process(true)
         if clamped:
             self.clamped_total += clamped
             lim = self.plant.drive_limits[self.quantity]
@@ -83,7 +98,7 @@ class TubeSimCore:
                         f"{UNIT_FOR_QUANTITY[self.quantity]} clamped ({self.clamped_total} so far)", ERROR, clamped)
         if len(drive):
             self.last_drive = float(drive[-1])
-        return measured
+        return true, measured
 
     def hold(self, n_samples: int) -> None:
         """An underrun: the DAQ holds its last output for ``n_samples``; the tube moves, nothing is measured."""

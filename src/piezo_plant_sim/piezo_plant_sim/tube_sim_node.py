@@ -13,6 +13,13 @@ after the hold). The work is :class:`piezo_plant_sim.core.TubeSimCore` (and, in 
   underruns hold the output, late samples are dropped (never played late), and the lead the
   stream keeps ahead of the clock is reported on ``/diagnostics`` (``lead_ms``).
 
+``publish_true_position: true`` adds the output ``true_position`` [um]: the tip's simulated position
+before the sensor's noise, low-pass and ADC, with the same ``first_sample`` as each
+``measured_position`` block (published right after it). It is the simulation's ground truth, for the
+``probe_sim`` node (the height read where the tip really is) and for tests; a real rig has no such
+signal, so a DAQ driver has no such topic (its height comes from an AI channel instead). Off by
+default: nothing is published and nothing is computed that is not computed anyway.
+
 Bad input (README, "Bad input"): NaN/Inf held at the last finite drive value; absurd finite
 values clamped to ``drive_limit_v`` / ``drive_limit_c`` before the tube model; blocks of the wrong
 rate, quantity or unit, empty, oversized or already seen are refused; gaps and restarts are
@@ -28,10 +35,12 @@ from piezo_waveform import ERROR, WARN
 from piezo_waveform.ros_glue import (
     DiagnosticsReporter,
     ManagedWaveformNode,
+    MatchedPublisher,
     ParameterHandler,
     run_node,
     samples_of,
     waveform_msg,
+    waveform_qos,
 )
 from rclpy.lifecycle import LifecycleState, TransitionCallbackReturn
 
@@ -49,6 +58,10 @@ class TubeSim(ManagedWaveformNode):
         self.core: TubeSimCore | None = None
         self.fifo: DaqFifo | None = None
         self.timer = None
+        # The optional ground-truth output (publish_true_position): lifecycle publisher, its hold, its flush timer.
+        self._true_lifecycle_pub = None
+        self.true_pub: MatchedPublisher | None = None
+        self._true_flush_timer = None
         self.blocks_published = 0
         # The DAQ's figures at its latest tick (None until one), formatted only when a status goes out.
         self._lead_s: float | None = None
@@ -68,6 +81,10 @@ class TubeSim(ManagedWaveformNode):
             self.diag.event("configure_refused", str(exc))
             return TransitionCallbackReturn.FAILURE
         self.open_output("measured_position", v["wait_for_subscribers"])
+        if v["publish_true_position"]:
+            self._true_lifecycle_pub = self.create_lifecycle_publisher(Waveform, "true_position", waveform_qos())
+            self.true_pub = MatchedPublisher(self._true_lifecycle_pub, v["wait_for_subscribers"])
+            self._true_flush_timer = self.create_timer(0.05, self.true_pub.flush)
         self.get_logger().info(
             f"configured: hysteresis {'on' if v['hysteresis_enabled'] else 'off'}, sensor noise "
             f"{v['sensor_noise_rms']} um rms, {'real time' if v['realtime'] else 'batch'}")
@@ -95,6 +112,10 @@ class TubeSim(ManagedWaveformNode):
     def release(self) -> None:
         super().release()
         self._stop_timer()
+        if self.true_pub is not None:
+            self.destroy_timer(self._true_flush_timer)
+            self.destroy_lifecycle_publisher(self._true_lifecycle_pub)
+            self.true_pub = self._true_lifecycle_pub = self._true_flush_timer = None
         self.core = None
 
     def _stop_timer(self) -> None:
@@ -110,7 +131,7 @@ class TubeSim(ManagedWaveformNode):
         if accepted is None:
             return
         if self.fifo is None:
-            self._publish(accepted.first_sample, self.core.simulate(accepted.samples))
+            self._publish(accepted.first_sample, *self.core.simulate_with_truth(accepted.samples))
             return
         now = time.monotonic()
         if accepted.verdict.kind == "restart":
@@ -139,7 +160,7 @@ class TubeSim(ManagedWaveformNode):
                 if isinstance(piece, int):
                     self.core.hold(piece)
                 else:
-                    self._publish(first, self.core.simulate(piece))
+                    self._publish(first, *self.core.simulate_with_truth(piece))
             if transfer.held:
                 self.diag.event("underrun", f"DAQ FIFO empty: output held for {transfer.held} samples from sample "
                                 f"{transfer.first_sample} ({self.fifo.counts['underruns']} underruns)", WARN)
@@ -161,9 +182,11 @@ class TubeSim(ManagedWaveformNode):
             values["underrun_samples"] = self._underrun_samples
         return values
 
-    def _publish(self, first: int, measured) -> None:
-        self.pub.publish(waveform_msg(first, measured, self.core.sample_rate_hz, "position", "um",
-                                      stamp=self.get_clock().now().to_msg()))
+    def _publish(self, first: int, true, measured) -> None:
+        stamp = self.get_clock().now().to_msg()
+        self.pub.publish(waveform_msg(first, measured, self.core.sample_rate_hz, "position", "um", stamp=stamp))
+        if self.true_pub is not None:
+            self.true_pub.publish(waveform_msg(first, true, self.core.sample_rate_hz, "position", "um", stamp=stamp))
         self.blocks_published += 1
         if self.fifo is None:
             self.diag.publish()
