@@ -17,6 +17,7 @@ NODES = [
     ("piezo_feedforward", "feedforward", "feedforward"),
     ("piezo_charge_amp", "amplifier", "amplifier"),
     ("piezo_plant_sim", "tube_sim", "tube_sim"),
+    ("piezo_plant_sim", "probe_sim", "probe_sim"),
     ("piezo_bringup", "tracking_monitor", "tracking_monitor"),
     ("piezo_bringup", "recorder", "recorder"),
     ("piezo_bringup", "relay", "relay"),

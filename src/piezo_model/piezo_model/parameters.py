@@ -254,7 +254,7 @@ PROBE_SIM = (
        (1.0e-3, 1.0e6)),
     _p("feature", "pits", "Grating: pits (below the surface) or pillars (above)", choices=("pits", "pillars")),
     _p("height_map_file", "", "sample file: a .gwy (size and offset from the file) or .npy height map [um]; "
-       "checked when set"),
+       "checked with sample: file"),
     _p("height_map_size_um", 0.0, "sample file: side of the (square) map [um]; 0 takes the .gwy file's size "
        "(a .npy needs it)", (0.0, 1.0e4)),
     _p("z_noise_rms_nm", 0.0, "White noise of the z sensor, added after the z loop [nm rms]", (0.0, 1.0e5)),
