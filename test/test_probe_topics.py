@@ -10,11 +10,14 @@ from __future__ import annotations
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
-from graph_helpers import start_executable, stop_process, waveform
+from graph_helpers import run_executable, start_executable, stop_process, waveform
 from piezo_model.parameters import defaults
 from piezo_model.sample import Grating
 from piezo_plant_sim.core import TubeSimCore
 from piezo_waveform.ros_glue import samples_of, waveform_qos
+from rcl_interfaces.msg import Parameter
+from rcl_interfaces.srv import SetParametersAtomically
+from rclpy.parameter import Parameter as RclpyParameter
 
 from piezo_msgs.msg import Waveform
 
@@ -190,3 +193,41 @@ def test_a_block_the_y_axis_never_sends_is_reported_with_its_range(test_node, tm
         assert any("samples 3000..3999 never arrived" in v for v in values("last_y_gap"))
     finally:
         procs.stop()
+
+
+def _set(test_node, fqn: str, **values):
+    """SetParametersAtomically on ``fqn``: the whole set is taken or refused, with the reason."""
+    params = [Parameter(name=k, value=RclpyParameter(k, value=v).get_parameter_value()) for k, v in values.items()]
+    res = test_node.lifecycle()._call(SetParametersAtomically, f"{fqn}/set_parameters_atomically",
+                                      SetParametersAtomically.Request(parameters=params), 30.0)
+    return res.result
+
+
+def test_probe_sim_parameters_are_checked_at_start_up_and_refused_with_a_reason(test_node, tmp_path):
+    for arg, words in (("z_loop_bandwidth_hz:=40000.0", ("Nyquist", "31500")),
+                       ("sample:=bogus", ("sample", "grating")),
+                       ("duty_cycle:=1.5", ("duty_cycle",)),
+                       ("sample:=file", ("needs height_map_file",))):
+        code, out = run_executable("piezo_plant_sim", "probe_sim", "-p", arg, timeout_s=TIMEOUT_S)
+        assert code == 2, (arg, code, out)
+        assert all(w in out for w in words), (arg, out)
+    np.save(tmp_path / "map.npy", np.zeros((4, 4)))
+    proc = start_executable("piezo_plant_sim", "probe_sim", namespace="/probe_params",
+                            log_path=tmp_path / "probe.log")
+    try:
+        fqn = "/probe_params/probe_sim"
+        refused = _set(test_node, fqn, sample="file")
+        assert not refused.successful and "needs height_map_file" in refused.reason, refused.reason
+        refused = _set(test_node, fqn, sample="file", height_map_file=str(tmp_path / "map.npy"))
+        assert not refused.successful and "height_map_size_um" in refused.reason, refused.reason
+        refused = _set(test_node, fqn, pitch_um=-1.0)
+        assert not refused.successful and "pitch_um" in refused.reason, refused.reason
+        ok = _set(test_node, fqn, sample="file", height_map_file=str(tmp_path / "map.npy"), height_map_size_um=2.0)
+        assert ok.successful, ok.reason
+        test_node.lifecycle().activate(fqn, TIMEOUT_S)
+        # Active: parameters are fixed, as on the other managed nodes.
+        refused = _set(test_node, fqn, depth_nm=50.0)
+        assert not refused.successful and "only while unconfigured" in refused.reason, refused.reason
+        assert proc.poll() is None
+    finally:
+        stop_process(proc)
