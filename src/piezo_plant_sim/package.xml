@@ -3,7 +3,7 @@
 <package format="3">
   <name>piezo_plant_sim</name>
   <version>0.2.0</version>
-  <description>Piezoelectric tube actuator simulator: hysteresis, the paper's measured dynamics (Tables 1-2) and sensor noise, as a lifecycle node with DAQ semantics.</description>
+  <description>Piezoelectric tube actuator simulator: hysteresis, the paper's measured dynamics (Tables 1-2) and sensor noise, as a lifecycle node with DAQ semantics; a scanning probe's height signal at the simulated tip position (probe_sim).</description>
   <maintainer email="maintainers@piezo-positioning.org">Piezo positioning maintainers</maintainer>
   <license>Apache-2.0</license>
 

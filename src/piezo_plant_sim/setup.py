@@ -22,7 +22,8 @@ setup(
     maintainer_email="maintainers@piezo-positioning.org",
     description=(
         "Piezoelectric tube actuator simulator: hysteresis, the paper's measured dynamics (Tables "
-        "1-2) and sensor noise, as a lifecycle node with DAQ semantics."
+        "1-2) and sensor noise, as a lifecycle node with DAQ semantics; a scanning probe's height signal at the "
+        "simulated tip position (probe_sim)."
     ),
     license="Apache-2.0",
     entry_points={
