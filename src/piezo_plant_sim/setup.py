@@ -22,12 +22,14 @@ setup(
     maintainer_email="maintainers@piezo-positioning.org",
     description=(
         "Piezoelectric tube actuator simulator: hysteresis, the paper's measured dynamics (Tables "
-        "1-2) and sensor noise, as a lifecycle node with DAQ semantics."
+        "1-2) and sensor noise, as a lifecycle node with DAQ semantics; a scanning probe's height signal at the "
+        "simulated tip position (probe_sim)."
     ),
     license="Apache-2.0",
     entry_points={
         "console_scripts": [
             "tube_sim = piezo_plant_sim.tube_sim_node:main",
+            "probe_sim = piezo_plant_sim.probe_sim_node:main",
         ],
     },
 )
