@@ -22,6 +22,7 @@ EXECUTABLES = [
     ("piezo_feedforward", "feedforward"),
     ("piezo_charge_amp", "amplifier"),
     ("piezo_plant_sim", "tube_sim"),
+    ("piezo_plant_sim", "probe_sim"),
     ("piezo_bringup", "tracking_monitor"),
 ]
 STARTUP_TIMEOUT_S = 30.0

@@ -32,6 +32,7 @@ EXECUTABLES = [
     ("piezo_feedforward", "feedforward"),
     ("piezo_charge_amp", "amplifier"),
     ("piezo_plant_sim", "tube_sim"),
+    ("piezo_plant_sim", "probe_sim"),
     ("piezo_bringup", "tracking_monitor"),
     ("piezo_bringup", "recorder"),
     ("piezo_bringup", "launcher"),
