@@ -11,10 +11,10 @@ uint64 first_sample
 # Sample rate [Hz].
 float64 sample_rate
 
-# What the samples are: "position", "voltage" or "charge".
+# What the samples are: "position", "voltage", "charge" or "height" (a probe's z signal: topography).
 string quantity
 
-# Unit of the samples: "um" (position), "V" (voltage), "C" (charge).
+# Unit of the samples: "um" (position, height), "V" (voltage), "C" (charge).
 string unit
 
 # The samples, in `unit`.
