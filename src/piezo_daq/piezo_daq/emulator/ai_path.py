@@ -16,6 +16,7 @@ from nidaqmx.error_codes import DAQmxErrors
 
 from piezo_daq.emulator.errors import ClientGone, DaqmxStatus
 from piezo_daq.emulator.tasks import Device, Task, norm_name, quantize_rows
+from piezo_daq.emulator.thermocouple import scale_rows
 
 __all__ = ["AIPath"]
 
@@ -49,7 +50,7 @@ class AIPath:
         end = ai.acquisition_end()
         if end < math.inf:
             data = data[:, :max(0, int(end) - ai.acquired)]
-        quantize_rows(data, ai.channels)
+        scale_rows(quantize_rows(data, ai.channels), ai.channels)
         cap = ai.ai_buf.shape[1]
         m = data.shape[1]
         # Waiting for a reference trigger, the buffer is the card's pretrigger ring: it overwrites itself.
@@ -146,7 +147,7 @@ class AIPath:
             k = max(1, n)
             dev = task.devices[0]
             chans = task.read_chans or task.channels
-            return quantize_rows(self._observe(dev, k)[[c.index for c in chans]], chans), k, 0
+            return scale_rows(quantize_rows(self._observe(dev, k)[[c.index for c in chans]], chans), chans), k, 0
         if not task.running:
             if not task.read_auto_start:
                 raise DaqmxStatus(DAQmxErrors.CANNOT_READ_WHEN_AUTO_START_FALSE_AND_TASK_NOT_RUNNING_OR_COMMITTED,

@@ -132,7 +132,7 @@ def _set_limit(task: Task, chans: list[Channel], which: str, v) -> None:
         lo, hi = (ch.min_val, ch.max_val)
         lo, hi = (float(v), hi) if which == "min" else (lo, float(v))
         if ch.kind == "ai":
-            pick_ai_range(ch.device.spec, lo, hi)
+            pick_ai_range(ch.device.spec, *(ch.thermo.volts_for(lo, hi, task.name) if ch.thermo else (lo, hi)))
         else:
             r = ch.device.spec.ao_range
             if lo < r[0] - 1e-12 or hi > r[1] + 1e-12:
@@ -144,6 +144,18 @@ def _set_limit(task: Task, chans: list[Channel], which: str, v) -> None:
 
 def _chan(key: str) -> Callable:
     return lambda emu, task, chans: _same([getattr(c, key) for c in chans], task)
+
+
+def _thermo(key: str) -> Callable:
+    """A thermocouple scale's field; on another channel DAQmx's error for a property that does not apply."""
+
+    def get(emu, task, chans):
+        if any(c.thermo is None for c in chans):
+            raise DaqmxStatus(DAQmxErrors.ATTRIBUTE_NOT_SUPPORTED_IN_TASK_CONTEXT,
+                              f"Property: AI.Thrmcpl.{key}\nNot a thermocouple channel.", task_name=task.name)
+        return _same([getattr(c.thermo, key) for c in chans], task)
+
+    return get
 
 
 _A = pb  # attribute enum values live at module level of the generated pb2
@@ -184,7 +196,8 @@ DEVICE_ATTRS: dict[int, Attr] = {
     _A.DEVICE_ATTRIBUTE_AI_MIN_RATE: Attr("Double", lambda emu, d: d.spec.ai_min_rate),
     _A.DEVICE_ATTRIBUTE_AI_VOLTAGE_RNGS: Attr("DoubleArray", lambda emu, d: [v for r in d.spec.ai_ranges for v in r]),
     _A.DEVICE_ATTRIBUTE_AO_VOLTAGE_RNGS: Attr("DoubleArray", lambda emu, d: list(d.spec.ao_range)),
-    _A.DEVICE_ATTRIBUTE_AI_SUPPORTED_MEAS_TYPES: Attr("Int32Array", lambda emu, d: [UsageTypeAI.VOLTAGE.value]),
+    _A.DEVICE_ATTRIBUTE_AI_SUPPORTED_MEAS_TYPES: Attr(
+        "Int32Array", lambda emu, d: [UsageTypeAI.VOLTAGE.value, UsageTypeAI.TEMPERATURE_THERMOCOUPLE.value]),
     _A.DEVICE_ATTRIBUTE_AO_SUPPORTED_OUTPUT_TYPES: Attr("Int32Array", lambda emu, d: [UsageTypeAO.VOLTAGE.value]),
     _A.DEVICE_ATTRIBUTE_NUM_DMA_CHANS: Attr("UInt32", lambda emu, d: 6),
 }
@@ -201,7 +214,8 @@ PHYSCHAN_ATTRS: dict[int, Attr] = {
     _A.PHYSICALCHANNEL_ATTRIBUTE_PHYSICAL_CHAN_AI_TERM_CFGS: Attr("Int32", _phys_term_cfgs),
     _A.PHYSICALCHANNEL_ATTRIBUTE_PHYSICAL_CHAN_AO_TERM_CFGS: Attr("Int32", _phys_term_cfgs),
     _A.PHYSICALCHANNEL_ATTRIBUTE_PHYSICAL_CHAN_AI_SUPPORTED_MEAS_TYPES: Attr(
-        "Int32Array", lambda emu, t: [UsageTypeAI.VOLTAGE.value] if t[1] == "ai" else []
+        "Int32Array",
+        lambda emu, t: [UsageTypeAI.VOLTAGE.value, UsageTypeAI.TEMPERATURE_THERMOCOUPLE.value] if t[1] == "ai" else [],
     ),
     _A.PHYSICALCHANNEL_ATTRIBUTE_PHYSICAL_CHAN_AO_SUPPORTED_OUTPUT_TYPES: Attr(
         "Int32Array", lambda emu, t: [UsageTypeAO.VOLTAGE.value] if t[1] == "ao" else []
@@ -236,7 +250,13 @@ CHAN_ATTRS: dict[int, Attr] = {
         "Double", _chan("min_val"), lambda emu, t, cs, v: _set_limit(t, cs, "min", -5.0 if v is None else v)
     ),
     _A.CHANNEL_ATTRIBUTE_AO_OUTPUT_TYPE: Attr("Int32", lambda emu, t, cs: UsageTypeAO.VOLTAGE.value),
-    _A.CHANNEL_ATTRIBUTE_AI_MEAS_TYPE: Attr("Int32", lambda emu, t, cs: UsageTypeAI.VOLTAGE.value),
+    _A.CHANNEL_ATTRIBUTE_AI_MEAS_TYPE: Attr("Int32", lambda emu, t, cs: _same(
+        [(UsageTypeAI.TEMPERATURE_THERMOCOUPLE if c.thermo else UsageTypeAI.VOLTAGE).value for c in cs], t)),
+    _A.CHANNEL_ATTRIBUTE_AI_TEMP_UNITS: Attr("Int32", _thermo("units")),
+    _A.CHANNEL_ATTRIBUTE_AI_THRMCPL_TYPE: Attr("Int32", _thermo("tc_type")),
+    _A.CHANNEL_ATTRIBUTE_AI_THRMCPL_CJC_SRC: Attr("Int32", _thermo("cjc_source")),
+    _A.CHANNEL_ATTRIBUTE_AI_THRMCPL_CJC_VAL: Attr("Double", _thermo("cjc_val")),
+    _A.CHANNEL_ATTRIBUTE_AI_THRMCPL_CJC_CHAN: Attr("String", _thermo("cjc_channel")),
     _A.CHANNEL_ATTRIBUTE_AO_VOLTAGE_UNITS: Attr("Int32", _chan("units")),
     _A.CHANNEL_ATTRIBUTE_AI_VOLTAGE_UNITS: Attr("Int32", _chan("units")),
     _A.CHANNEL_ATTRIBUTE_AO_RESOLUTION: Attr("Double", lambda emu, t, cs: float(_same([c.bits for c in cs], t))),

@@ -43,6 +43,7 @@ from piezo_daq.emulator.device import DeviceModel
 from piezo_daq.emulator.errors import DaqmxStatus, error_string
 from piezo_daq.emulator.events import DONE, EVENT_KINDS, SIGNAL, EventRegistration
 from piezo_daq.emulator.tasks import Channel, Task, norm_name, pick_ai_range
+from piezo_daq.emulator.thermocouple import Thermocouple, thermocouple_channel
 
 __all__ = ["SERVICE", "SERVICE_FULL_NAME", "GrpcAbort", "NiDaqmxServicer", "oneof", "packed_doubles"]
 
@@ -120,14 +121,14 @@ class NiDaqmxServicer(pb_grpc.NiDAQmxServicer):
 
     # -- channels ---------------------------------------------------------------------------
     def _add_channels(self, task: Task, kind: str, physical: str, assign: str, lo: float, hi: float, units: int,
-                      custom_scale: str, term: int | None) -> None:
+                      custom_scale: str, term: int | None, thermo: Thermocouple | None = None) -> None:
         self.model.check_not_running(task)
         if task.kind is not None and task.kind != kind:
             raise DaqmxStatus(DAQmxErrors.MULTI_CHAN_TYPES_IN_TASK, task_name=task.name)
         if custom_scale:
             raise DaqmxStatus(DAQmxErrors.ATTRIBUTE_NOT_SUPPORTED_IN_TASK_CONTEXT,
                               "[emulator] custom scales are not emulated.", task_name=task.name)
-        if units not in (VoltageUnits.VOLTS.value, 0):
+        if thermo is None and units not in (VoltageUnits.VOLTS.value, 0):
             raise DaqmxStatus(DAQmxErrors.INVALID_ATTRIBUTE_VALUE, f"Property: Units\nRequested Value: {units}",
                               task_name=task.name)
         if lo >= hi:
@@ -147,7 +148,7 @@ class NiDaqmxServicer(pb_grpc.NiDAQmxServicer):
         new = []
         for (dev, idx, phys), vname in zip(resolved, names, strict=True):
             if kind == "ai":
-                pick_ai_range(dev.spec, lo, hi)
+                pick_ai_range(dev.spec, *(thermo.volts_for(lo, hi, task.name) if thermo else (lo, hi)))
                 cfg = term_cfg(dev.spec, term)
             else:
                 r = dev.spec.ao_range
@@ -159,7 +160,8 @@ class NiDaqmxServicer(pb_grpc.NiDAQmxServicer):
             if any(norm_name(c.name) == norm_name(vname) for c in task.channels + new):
                 raise DaqmxStatus(DAQmxErrors.INVALID_ATTRIBUTE_VALUE, f"Duplicate channel name {vname!r}.",
                                   task_name=task.name)
-            new.append(Channel(vname, phys, dev, kind, idx, lo, hi, VoltageUnits.VOLTS.value, cfg))
+            units = thermo.units if thermo else VoltageUnits.VOLTS.value
+            new.append(Channel(vname, phys, dev, kind, idx, lo, hi, units, cfg, thermo=thermo))
         task.channels.extend(new)
         set_rate(self.model, task, task.rate)
 
@@ -175,6 +177,17 @@ class NiDaqmxServicer(pb_grpc.NiDAQmxServicer):
                            request.custom_scale_name,
                            oneof(request, "terminal_config_enum", TerminalConfiguration.DEFAULT.value))
         return pb.CreateAIVoltageChanResponse(status=0)
+
+    def CreateAIThrmcplChan(self, request, context):  # noqa: N802
+        """An AI voltage channel with a thermocouple scale (:mod:`~piezo_daq.emulator.thermocouple`)."""
+        task = self._task(request)
+        units = oneof(request, "units_enum", 0)
+        thermo = thermocouple_channel(oneof(request, "thermocouple_type_enum", 0), units,
+                                      oneof(request, "cjc_source_enum", 0), request.cjc_val, request.cjc_channel,
+                                      task.name)
+        self._add_channels(task, "ai", request.physical_channel, request.name_to_assign_to_channel,
+                           request.min_val, request.max_val, units, "", None, thermo=thermo)
+        return pb.CreateAIThrmcplChanResponse(status=0)
 
     # -- timing / triggers -------------------------------------------------------------------
     def CfgSampClkTiming(self, request, context):  # noqa: N802
@@ -442,7 +455,7 @@ class NiDaqmxServicer(pb_grpc.NiDAQmxServicer):
                 wfm.dt = 1.0 / self.model.sample_rate(task)
             if mode & WaveformAttributeMode.EXTENDED_PROPERTIES.value:
                 wfm.attributes["NI_ChannelName"].string_value = ch.name
-                wfm.attributes["NI_UnitDescription"].string_value = "Volts"
+                wfm.attributes["NI_UnitDescription"].string_value = ch.thermo.unit_description if ch.thermo else "Volts"
             waveforms.append(wfm)
         return pb.ReadAnalogWaveformsResponse(status=0, waveforms=waveforms, samps_per_chan_read=k)
 

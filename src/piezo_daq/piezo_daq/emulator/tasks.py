@@ -31,6 +31,7 @@ from nidaqmx.utils import unflatten_channel_string
 
 from piezo_daq.emulator.errors import DaqmxStatus
 from piezo_daq.emulator.spec import Backend, DeviceSpec
+from piezo_daq.emulator.thermocouple import Thermocouple
 
 __all__ = ["AOGeneration", "Channel", "Device", "Task",
            "default_input_buffer", "norm_name", "pick_ai_range", "quantize", "quantize_rows"]
@@ -102,6 +103,7 @@ class Channel:
     units: int = VoltageUnits.VOLTS.value
     term_cfg: int = TerminalConfiguration.RSE.value
     description: str = ""
+    thermo: Thermocouple | None = None  # an AI thermocouple channel's scale (min/max, units: temperature)
 
     @property
     def chan_type(self) -> int:
@@ -110,7 +112,11 @@ class Channel:
     @property
     def hw_range(self) -> tuple[float, float]:
         spec = self.device.spec
-        return spec.ao_range if self.kind == "ao" else pick_ai_range(spec, self.min_val, self.max_val)
+        if self.kind == "ao":
+            return spec.ao_range
+        if self.thermo is not None:  # the range that holds the volts of the temperature limits
+            return pick_ai_range(spec, *self.thermo.volts_for(self.min_val, self.max_val))
+        return pick_ai_range(spec, self.min_val, self.max_val)
 
     @property
     def bits(self) -> int:
