@@ -17,6 +17,7 @@ from nidaqmx.constants import AcquisitionType, CJCSource, TemperatureUnits, Ther
 from nidaqmx.error_codes import DAQmxErrors
 from nidaqmx.errors import DaqError
 from piezo_daq.emulator import DaqmxEmulator, pcie_6361
+from piezo_daq.emulator.thermocouple_nist import NIST_TYPES, emf_mv, temperature_c
 
 # (degC, mV) from the NIST tables, reference junction at 0 degC
 K_TABLE = ((-100.0, -3.554), (100.0, 4.096), (200.0, 8.138), (500.0, 20.644), (1000.0, 41.276))
@@ -127,3 +128,12 @@ def test_what_the_emulated_card_cannot_measure_is_an_error_naming_it(kwargs, cod
         task.ai_channels.add_ai_thrmcpl_chan("Dev1/ai0", **kwargs)
     assert err.value.error_code == code
     assert named in str(err.value)
+
+
+@pytest.mark.parametrize(("name", "table"), [("K", K_TABLE), ("J", J_TABLE)])
+def test_the_nist_inverse_polynomials_alone_hold_within_their_stated_error(name, table):
+    # The read path refines them on E(t) (Newton); alone they are within 0.06 degC, plus the table's 0.5 uV rounding.
+    tc = NIST_TYPES[name]
+    mv = [e for _, e in table]
+    np.testing.assert_allclose(temperature_c(tc, mv, newton_steps=0), [t for t, _ in table], atol=0.08)
+    np.testing.assert_allclose(emf_mv(tc, [t for t, _ in table]), mv, atol=5e-4)
