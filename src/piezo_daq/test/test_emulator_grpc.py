@@ -79,10 +79,10 @@ def test_unimplemented_rpc_names_method(emu, channel):
     # nidaqmx maps UNIMPLEMENTED to RpcError and replaces the details by a generic text
     with nidaqmx.Task(grpc_options=opts(channel)) as t:
         with pytest.raises(RpcError) as ei2:
-            t.ai_channels.add_ai_thrmcpl_chan("Dev1/ai0")
+            t.ai_channels.add_ai_rtd_chan("Dev1/ai0")  # an RTD needs current excitation: a 6361 has none
         assert ei2.value.rpc_code == grpc.StatusCode.UNIMPLEMENTED
         assert "not supported by the NI gRPC Device Server" in ei2.value.description
-    assert emu.rpc_log[-2].method == "CreateAIThrmcplChan"
+    assert emu.rpc_log[-2].method == "CreateAIRTDChan"
     assert emu.rpc_log[-2].outcome == "UNIMPLEMENTED"
 
 

@@ -2,7 +2,8 @@
 
 :class:`NiDaqmxServicer` implements the part of the service (the stubs ship inside the ``nidaqmx``
 package) that the driver and common streaming AO/AI use of ``nidaqmx`` need: system and device
-discovery, channels, sample-clock timing, digital edge start and reference triggers
+discovery, channels (AO and AI voltage, AI thermocouple: :mod:`~piezo_daq.emulator.thermocouple`),
+sample-clock timing, digital edge start and reference triggers
 (:mod:`~piezo_daq.emulator.triggers`), start/stop/clear, buffered writes and
 reads (also as waveforms), ``GetErrorString`` and the DAQmx events (server-streaming: every N samples, done, the sample
 clock's signal event; :mod:`~piezo_daq.emulator.events`). The attribute RPCs and UNIMPLEMENTED for
