@@ -13,6 +13,7 @@ import grpc
 from nidaqmx._stubs import nidaqmx_pb2 as pb
 from nidaqmx.error_codes import DAQmxErrors
 
+from piezo_daq.emulator import digital_rpcs  # noqa: F401 - adds the DIO RPCs first: they count as implemented
 from piezo_daq.emulator.attributes import (
     BUFFER_ATTRS,
     CHAN_ATTRS,

@@ -2,7 +2,8 @@
 
 ``piezo_daq.EmulatorControl/<command>`` runs :meth:`~piezo_daq.emulator.server.DaqmxEmulator.command`
 (stall every call, stop the sample clock, force an underflow, answer UNAVAILABLE, drop the connection,
-reset, fire an edge on a PFI line); :func:`control` sends one, to an emulator in this process or in another.
+reset, fire an edge on a PFI line, set digital input levels); :func:`control` sends one, to an emulator
+in this process or in another.
 """
 
 from __future__ import annotations

@@ -67,6 +67,7 @@ from nidaqmx.utils import unflatten_channel_string
 from piezo_daq.emulator.ai_path import AIPath
 from piezo_daq.emulator.ao_path import AOPath
 from piezo_daq.emulator.clock import DeviceTime
+from piezo_daq.emulator.digital import DigitalPath
 from piezo_daq.emulator.errors import ClientGone, DaqmxStatus
 from piezo_daq.emulator.events import EventPath
 from piezo_daq.emulator.spec import Backend, DeviceSpec, LoopbackBackend
@@ -76,7 +77,7 @@ from piezo_daq.emulator.triggers import TriggerPath
 __all__ = ["DeviceModel"]
 
 
-class DeviceModel(AOPath, AIPath, EventPath, TriggerPath):
+class DeviceModel(AOPath, AIPath, EventPath, TriggerPath, DigitalPath):
     """Devices, tasks and the shared clock, with DAQmx semantics (module notes).
 
     Every public method takes :attr:`lock` itself where needed; the gRPC server runs each call
@@ -203,6 +204,7 @@ class DeviceModel(AOPath, AIPath, EventPath, TriggerPath):
         now = self.clock.now()
         for dev in self.devices.values():
             self._advance_device(dev, now)
+        self._advance_digital()  # hardware-timed DI counts the ticks of its clock (emulator.digital)
         self._emit_all_events()
 
     def _advance_device(self, dev: Device, now: float) -> None:
@@ -257,6 +259,8 @@ class DeviceModel(AOPath, AIPath, EventPath, TriggerPath):
         self._check_events_at_start(task)
         if task.kind == "ao":
             self._start_ao(task, dev)
+        elif task.kind in ("di", "do"):
+            self._start_digital(task, dev)
         else:
             self._start_ai(task, dev)
         task.running = True

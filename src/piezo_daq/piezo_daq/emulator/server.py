@@ -75,7 +75,8 @@ class DaqmxEmulator:
 
     #: Commands of the control service (also the fault-injection methods of this class).
     COMMANDS = ("stall", "freeze_clock", "resume_clock", "force_underflow", "force_overflow", "set_unavailable",
-                "drop_connection", "set_time_scale", "reset", "reset_backends", "state", "fire_pfi")
+                "drop_connection", "set_time_scale", "reset", "reset_backends", "state", "fire_pfi",
+                "set_di_lines")
 
     def __init__(self, devices: Sequence[DeviceSpec] = (DeviceSpec(),), *,
                  backends: Mapping[str, Backend] | None = None, time_scale: float = 1.0, clock: str = "wall",
@@ -233,6 +234,10 @@ class DaqmxEmulator:
     def fire_pfi(self, line: str = "PFI0", edge: str = "rising", device: str = "Dev1") -> int:
         """An edge on a PFI line of ``device`` now (what a wire there would bring); returns the tasks it started."""
         return self.model.fire_pfi(line, edge, device)
+
+    def set_di_lines(self, levels: dict, device: str = "Dev1") -> None:
+        """Levels on digital input lines (``{"port0/line3": True}``), as a wire there gives (``emulator.digital``)."""
+        self.model.set_input_lines(levels, device)
 
     def reset(self) -> None:
         """Clear every task (NI's ResetServer)."""

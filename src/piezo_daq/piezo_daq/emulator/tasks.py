@@ -194,6 +194,7 @@ class Task:
         self.first_sample_dev: float | None = None  # device time of AI sample 0 (None: not known yet)
         # DAQmx events: {kind: EventRegistration} (piezo_daq.emulator.events)
         self.events: dict = {}
+        self.digital = None  # a running hardware-timed DI task's clock (emulator.digital.DigitalRun)
 
     @property
     def kind(self) -> str | None:
