@@ -122,3 +122,36 @@ def test_device_discovery_lists_the_cards_lines_and_ports(emu, channel):
     assert [p.name for p in dev.di_ports] == ["Dev1/port0", "Dev1/port1", "Dev1/port2"]
     assert len(dev.di_lines) == 48 and len(dev.do_lines) == 48
     assert dev.di_lines[31].name == "Dev1/port0/line31" and dev.do_lines[-1].name == "Dev1/port2/line7"
+
+
+def test_do_and_di_on_the_ai_sample_clock_di_sample_k_reads_do_sample_k(emu, channel):
+    """Correlated DIO: DO regenerating a 7-sample pattern and DI, both clocked by AI; DI[k] == DO[k mod 7]."""
+    pattern = [0x1, 0x6, 0x0, 0xF, 0x8, 0x3, 0x5]
+    with tasks(channel, "ai", "do", "di") as (ai, do, di):
+        ai.ai_channels.add_ai_voltage_chan("Dev1/ai0")
+        ai.timing.cfg_samp_clk_timing(2000.0, sample_mode=AcquisitionType.CONTINUOUS)
+        do.do_channels.add_do_chan("Dev1/port0/line0:3", line_grouping=ALL)
+        do.timing.cfg_samp_clk_timing(2000.0, "/Dev1/ai/SampleClock", sample_mode=AcquisitionType.CONTINUOUS,
+                                      samps_per_chan=len(pattern))
+        assert do.write(pattern) == len(pattern)
+        di.di_channels.add_di_chan("Dev1/port0/line0:7", line_grouping=ALL)
+        di.timing.cfg_samp_clk_timing(2000.0, "/Dev1/ai/SampleClock", sample_mode=AcquisitionType.CONTINUOUS)
+        do.start()
+        di.start()
+        ai.start()
+        data = di.read(number_of_samples_per_channel=300)
+        assert data == [pattern[k % len(pattern)] for k in range(300)]
+
+
+def test_finite_do_on_its_own_clock_is_done_after_its_samples_and_holds_the_last(emu, channel):
+    with tasks(channel, "do", "di") as (do, di):
+        do.do_channels.add_do_chan("Dev1/port0/line5", line_grouping=PER_LINE)
+        do.timing.cfg_samp_clk_timing(10_000.0, sample_mode=AcquisitionType.FINITE, samps_per_chan=300)
+        assert do.write([bool(k % 2) for k in range(100)]) == 100  # regenerated: sample 299 is buffer[99], high
+        do.start()
+        do.wait_until_done(timeout=5.0)
+        assert do.out_stream.total_samp_per_chan_generated == 300
+        di.di_channels.add_di_chan("Dev1/port0/line5", line_grouping=PER_LINE)
+        assert di.read() is True
+        do.stop()
+        assert di.read() is True

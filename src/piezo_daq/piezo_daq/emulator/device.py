@@ -272,6 +272,7 @@ class DeviceModel(AOPath, AIPath, EventPath, TriggerPath, DigitalPath):
 
     def stop_task(self, task: Task) -> None:
         self.advance()
+        self._stop_digital(task)  # a hardware-timed DO task's lines hold its last sample (emulator.digital)
         if task.engine is not None and task.engine.regen:
             task.regen_buffer = task.engine.buffer()
         for dev in task.devices:

@@ -8,8 +8,7 @@ Lines
     NI's specification of the PCIe-6361: port0 has 32 lines (P0.0 .. P0.31), hardware-timed (correlated
     DIO) up to 10 MHz; port1 and port2 have 8 lines each (PFI0 .. PFI15 share them) and are static
     (on-demand only). A sample clock on a task with a port1 or port2 line gets -200077 at the start, as
-    DAQmx verifies timing when a task is committed. Hardware-timed DO is not emulated (an error at the
-    start naming it); on-demand DO is.
+    DAQmx verifies timing when a task is committed.
 
 What an input line reads
     Nothing is wired to an emulated connector. A line that a DO task of the same card has driven reads
@@ -26,6 +25,12 @@ Hardware-timed DI (port0)
     starts first, as NI's ``cont_ai_di_acq`` does: then both begin on the AI's first tick). Finite tasks
     stop after their samples per channel; a continuous one whose buffer is full of unread samples
     stops with -200279, as AI does.
+
+Hardware-timed DO (port0)
+    On the same clocks as DI. The samples written before the start are the buffer, regenerated (DAQmx's
+    default): output sample ``k`` is buffer sample ``k mod n`` from tick ``k`` on; a finite task is done
+    after its samples per channel and its lines then hold the last sample, as they do after a stop.
+    Not emulated (an error naming it): regeneration off, and writes to a running task.
 """
 
 from __future__ import annotations
@@ -37,7 +42,7 @@ import time
 from collections.abc import Callable
 
 import numpy as np
-from nidaqmx.constants import ChannelType, LineGrouping, OverwriteMode
+from nidaqmx.constants import ChannelType, LineGrouping, OverwriteMode, RegenerationMode
 from nidaqmx.error_codes import DAQmxErrors
 from nidaqmx.utils import flatten_channel_string, unflatten_channel_string
 
@@ -78,6 +83,7 @@ class DigitalRun:
     base: int | None = None  # the other task's sample count at DI sample 0 (None: its clock has not started)
     clock_task: Task | None = None  # the AI task whose samples DI's are
     t0: float = 0.0  # own clock: device time of sample 0
+    buffer: np.ndarray | None = None  # hardware-timed DO: the samples it regenerates, (channels, n, lines)
 
 
 def _parse_lines(dev: Device, item: str) -> list[tuple[int, int]]:
@@ -191,8 +197,7 @@ class DigitalPath:
                               f"Device: {dev.spec.name}\nPorts without hardware timing: "
                               f"{', '.join(f'port{p}' for p in static)}", task_name=task.name)
         if task.kind == "do":
-            raise DaqmxStatus(DAQmxErrors.ATTRIBUTE_NOT_SUPPORTED_IN_TASK_CONTEXT,
-                              "[emulator] hardware-timed DO is not emulated (on-demand DO is).", task_name=task.name)
+            self._check_do_start(task)
         if task.rate > DI_MAX_RATE * (1 + 1e-9):
             raise DaqmxStatus(DAQmxErrors.INVALID_ATTRIBUTE_VALUE, f"Property: SampClk.Rate\nRequested Value: "
                               f"{task.rate}\nMaximum Value: {DI_MAX_RATE}", task_name=task.name)
@@ -204,12 +209,59 @@ class DigitalPath:
                               f"[emulator] DI sample clock source {task.clk_src!r} is not emulated; use '' (onboard), "
                               f"'/{dev.spec.name}/ai/SampleClock' or '/{dev.spec.name}/ao/SampleClock'.",
                               task_name=task.name)
-        run = DigitalRun(sources[src], t0=self.clock.now())
+        run = DigitalRun(sources[src], t0=self.clock.now(), buffer=task.do_buffer)
         if run.source == "own":
             run.base = 0
         task.digital = run
         task.acquired, task.read_pos, task.done = 0, 0, False
         self._bind_di_clock(task, dev)
+
+    @staticmethod
+    def _check_do_start(task: Task) -> None:
+        if task.regen_mode != RegenerationMode.ALLOW_REGENERATION.value:
+            raise DaqmxStatus(DAQmxErrors.ATTRIBUTE_NOT_SUPPORTED_IN_TASK_CONTEXT,
+                              "[emulator] hardware-timed DO without regeneration is not emulated.", task_name=task.name)
+        if task.do_buffer is None:
+            raise DaqmxStatus(DAQmxErrors.OUTPUT_BUFFER_EMPTY, task_name=task.name)
+
+    def _stop_digital(self, task: Task) -> None:
+        """A hardware-timed DO task stops: its lines hold the last sample it generated."""
+        self.advance()
+        run = task.digital
+        task.digital = None
+        if run is None or run.buffer is None or not task.running or task.acquired == 0:
+            return
+        dev = task.devices[0]
+        last = run.buffer[:, (task.acquired - 1) % run.buffer.shape[1]]
+        state = self._levels(dev)
+        for i, ch in enumerate(task.channels):
+            for b, key in enumerate(ch.lines):
+                state["driven"][key] = bool(last[i, b])
+        self._log_levels(dev)
+
+    def _levels_at(self, dev: Device, times: list[float]) -> list[dict]:
+        """The line levels at each device time: the log's, with the running hardware-timed DO tasks' samples."""
+        state = self._levels(dev)
+        sets = [state["log"][bisect.bisect_right(state["times"], t + 1e-12) - 1] for t in times]
+        for task in self.sessions.values():
+            run = task.digital
+            if run is None or run.buffer is None or not task.running or task.devices[0] is not dev:
+                continue
+            clock = self._di_clock(task, dev)
+            if clock is None:
+                continue
+            _, t0, rate = clock
+            n = run.buffer.shape[1]
+            end = math.inf if task.continuous else task.samps_per_chan
+            for j, t in enumerate(times):
+                k = math.floor((t - t0) * rate + 1e-9)
+                if k < 0:
+                    continue
+                sample = run.buffer[:, min(k, end - 1) % n]
+                sets[j] = dict(sets[j])
+                sets[j].update({key: bool(sample[i, b]) for i, ch in enumerate(task.channels)
+                                for b, key in enumerate(ch.lines)})
+        return sets
 
     def _bind_di_clock(self, task: Task, dev: Device) -> None:
         """DI on another clock: its sample 0 is that clock's next tick (the first, if it has not started)."""
@@ -246,7 +298,7 @@ class DigitalPath:
         return eng.generated - run.base, eng.t0 + run.base / eng.rate, eng.rate
 
     def _advance_digital(self) -> None:
-        """Count the samples every running hardware-timed DI task has acquired up to now."""
+        """Count the samples every running hardware-timed DI task has acquired (a DO task generated) up to now."""
         for task in self.sessions.values():
             run = getattr(task, "digital", None)
             if run is None or not task.running or task.error is not None or task.done:
@@ -261,7 +313,8 @@ class DigitalPath:
                 count = min(count, task.samps_per_chan)
                 task.done = count >= task.samps_per_chan
             cap = task.ai_capacity()
-            if task.overwrite == OverwriteMode.DO_NOT_OVERWRITE_UNREAD_SAMPLES.value and count - task.read_pos > cap:
+            if (task.kind == "di" and task.overwrite == OverwriteMode.DO_NOT_OVERWRITE_UNREAD_SAMPLES.value
+                    and count - task.read_pos > cap):
                 count = task.read_pos + cap
                 task.error = DaqmxStatus(DAQmxErrors.SAMPLES_NO_LONGER_AVAILABLE,
                                          f"Buffer size (per channel): {cap}", task_name=task.name)
@@ -285,10 +338,9 @@ class DigitalPath:
             raise DaqmxStatus(DAQmxErrors.READ_NO_INPUT_CHANS_IN_TASK, samps_read=0, task_name=task.name)
         chans = task.read_chans or task.channels
         dev = task.devices[0]
-        state = self._levels(dev)
         if not task.hw_timed or task.kind == "do":
             self.advance()
-            return self._words(task, chans, [state["log"][-1]] * max(1, n)), max(1, n), 0
+            return self._words(task, chans, self._levels_at(dev, [self.clock.now()]) * max(1, n)), max(1, n), 0
         if not task.running:
             if not task.read_auto_start:
                 raise DaqmxStatus(DAQmxErrors.CANNOT_READ_WHEN_AUTO_START_FALSE_AND_TASK_NOT_RUNNING_OR_COMMITTED,
@@ -311,8 +363,7 @@ class DigitalPath:
         k = min(n, task.ai_available())
         clock = self._di_clock(task, dev)
         first, t0, rate = task.read_pos, (clock[1] if clock else 0.0), (clock[2] if clock else 1.0)
-        sets = [state["log"][bisect.bisect_right(state["times"], t0 + (first + j) / rate + 1e-12) - 1]
-                for j in range(k)]
+        sets = self._levels_at(dev, [t0 + (first + j) / rate for j in range(k)])
         task.read_pos += k
         status = 0 if k == n else DAQmxErrors.SAMPLES_NOT_YET_AVAILABLE.value
         return (self._words(task, chans, sets) if k else np.zeros((len(chans), 0, 1), dtype=bool)), k, status
@@ -322,9 +373,12 @@ class DigitalPath:
         if task.kind != "do":
             raise DaqmxStatus(DAQmxErrors.WRITE_NO_OUTPUT_CHANS_IN_TASK, samps_written=0, task_name=task.name)
         if task.hw_timed:
-            raise DaqmxStatus(DAQmxErrors.ATTRIBUTE_NOT_SUPPORTED_IN_TASK_CONTEXT,
-                              "[emulator] hardware-timed DO is not emulated (on-demand DO is).",
-                              samps_written=0, task_name=task.name)
+            if task.running:
+                raise DaqmxStatus(DAQmxErrors.ATTRIBUTE_NOT_SUPPORTED_IN_TASK_CONTEXT,
+                                  "[emulator] writes to a running hardware-timed DO task are not emulated.",
+                                  samps_written=0, task_name=task.name)
+            task.do_buffer = states.copy() if states.shape[1] else None  # the buffer the start regenerates
+            return states.shape[1]
         self.advance()
         dev = task.devices[0]
         state = self._levels(dev)

@@ -174,6 +174,9 @@ def _install() -> None:
     for attr, names in ((pb.DEVICE_ATTRIBUTE_DI_LINES, di_lines), (pb.DEVICE_ATTRIBUTE_DO_LINES, di_lines),
                         (pb.DEVICE_ATTRIBUTE_DI_PORTS, di_ports), (pb.DEVICE_ATTRIBUTE_DO_PORTS, di_ports)):
         DEVICE_ATTRS[attr] = Attr("String", lambda emu, d, names=names: _flat(names(d.spec.name)))
+    analog = WRITE_ATTRS[pb.WRITE_ATTRIBUTE_TOTAL_SAMP_PER_CHAN_GENERATED]
+    WRITE_ATTRS[pb.WRITE_ATTRIBUTE_TOTAL_SAMP_PER_CHAN_GENERATED] = Attr(
+        "UInt64", lambda emu, t: t.acquired if t.kind == "do" else analog.get(emu, t), running_ok=True, live=True)
     DEVICE_ATTRS[pb.DEVICE_ATTRIBUTE_DI_MAX_RATE] = Attr("Double", lambda emu, d: DI_MAX_RATE)
     DEVICE_ATTRS[pb.DEVICE_ATTRIBUTE_DO_MAX_RATE] = Attr("Double", lambda emu, d: DI_MAX_RATE)
 

@@ -194,7 +194,8 @@ class Task:
         self.first_sample_dev: float | None = None  # device time of AI sample 0 (None: not known yet)
         # DAQmx events: {kind: EventRegistration} (piezo_daq.emulator.events)
         self.events: dict = {}
-        self.digital = None  # a running hardware-timed DI task's clock (emulator.digital.DigitalRun)
+        self.digital = None  # a running hardware-timed DI/DO task's clock (emulator.digital.DigitalRun)
+        self.do_buffer: np.ndarray | None = None  # hardware-timed DO: the samples written before the start
 
     @property
     def kind(self) -> str | None:
