@@ -16,6 +16,7 @@ from nidaqmx.error_codes import DAQmxErrors
 from nidaqmx.errors import DaqError
 from nidaqmx.stream_readers import DigitalSingleChannelReader
 from nidaqmx.stream_writers import DigitalSingleChannelWriter
+from nitypes.waveform import DigitalWaveform
 from piezo_daq.emulator.control_service import control
 
 ALL = LineGrouping.CHAN_FOR_ALL_LINES
@@ -124,8 +125,12 @@ def test_device_discovery_lists_the_cards_lines_and_ports(emu, channel):
     assert dev.di_lines[31].name == "Dev1/port0/line31" and dev.do_lines[-1].name == "Dev1/port2/line7"
 
 
-def test_do_and_di_on_the_ai_sample_clock_di_sample_k_reads_do_sample_k(emu, channel):
-    """Correlated DIO: DO regenerating a 7-sample pattern and DI, both clocked by AI; DI[k] == DO[k mod 7]."""
+@pytest.mark.parametrize("as_waveform", [False, True])
+def test_do_and_di_on_the_ai_sample_clock_di_sample_k_reads_do_sample_k(emu, channel, as_waveform):
+    """Correlated DIO: DO regenerating a 7-sample pattern and DI, both clocked by AI; DI[k] == DO[k mod 7].
+
+    The pattern written as port words (WriteDigitalU32) or as an nitypes DigitalWaveform (WriteDigitalWaveforms,
+    signal i = line i)."""
     pattern = [0x1, 0x6, 0x0, 0xF, 0x8, 0x3, 0x5]
     with tasks(channel, "ai", "do", "di") as (ai, do, di):
         ai.ai_channels.add_ai_voltage_chan("Dev1/ai0")
@@ -133,7 +138,8 @@ def test_do_and_di_on_the_ai_sample_clock_di_sample_k_reads_do_sample_k(emu, cha
         do.do_channels.add_do_chan("Dev1/port0/line0:3", line_grouping=ALL)
         do.timing.cfg_samp_clk_timing(2000.0, "/Dev1/ai/SampleClock", sample_mode=AcquisitionType.CONTINUOUS,
                                       samps_per_chan=len(pattern))
-        assert do.write(pattern) == len(pattern)
+        data = DigitalWaveform.from_port(pattern, mask=0xF) if as_waveform else pattern
+        assert do.write(data) == len(pattern)
         di.di_channels.add_di_chan("Dev1/port0/line0:7", line_grouping=ALL)
         di.timing.cfg_samp_clk_timing(2000.0, "/Dev1/ai/SampleClock", sample_mode=AcquisitionType.CONTINUOUS)
         do.start()

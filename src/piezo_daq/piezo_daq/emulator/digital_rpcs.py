@@ -1,7 +1,7 @@
 """The NiDAQmx service's digital I/O RPCs and attributes over :class:`~piezo_daq.emulator.digital.DigitalPath`.
 
 Importing this module adds ``CreateDIChan`` / ``CreateDOChan``, the ``ReadDigital*`` and
-``WriteDigital*`` RPCs (lines, U8, U16, U32 and scalar U32) to
+``WriteDigital*`` RPCs (lines, U8, U16, U32, scalar U32 and waveforms) to
 :class:`~piezo_daq.emulator.servicer.NiDaqmxServicer`, and the DIO attributes (a channel's lines, the
 device's lines and ports, booleans per channel) to the tables of :mod:`~piezo_daq.emulator.attributes`.
 :mod:`~piezo_daq.emulator.attribute_rpcs` imports it before it answers UNIMPLEMENTED for the rest.
@@ -14,6 +14,7 @@ carry one word a channel a sample, bit ``i`` the channel's ``i``-th line.
 from __future__ import annotations
 
 import numpy as np
+from ni.protobuf.types.waveform_conversion import digital_waveform_from_protobuf
 from nidaqmx._stubs import nidaqmx_pb2 as pb
 from nidaqmx.constants import FillMode
 from nidaqmx.error_codes import DAQmxErrors
@@ -139,6 +140,25 @@ def WriteDigitalScalarU32(self, request, context):  # noqa: N802
     return pb.WriteDigitalScalarU32Response(status=0)
 
 
+def WriteDigitalWaveforms(self, request, context):  # noqa: N802
+    """One ``DigitalWaveform`` a channel, signal ``i`` its line ``i`` (nitypes' signal index, bit ``i`` of the port)."""
+    task = self._task(request)
+    waveforms = [digital_waveform_from_protobuf(w) for w in request.waveforms]
+    lines = [len(c.lines) for c in task.channels]
+    if len(waveforms) != len(lines) or any(w.signal_count != m for w, m in zip(waveforms, lines, strict=False)):
+        raise DaqmxStatus(DAQmxErrors.WRITE_NUM_CHANS_MISMATCH,
+                          f"Channels: {len(lines)} with {lines} lines\nWaveforms: {len(waveforms)} with "
+                          f"{[w.signal_count for w in waveforms]} signals", samps_written=0, task_name=task.name)
+    n = min((w.sample_count for w in waveforms), default=0)
+    states = np.zeros((len(lines), n, max(lines, default=1)), dtype=bool)
+    for c, w in enumerate(waveforms):
+        for i in range(lines[c]):
+            states[c, :, i] = w.signals[i].data[:n] != 0
+    written = self.model.write_digital(task, states)
+    context.set_trailing_metadata((("ni-samps-per-chan-written", str(written)),))
+    return pb.WriteDigitalWaveformsResponse(status=0, samps_per_chan_written=written)
+
+
 _RPCS = {
     "CreateDIChan": _create("di", pb.CreateDIChanResponse),
     "CreateDOChan": _create("do", pb.CreateDOChanResponse),
@@ -152,6 +172,7 @@ _RPCS = {
     "WriteDigitalU16": _write_words(pb.WriteDigitalU16Response, False, np.uint16),
     "WriteDigitalU32": _write_words(pb.WriteDigitalU32Response, False, np.uint32),
     "WriteDigitalScalarU32": WriteDigitalScalarU32,
+    "WriteDigitalWaveforms": WriteDigitalWaveforms,
 }
 
 
