@@ -161,3 +161,15 @@ def test_finite_do_on_its_own_clock_is_done_after_its_samples_and_holds_the_last
         assert di.read() is True
         do.stop()
         assert di.read() is True
+
+
+def test_a_di_start_trigger_is_refused_not_ignored(emu, channel):
+    with tasks(channel, "di") as (di,):
+        di.di_channels.add_di_chan("Dev1/port0/line0", line_grouping=PER_LINE)
+        di.timing.cfg_samp_clk_timing(1000.0, sample_mode=AcquisitionType.CONTINUOUS)
+        assert di.timing.samp_clk_max_rate == 10e6
+        di.triggers.start_trigger.cfg_dig_edge_start_trig("/Dev1/PFI0")
+        with pytest.raises(DaqError) as err:
+            di.start()
+        assert err.value.error_code == DAQmxErrors.ATTRIBUTE_NOT_SUPPORTED_IN_TASK_CONTEXT.value
+        assert "triggers of DI/DO tasks are not emulated" in str(err.value)

@@ -49,8 +49,8 @@ Modules
     :mod:`~piezo_daq.emulator.spec` (the card's description, backends), :mod:`~piezo_daq.emulator.clock`
     (device time), :mod:`~piezo_daq.emulator.tasks` (channels, devices, tasks),
     :mod:`~piezo_daq.emulator.ao_path`, :mod:`~piezo_daq.emulator.ai_path`,
-    :mod:`~piezo_daq.emulator.events` (DAQmx events) and :mod:`~piezo_daq.emulator.triggers` (mixed
-    into :class:`DeviceModel`).
+    :mod:`~piezo_daq.emulator.events` (DAQmx events), :mod:`~piezo_daq.emulator.triggers` and
+    :mod:`~piezo_daq.emulator.digital` (digital I/O) (mixed into :class:`DeviceModel`).
 """
 
 from __future__ import annotations

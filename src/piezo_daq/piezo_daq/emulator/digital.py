@@ -30,7 +30,9 @@ Hardware-timed DO (port0)
     On the same clocks as DI. The samples written before the start are the buffer, regenerated (DAQmx's
     default): output sample ``k`` is buffer sample ``k mod n`` from tick ``k`` on; a finite task is done
     after its samples per channel and its lines then hold the last sample, as they do after a stop.
-    Not emulated (an error naming it): regeneration off, and writes to a running task.
+    Not emulated (an error naming it): regeneration off, and writes to a running task. Nor are start
+    or reference triggers on DI/DO tasks: started first, a DI/DO task on another task's clock begins
+    on that clock's first tick anyway, which is how NI's examples share a clock.
 """
 
 from __future__ import annotations
@@ -42,7 +44,7 @@ import time
 from collections.abc import Callable
 
 import numpy as np
-from nidaqmx.constants import ChannelType, LineGrouping, OverwriteMode, RegenerationMode
+from nidaqmx.constants import ChannelType, LineGrouping, OverwriteMode, RegenerationMode, TriggerType
 from nidaqmx.error_codes import DAQmxErrors
 from nidaqmx.utils import flatten_channel_string, unflatten_channel_string
 
@@ -196,6 +198,10 @@ class DigitalPath:
                               f"SampTimingType\nRequested Value: Sample Clock\nYou Can Select: On Demand\n"
                               f"Device: {dev.spec.name}\nPorts without hardware timing: "
                               f"{', '.join(f'port{p}' for p in static)}", task_name=task.name)
+        if task.trig_type != TriggerType.NONE.value or task.ref_type != TriggerType.NONE.value:
+            raise DaqmxStatus(DAQmxErrors.ATTRIBUTE_NOT_SUPPORTED_IN_TASK_CONTEXT,
+                              "[emulator] start and reference triggers of DI/DO tasks are not emulated; start the "
+                              "task before the task whose sample clock it shares.", task_name=task.name)
         if task.kind == "do":
             self._check_do_start(task)
         if task.rate > DI_MAX_RATE * (1 + 1e-9):

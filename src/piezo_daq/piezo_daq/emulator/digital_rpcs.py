@@ -19,7 +19,16 @@ from nidaqmx._stubs import nidaqmx_pb2 as pb
 from nidaqmx.constants import FillMode
 from nidaqmx.error_codes import DAQmxErrors
 
-from piezo_daq.emulator.attributes import CHAN_ATTRS, DEVICE_ATTRS, READ_ATTRS, WRITE_ATTRS, Attr, _flat, _same
+from piezo_daq.emulator.attributes import (
+    CHAN_ATTRS,
+    DEVICE_ATTRS,
+    READ_ATTRS,
+    TIMING_ATTRS,
+    WRITE_ATTRS,
+    Attr,
+    _flat,
+    _same,
+)
 from piezo_daq.emulator.digital import DI_MAX_RATE, di_lines, di_ports
 from piezo_daq.emulator.errors import DaqmxStatus
 from piezo_daq.emulator.servicer import NiDaqmxServicer, oneof
@@ -195,6 +204,9 @@ def _install() -> None:
     for attr, names in ((pb.DEVICE_ATTRIBUTE_DI_LINES, di_lines), (pb.DEVICE_ATTRIBUTE_DO_LINES, di_lines),
                         (pb.DEVICE_ATTRIBUTE_DI_PORTS, di_ports), (pb.DEVICE_ATTRIBUTE_DO_PORTS, di_ports)):
         DEVICE_ATTRS[attr] = Attr("String", lambda emu, d, names=names: _flat(names(d.spec.name)))
+    max_rate = TIMING_ATTRS[pb.TIMING_ATTRIBUTE_SAMP_CLK_MAX_RATE]
+    TIMING_ATTRS[pb.TIMING_ATTRIBUTE_SAMP_CLK_MAX_RATE] = Attr(
+        "Double", lambda emu, t: DI_MAX_RATE if t.kind in ("di", "do") else max_rate.get(emu, t))
     analog = WRITE_ATTRS[pb.WRITE_ATTRIBUTE_TOTAL_SAMP_PER_CHAN_GENERATED]
     WRITE_ATTRS[pb.WRITE_ATTRIBUTE_TOTAL_SAMP_PER_CHAN_GENERATED] = Attr(
         "UInt64", lambda emu, t: t.acquired if t.kind == "do" else analog.get(emu, t), running_ok=True, live=True)
