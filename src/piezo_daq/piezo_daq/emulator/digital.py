@@ -122,10 +122,10 @@ class DigitalPath:
 
     # -- line levels --------------------------------------------------------------------------------------
     def _levels(self, dev: Device) -> dict:
-        state = getattr(dev, "dio", None)
-        if state is None:  # {"driven": {(port, line): bool}, "set": {...}, "log": [(t_dev, {(p, l): bool})]}
-            state = dev.dio = {"driven": {}, "set": {}, "times": [0.0], "log": [{}]}
-        return state
+        """The device's line levels: driven by DO, set from outside, and their log (``times[i]``: ``log[i]`` on)."""
+        if dev.dio is None:  # {(port, line): bool} each; the log starts all low at device time 0
+            dev.dio = {"driven": {}, "set": {}, "times": [0.0], "log": [{}]}
+        return dev.dio
 
     def _log_levels(self, dev: Device) -> None:
         state = self._levels(dev)
@@ -306,7 +306,7 @@ class DigitalPath:
     def _advance_digital(self) -> None:
         """Count the samples every running hardware-timed DI task has acquired (a DO task generated) up to now."""
         for task in self.sessions.values():
-            run = getattr(task, "digital", None)
+            run = task.digital
             if run is None or not task.running or task.error is not None or task.done:
                 continue
             dev = task.devices[0]

@@ -124,6 +124,7 @@ class Device:
         self.held_ao = np.zeros(spec.n_ao)  # AO holds its last value when idle
         self.ao_engine: AOGeneration | None = None  # running hardware-timed AO
         self.ai_task: Task | None = None  # running AI task (one ADC timing engine)
+        self.dio: dict | None = None  # digital line levels and their log (emulator.digital)
 
     def physical(self, kind: str) -> list[str]:
         return self.spec.ao_channel_names() if kind == "ao" else self.spec.ai_channel_names()
