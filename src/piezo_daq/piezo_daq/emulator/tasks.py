@@ -130,6 +130,7 @@ class Device:
         self.held_ao = np.zeros(spec.n_ao)  # AO holds its last value when idle
         self.ao_engine: AOGeneration | None = None  # running hardware-timed AO
         self.ai_task: Task | None = None  # running AI task (one ADC timing engine)
+        self.dio: dict | None = None  # digital line levels and their log (emulator.digital)
 
     def physical(self, kind: str) -> list[str]:
         return self.spec.ao_channel_names() if kind == "ao" else self.spec.ai_channel_names()
@@ -200,6 +201,8 @@ class Task:
         self.first_sample_dev: float | None = None  # device time of AI sample 0 (None: not known yet)
         # DAQmx events: {kind: EventRegistration} (piezo_daq.emulator.events)
         self.events: dict = {}
+        self.digital = None  # a running hardware-timed DI/DO task's clock (emulator.digital.DigitalRun)
+        self.do_buffer: np.ndarray | None = None  # hardware-timed DO: the samples written before the start
 
     @property
     def kind(self) -> str | None:
