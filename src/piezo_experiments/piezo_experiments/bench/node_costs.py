@@ -168,7 +168,7 @@ def _wrap_sections(clock, ff, amp, tube) -> None:
 
     clock.wrap(FeedforwardStream, "push", "core")
     clock.wrap(amp.core.amplifier, "process", "core")
-    clock.wrap(tube.core.plant, "process", "core")
+    clock.wrap(tube.core, "simulate_with_truth", "core")   # the tube and the sensor (the clamp check with them)
     for node in (ff, amp, tube):
         clock.wrap(node.core.intake, "accept", "intake")
     for module in (feedforward_node, amplifier_node, tube_sim_node):
