@@ -49,7 +49,7 @@ from nidaqmx.error_codes import DAQmxErrors
 from nidaqmx.utils import flatten_channel_string, unflatten_channel_string
 
 from piezo_daq.emulator.errors import ClientGone, DaqmxStatus
-from piezo_daq.emulator.tasks import Channel, Device, Task, norm_name
+from piezo_daq.emulator.tasks import Channel, Device, Task, assigned_channel_names, norm_name
 
 __all__ = ["DI_MAX_RATE", "PORT_LINES", "DigitalChannel", "DigitalPath", "DigitalRun", "di_lines", "di_ports"]
 
@@ -169,16 +169,7 @@ class DigitalPath:
                 groups[0][2].extend(pairs)
             else:
                 groups.append((dev, flatten_channel_string([i.strip().lstrip("/") for i in items]), pairs))
-        names = [_default_name(items, phys) for _, phys, _ in groups]
-        if assign:
-            assigned = unflatten_channel_string(assign)
-            if len(assigned) == len(groups):
-                names = assigned
-            elif len(assigned) == 1:
-                names = [f"{assign}{i}" for i in range(len(groups))] if len(groups) > 1 else [assign]
-            else:
-                raise DaqmxStatus(DAQmxErrors.INVALID_ATTRIBUTE_VALUE, f"Name to assign: {assign!r}",
-                                  task_name=task.name)
+        names = assigned_channel_names(assign, [_default_name(items, phys) for _, phys, _ in groups], task.name)
         for (dev, phys, pairs), name in zip(groups, names, strict=True):
             if any(norm_name(c.name) == norm_name(name) for c in task.channels):
                 raise DaqmxStatus(DAQmxErrors.INVALID_ATTRIBUTE_VALUE, f"Duplicate channel name {name!r}.",

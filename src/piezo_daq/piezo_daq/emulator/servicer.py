@@ -34,7 +34,6 @@ from nidaqmx.constants import (
     WaveformAttributeMode,
 )
 from nidaqmx.error_codes import DAQmxErrors
-from nidaqmx.utils import unflatten_channel_string
 
 from piezo_daq.emulator.attributes import (
     set_rate,
@@ -43,7 +42,7 @@ from piezo_daq.emulator.attributes import (
 from piezo_daq.emulator.device import DeviceModel
 from piezo_daq.emulator.errors import DaqmxStatus, error_string
 from piezo_daq.emulator.events import DONE, EVENT_KINDS, SIGNAL, EventRegistration
-from piezo_daq.emulator.tasks import Channel, Task, norm_name, pick_ai_range
+from piezo_daq.emulator.tasks import Channel, Task, assigned_channel_names, norm_name, pick_ai_range
 from piezo_daq.emulator.thermocouple import Thermocouple, thermocouple_channel
 
 __all__ = ["SERVICE", "SERVICE_FULL_NAME", "GrpcAbort", "NiDaqmxServicer", "oneof", "packed_doubles"]
@@ -136,16 +135,7 @@ class NiDaqmxServicer(pb_grpc.NiDAQmxServicer):
             raise DaqmxStatus(DAQmxErrors.INVALID_ATTRIBUTE_VALUE, f"Minimum {lo} is not below maximum {hi}.",
                               task_name=task.name)
         resolved = self.model.resolve_physical(physical, kind)
-        names = [p for _, _, p in resolved]
-        if assign:
-            assigned = unflatten_channel_string(assign)
-            if len(assigned) == len(resolved):
-                names = assigned
-            elif len(assigned) == 1:
-                names = [f"{assign}{i}" for i in range(len(resolved))] if len(resolved) > 1 else [assign]
-            else:
-                raise DaqmxStatus(DAQmxErrors.INVALID_ATTRIBUTE_VALUE, f"Name to assign: {assign!r}",
-                                  task_name=task.name)
+        names = assigned_channel_names(assign, [p for _, _, p in resolved], task.name)
         new = []
         for (dev, idx, phys), vname in zip(resolved, names, strict=True):
             if kind == "ai":

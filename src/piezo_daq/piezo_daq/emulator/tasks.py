@@ -33,7 +33,7 @@ from piezo_daq.emulator.errors import DaqmxStatus
 from piezo_daq.emulator.spec import Backend, DeviceSpec
 from piezo_daq.emulator.thermocouple import Thermocouple
 
-__all__ = ["AOGeneration", "Channel", "Device", "Task",
+__all__ = ["AOGeneration", "Channel", "Device", "Task", "assigned_channel_names",
            "default_input_buffer", "norm_name", "pick_ai_range", "quantize", "quantize_rows"]
 
 
@@ -41,6 +41,22 @@ def norm_name(name: str) -> str:
     """DAQmx names are case-insensitive; terminals may carry a leading '/'."""
     name = name.strip().casefold()
     return name[1:] if name.startswith("/") else name
+
+
+def assigned_channel_names(assign: str, defaults: list[str], task_name: str) -> list[str]:
+    """The virtual channel names of a Create*Chan call, DAQmx's ``name_to_assign`` rule.
+
+    Empty: the defaults; one name per channel: those; one name for several channels: that name
+    numbered from 0; any other count: the card's invalid-attribute error.
+    """
+    if not assign:
+        return list(defaults)
+    assigned = unflatten_channel_string(assign)
+    if len(assigned) == len(defaults):
+        return assigned
+    if len(assigned) == 1:
+        return [f"{assign}{i}" for i in range(len(defaults))] if len(defaults) > 1 else [assign]
+    raise DaqmxStatus(DAQmxErrors.INVALID_ATTRIBUTE_VALUE, f"Name to assign: {assign!r}", task_name=task_name)
 
 
 def quantize(data: np.ndarray, lo: np.ndarray, hi: np.ndarray, bits: int) -> np.ndarray:
