@@ -148,11 +148,7 @@ class AIPath:
             dev = task.devices[0]
             chans = task.read_chans or task.channels
             return scale_rows(quantize_rows(self._observe(dev, k)[[c.index for c in chans]], chans), chans), k, 0
-        if not task.running:
-            if not task.read_auto_start:
-                raise DaqmxStatus(DAQmxErrors.CANNOT_READ_WHEN_AUTO_START_FALSE_AND_TASK_NOT_RUNNING_OR_COMMITTED,
-                                  samps_read=0, task_name=task.name)
-            self.start_task(task)
+        self.start_for_read(task)
         self.advance()
         if n < 0:  # DAQmx_Val_Auto: all available (continuous) / all (finite)
             first = task.ref_end - task.samps_per_chan if (task.ref_line and task.ref_end is not None) else 0

@@ -245,6 +245,14 @@ class DeviceModel(AOPath, AIPath, EventPath, TriggerPath, DigitalPath):
         if task.running:
             raise DaqmxStatus(DAQmxErrors.CAN_NOT_PERFORM_OP_WHILE_TASK_RUNNING, task_name=task.name)
 
+    def start_for_read(self, task: Task) -> None:
+        """A read of a task not running starts it, as DAQmx does, unless its auto-start is off (the card's error)."""
+        if not task.running:
+            if not task.read_auto_start:
+                raise DaqmxStatus(DAQmxErrors.CANNOT_READ_WHEN_AUTO_START_FALSE_AND_TASK_NOT_RUNNING_OR_COMMITTED,
+                                  samps_read=0, task_name=task.name)
+            self.start_task(task)
+
     def start_task(self, task: Task) -> None:
         if task.running:
             return

@@ -338,11 +338,7 @@ class DigitalPath:
         if not task.hw_timed or task.kind == "do":
             self.advance()
             return self._words(task, chans, self._levels_at(dev, [self.clock.now()]) * max(1, n)), max(1, n), 0
-        if not task.running:
-            if not task.read_auto_start:
-                raise DaqmxStatus(DAQmxErrors.CANNOT_READ_WHEN_AUTO_START_FALSE_AND_TASK_NOT_RUNNING_OR_COMMITTED,
-                                  samps_read=0, task_name=task.name)
-            self.start_task(task)
+        self.start_for_read(task)
         self.advance()
         if n < 0:
             n = task.ai_available() if (task.continuous or task.read_all_avail) else task.samps_per_chan - task.read_pos
