@@ -35,6 +35,33 @@ def switch_block(u_blocks, desired):
                  and np.max(np.abs(samples_of(m) - y_d[m.first_sample] / G0_UM_PER_V)) > 1e-5), None)
 
 
+class SwitchWatch:
+    """:func:`switch_block` kept up incrementally, so waiting for it costs O(1) per message.
+
+    Re-scanning every block on every spin made this test node slower than the batch graph it
+    watches: it fell more than the writers' 1000-block history behind, and blocks were lost to it.
+    """
+
+    def __init__(self, u_blocks, desired):
+        self.u_blocks, self.desired, self.checked, self.found = u_blocks, desired, 0, None
+        self.y_d: dict = {}
+        self.indexed = 0
+
+    def __call__(self):
+        for m in self.desired[self.indexed:]:
+            self.y_d[m.first_sample] = m
+        self.indexed = len(self.desired)
+        if self.found is None:
+            while self.found is None and self.checked < len(self.u_blocks):
+                m = self.u_blocks[self.checked]
+                if m.first_sample not in self.y_d:
+                    break   # its desired block is not here yet
+                if np.max(np.abs(samples_of(m) - samples_of(self.y_d[m.first_sample]) / G0_UM_PER_V)) > 1e-5:
+                    self.found = m.first_sample // 1024
+                self.checked += 1
+        return self.found
+
+
 def steady_peak_offline(overrides: dict, r: float) -> float:
     """Peak |amplifier_input| of the optimal inverse at weight ``r``, steady state, from the same
     cores chained offline (piezo_bringup.offline_chain: equal to the graph sample for sample)."""
@@ -54,6 +81,12 @@ def test_mode_and_weight_changes_take_effect_smoothly(test_node, tmp_path):
     drive = test_node.collect(Waveform, "drive")
     overrides = {"trajectory_generator": {"frequency_hz": 75.0, "duration_s": 0.0, "max_blocks_ahead": 64},
                  "tube_sim": {"hysteresis_enabled": False, "sensor_noise_rms": 0.0}}
+    # What R does, computed offline from the model before the graph starts (this node must not stop
+    # taking messages while the batch graph runs): R = 1e-3 trades tracking for input size, the
+    # 75 Hz triangle's inverse needs a smaller peak than at R = 0 (7.92 V -> 5.65 V, -29 %).
+    peak_r0, peak_r1 = steady_peak_offline(overrides, 0.0), steady_peak_offline(overrides, 1e-3)
+    assert peak_r1 < 0.8 * peak_r0, (peak_r0, peak_r1)
+    switch_seen = SwitchWatch(u_blocks, desired)
     with graph(test_node, feedforward_mode="dc_gain", overrides=overrides, log_dir=tmp_path,
                extra_subscribers={"amplifier_input": 1, "drive": 1, "desired_position": 1}) as procs:
         assert test_node.spin_until(lambda: len(u_blocks) >= 40, 60, procs)
@@ -63,12 +96,7 @@ def test_mode_and_weight_changes_take_effect_smoothly(test_node, tmp_path):
         assert set_param(test_node, "mode", "optimal_inverse").successful
         # R changes only once this node has seen 60 blocks of the new mode, so the window
         # below (30..50 blocks after the switch) is the optimal inverse at R as configured.
-        assert test_node.spin_until(lambda: (k := switch_block(u_blocks, desired)) is not None
-                                    and len(u_blocks) >= k + 60, 60, procs)
-        # What R does, computed offline from the model: R = 1e-3 trades tracking for input size, the
-        # 75 Hz triangle's inverse needs a smaller peak than at R = 0 (7.92 V -> 5.65 V, -29 %).
-        peak_r0, peak_r1 = steady_peak_offline(overrides, 0.0), steady_peak_offline(overrides, 1e-3)
-        assert peak_r1 < 0.8 * peak_r0, (peak_r0, peak_r1)
+        assert test_node.spin_until(lambda: (k := switch_seen()) is not None and len(u_blocks) >= k + 60, 60, procs)
         assert set_param(test_node, "input_weight_r", 1e-3).successful
         n = len(u_blocks)
         # Where it took effect is read from the data: the last 10 blocks' peak below the midpoint ...
@@ -87,6 +115,7 @@ def test_mode_and_weight_changes_take_effect_smoothly(test_node, tmp_path):
     # Where the switch took effect is read from the data (u = y_d / G(0) exactly until then):
     # this node may be many blocks behind the feedforward when it asks for the switch.
     switch = switch_block(u_blocks, desired)   # amplifier_input is contiguous from 0 (above)
+    assert switch == switch_seen.found, (switch, switch_seen.found)
     assert switch >= switched_after, (switch, switched_after)   # never before it was asked for
     assert len(u_blocks) >= switch + 50, (len(u_blocks), switch)
     before = u[:1024 * 30]

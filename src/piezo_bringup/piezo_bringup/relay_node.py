@@ -7,7 +7,7 @@ measures the transport's own limit (``make bench`` compares the two side by side
 from __future__ import annotations
 
 from piezo_model.parameters import RELAY
-from piezo_waveform.ros_glue import MatchedPublisher, declare_parameters, run_node, waveform_qos
+from piezo_waveform.ros_glue import declare_parameters, matched_publisher, run_node, waveform_qos
 from rclpy.node import Node
 
 from piezo_msgs.msg import Waveform
@@ -19,8 +19,8 @@ class Relay(Node):
     def __init__(self):
         super().__init__("relay")
         self.params = declare_parameters(self, RELAY)
-        self.pub = MatchedPublisher(self.create_publisher(Waveform, "output", waveform_qos()),
-                                    self.params["wait_for_subscribers"])
+        self.pub = matched_publisher(self, self.create_publisher(Waveform, "output", waveform_qos()), "output",
+                                     self.params["wait_for_subscribers"])
         self.create_timer(0.05, self.pub.flush)
         self.create_subscription(Waveform, "input", self.on_input if self.params["stamp_output"] else self.pub.publish,
                                  waveform_qos())

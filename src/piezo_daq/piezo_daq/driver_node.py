@@ -38,6 +38,7 @@ from piezo_waveform.ros_glue import (
     ParameterHandler,
     drive_limits_msg,
     latched_qos,
+    matched_publisher,
     run_node,
     samples_of,
     waveform_msg,
@@ -120,7 +121,8 @@ class DaqDriver(ManagedWaveformNode):
         for axis in range(s.n_axes):
             pub = self.create_lifecycle_publisher(Waveform, self._topic(axis, "measured_position"), qos)
             self._lc_pubs.append(pub)
-            self.outputs.append(MatchedPublisher(pub, s.wait_for_subscribers))
+            self.outputs.append(matched_publisher(self, pub, self._topic(axis, "measured_position"),
+                                                  s.wait_for_subscribers, self.diag))
             limits = self.create_publisher(DriveLimits, self._topic(axis, "drive_limits"), latched_qos())
             limits.publish(self._limits_msg())
             self._limit_pubs.append(limits)

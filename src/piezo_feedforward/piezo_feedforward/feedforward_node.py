@@ -33,9 +33,9 @@ from piezo_model.parameters import FEEDFORWARD, validate_all
 from piezo_waveform import WARN
 from piezo_waveform.ros_glue import (
     DiagnosticsReporter,
-    MatchedPublisher,
     ParameterHandler,
     latched_qos,
+    matched_publisher,
     run_node,
     samples_of,
     subscribe_waveform,
@@ -73,8 +73,8 @@ class Feedforward(Node):
             raise ValueError("; ".join(reasons))
         self.diag = DiagnosticsReporter(self, "feedforward")
         self.core = FeedforwardCore(self.params.values, self.diag.event)
-        self.pub = MatchedPublisher(self.create_publisher(Waveform, "amplifier_input", waveform_qos()),
-                                    self.params.values["wait_for_subscribers"])
+        self.pub = matched_publisher(self, self.create_publisher(Waveform, "amplifier_input", waveform_qos()),
+                                     "amplifier_input", self.params.values["wait_for_subscribers"], self.diag)
         self.create_timer(0.05, self.pub.flush)
         subscribe_waveform(self, "desired_position", self._on_desired, self.diag)
         self.create_subscription(DriveLimitsMsg, "drive_limits", self._on_limits, latched_qos())

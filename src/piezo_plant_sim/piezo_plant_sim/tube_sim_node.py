@@ -37,6 +37,7 @@ from piezo_waveform.ros_glue import (
     ManagedWaveformNode,
     MatchedPublisher,
     ParameterHandler,
+    matched_publisher,
     run_node,
     samples_of,
     waveform_msg,
@@ -83,7 +84,8 @@ class TubeSim(ManagedWaveformNode):
         self.open_output("measured_position", v["wait_for_subscribers"])
         if v["publish_true_position"]:
             self._true_lifecycle_pub = self.create_lifecycle_publisher(Waveform, "true_position", waveform_qos())
-            self.true_pub = MatchedPublisher(self._true_lifecycle_pub, v["wait_for_subscribers"])
+            self.true_pub = matched_publisher(self, self._true_lifecycle_pub, "true_position",
+                                              v["wait_for_subscribers"], self.diag)
             self._true_flush_timer = self.create_timer(0.05, self.true_pub.flush)
         self.get_logger().info(
             f"configured: hysteresis {'on' if v['hysteresis_enabled'] else 'off'}, sensor noise "

@@ -26,6 +26,7 @@ from piezo_waveform.ros_topics import (
     WAVEFORM_QOS_DEPTH,
     drive_limits_msg,
     latched_qos,
+    matched_publisher,
     samples_of,
     subscribe_waveform,
     waveform_msg,
@@ -35,6 +36,6 @@ from piezo_waveform.ros_topics import (
 __all__ = [
     "NAMESPACE_CHECKED_ENV", "WAVEFORM_QOS_DEPTH", "DiagnosticsReporter", "DuplicateNodeError", "ManagedWaveformNode",
     "MatchedPublisher", "ParameterHandler", "declare_parameters", "drive_limits_msg", "find_running", "latched_qos",
-    "parameter_descriptor",
-    "run_node", "samples_of", "subscribe_waveform", "waveform_msg", "waveform_qos",
+    "matched_publisher", "parameter_descriptor", "run_node", "samples_of", "subscribe_waveform", "waveform_msg",
+    "waveform_qos",
 ]

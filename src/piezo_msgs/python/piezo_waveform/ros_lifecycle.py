@@ -15,8 +15,7 @@ from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackRet
 
 from piezo_msgs.msg import Waveform
 from piezo_waveform.intake import ERROR, WARN
-from piezo_waveform.matched import MatchedPublisher
-from piezo_waveform.ros_topics import subscribe_waveform, waveform_qos
+from piezo_waveform.ros_topics import matched_publisher, subscribe_waveform, waveform_qos
 
 __all__ = ["ManagedWaveformNode", "RclpyInternalsChanged", "check_lifecycle_internals"]
 
@@ -197,7 +196,7 @@ class ManagedWaveformNode(LifecycleNode):
     # ------------------------------------------------------------------ streams
     def open_output(self, topic: str, min_subscribers: int) -> None:
         self._lifecycle_pub = self.create_lifecycle_publisher(Waveform, topic, waveform_qos())
-        self.pub = MatchedPublisher(self._lifecycle_pub, min_subscribers)
+        self.pub = matched_publisher(self, self._lifecycle_pub, topic, min_subscribers, self.diag)
         self._flush_timer = self.create_timer(0.05, self.pub.flush)
 
     def subscribe_input(self, topic: str, callback) -> None:

@@ -15,10 +15,11 @@ from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from piezo_msgs.msg import DriveLimits, Waveform
-from piezo_waveform.intake import ERROR
+from piezo_waveform.intake import ERROR, WARN
+from piezo_waveform.matched import MatchedPublisher
 
-__all__ = ["WAVEFORM_QOS_DEPTH", "drive_limits_msg", "latched_qos", "samples_of", "subscribe_waveform", "waveform_msg",
-           "waveform_qos"]
+__all__ = ["WAVEFORM_QOS_DEPTH", "drive_limits_msg", "latched_qos", "matched_publisher", "samples_of",
+           "subscribe_waveform", "waveform_msg", "waveform_qos"]
 
 # Reliable, volatile, deep history: a subscriber that falls behind for a few seconds
 # (start-up, a GC pause, a busy core) still receives every block, and a node that
@@ -98,3 +99,17 @@ def drive_limits_msg(limits, stamp=None) -> DriveLimits:
     if stamp is not None:
         msg.header.stamp = stamp
     return msg
+
+
+def matched_publisher(node, publisher, topic: str, min_subscribers: int, diag=None) -> MatchedPublisher:
+    """``publisher`` behind a :class:`~piezo_waveform.matched.MatchedPublisher` that says its long holds.
+
+    They go to ``/diagnostics`` as ``held_for_readers`` (WARN) through ``diag``, else to the log.
+    """
+
+    def report(text: str) -> None:
+        if diag is not None:
+            diag.event("held_for_readers", text, WARN)
+        else:
+            node.get_logger().warning(text)
+    return MatchedPublisher(publisher, min_subscribers, topic=topic, report=report)
