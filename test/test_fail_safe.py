@@ -7,6 +7,7 @@ recorder's faults are in test_recorder_faults.py, the safe stop in test_safe_sto
 from __future__ import annotations
 
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -482,3 +483,48 @@ def test_an_experiment_that_measures_only_nan_exits_non_zero(test_node, tmp_path
     out = exp.communicate()[0]
     assert exp.returncode == 1, out[-3000:]
     assert "measured nothing usable" in out or "no usable" in out, out[-3000:]
+
+
+# ---------------------------------------------------------------------------------------------
+# 7. A reader that never matches: the producer says what it waits for, then sends to those it has.
+# ---------------------------------------------------------------------------------------------
+def test_a_producer_waiting_for_a_reader_that_never_comes_says_so_and_then_sends(test_node, tmp_path):
+    fqn = "/piezo/tube_sim"
+    events: list[tuple[str, object]] = []   # arrival order of the two kinds of evidence
+    test_node.node.create_subscription(DiagnosticArray, "/diagnostics",
+                                       lambda m: events.append(("diag", m)), 100)
+    test_node.node.create_subscription(Waveform, "measured_position",
+                                       lambda m: events.append(("measured", m)), waveform_qos())
+    # Two readers asked for, one (this test's) will ever come.
+    proc = start_executable("piezo_plant_sim", "tube_sim", "-p", "hysteresis_enabled:=false",
+                            "-p", "sensor_noise_rms:=0.0", "-p", "wait_for_subscribers:=2",
+                            log_path=tmp_path / "tube_sim.log")
+    pub = test_node.node.create_publisher(Waveform, "drive", waveform_qos())
+
+    def held_texts() -> list[str]:
+        return [kv.value for kind, m in events if kind == "diag" for st in m.status if fqn in st.name
+                for kv in st.values if kv.key == "last_held_for_readers"]
+
+    def measured() -> list[Waveform]:
+        return [m for kind, m in events if kind == "measured"]
+
+    try:
+        test_node.lifecycle().activate(fqn, 60.0)
+        assert test_node.spin_until(lambda: pub.get_subscription_count() >= 1, 30)
+        for k in range(20):
+            pub.publish(waveform(k * BLOCK, np.full(BLOCK, 100.0), FS, "voltage", "V"))
+        assert test_node.spin_until(lambda: len(measured()) >= 20, 60), (len(measured()), held_texts())
+    finally:
+        stop_process(proc)
+    texts = held_texts()
+    # (How many it holds at each report depends on how fast the 20 blocks came through.)
+    assert any(re.fullmatch(r"holding \d+ messages of measured_position for \d+ s: 1 of 2 readers matched", t)
+               for t in texts), texts
+    assert any(t.startswith("measured_position: 1 of 2 readers matched after 10 s; sending the 20 held")
+               for t in texts), texts
+    # Said before it sent, and then nothing lost: the 20 blocks in order from sample 0.
+    first_held = next(i for i, (kind, m) in enumerate(events) if kind == "diag" and any(
+        kv.key == "last_held_for_readers" for st in m.status for kv in st.values))
+    first_measured = next(i for i, (kind, _) in enumerate(events) if kind == "measured")
+    assert first_held < first_measured, (first_held, first_measured)
+    assert [m.first_sample for m in measured()] == [k * BLOCK for k in range(20)]
