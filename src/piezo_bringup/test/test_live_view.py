@@ -1,0 +1,129 @@
+"""The live view's core: min/max decimation on the sample grid, alignment by first_sample, the bounded queue."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from piezo_bringup.live_view import (
+    DropOldestQueue,
+    LiveViewCore,
+    MinMaxDecimator,
+    bin_samples_for,
+    decimate_min_max,
+)
+
+FS = 63000.0
+BLOCK = 1024
+
+
+def stream(seconds: float, seed: int = 3) -> np.ndarray:
+    """A noisy 50 Hz triangle with sparse one-sample spikes (peaks a plain subsampler would miss)."""
+    rng = np.random.default_rng(seed)
+    n = int(seconds * FS)
+    t = np.arange(n) / FS
+    x = 2.0 * (2.0 * np.abs(2.0 * ((50.0 * t) % 1.0) - 1.0) - 1.0) + 0.01 * rng.standard_normal(n)
+    spikes = rng.choice(n, size=n // 5000, replace=False)
+    x[spikes] += rng.choice([-5.0, 5.0], size=len(spikes))
+    return x
+
+
+def blocks_of(x: np.ndarray, first: int, size: int = BLOCK):
+    for k in range(0, len(x), size):
+        yield first + k, x[k:k + size]
+
+
+def run(dec: MinMaxDecimator, x: np.ndarray, first: int, size: int = BLOCK):
+    parts = [dec.add(f, b, FS) for f, b in blocks_of(x, first, size)] + [dec.flush()]
+    return np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts])
+
+
+def test_63_kS_per_s_in_1024_sample_blocks_gives_at_most_2000_points_per_second():
+    assert bin_samples_for(FS, 2000.0) == 63
+    x = stream(3.0)
+    first = 5 * BLOCK   # a stream that started earlier: blocks are on the 1024 grid, bins on the 63 grid
+    idx, _ = run(MinMaxDecimator(FS, 2000.0), x, first)
+    # In every whole second of signal (and every 0.1 s slice) no more than 2000 points per second.
+    for width_s in (1.0, 0.1):
+        w = int(width_s * FS)
+        starts = np.arange(first, first + len(x) - w, w // 3)
+        counts = [np.count_nonzero((idx >= s) & (idx < s + w)) for s in starts]
+        assert max(counts) <= 2000 * width_s + 2, (width_s, max(counts))   # +2: a bin cut by the window edge
+    # and about that many: two per bin (a constant bin would give one)
+    assert len(idx) / (len(x) / FS) == pytest.approx(2000.0, rel=0.01)
+
+
+def test_every_blocks_min_and_max_survive_and_timestamps_are_sample_index_over_fs():
+    x = stream(1.0, seed=11)
+    first = 7 * BLOCK
+    idx, val = run(MinMaxDecimator(FS, 2000.0), x, first)
+    assert np.all(np.diff(idx) > 0)
+    np.testing.assert_array_equal(val, x[idx - first])   # every point is a sample, at its own index
+    for f, b in blocks_of(x, first):
+        # The bins that cover the block (the first and last may reach into its neighbours): their
+        # points hold the extremes of those bins exactly, so the block's own min and max are kept
+        # (or a sample beyond them in the same bin, in a neighbouring block).
+        lo, hi = f - f % 63, f + len(b) + (-(f + len(b))) % 63
+        inside = (idx >= lo) & (idx < hi)
+        span = x[max(lo, first) - first:hi - first]
+        assert val[inside].max() == span.max() >= b.max() and val[inside].min() == span.min() <= b.min(), f
+        # and where the block's extreme is its bin's, that very sample is a point
+        for k in (int(np.argmax(b)), int(np.argmin(b))):
+            n = f + k
+            bin_ = x[max(first, n - n % 63) - first:n - n % 63 + 63 - first]
+            if b[k] in (bin_.max(), bin_.min()):
+                assert n in idx, n
+    core = LiveViewCore(2000.0)
+    for f, b in blocks_of(x[:4 * BLOCK], first):
+        (_, msg), *_ = core.add("measured", f, b, FS)
+        assert msg["t_s"] == [n / FS for n in msg["sample_index"]]   # exactly, not within a tolerance
+        assert msg["bin_samples"] == 63 and msg["sample_rate_hz"] == FS
+
+
+@pytest.mark.parametrize("size", [1024, 1000, 63, 17, 5000])
+def test_streaming_in_blocks_equals_one_long_array(size):
+    x = stream(0.7, seed=size)
+    first = 123457
+    idx, val = run(MinMaxDecimator(FS, 2000.0), x, first, size)
+    whole_i, whole_v = decimate_min_max(first, x, 63)
+    np.testing.assert_array_equal(idx, whole_i)
+    np.testing.assert_array_equal(val, whole_v)
+
+
+def test_a_gap_closes_the_open_bin_and_the_grid_stays_absolute():
+    dec = MinMaxDecimator(FS, 2000.0)
+    a = np.arange(100.0)                       # samples 0..99: bin 0 complete, bin 1 (63..99) open
+    i1, _ = dec.add(0, a, FS)
+    assert i1.tolist() == [0, 62]
+    i2, v2 = dec.add(200, -np.arange(10.0), FS)    # a gap: the open bin 63..125 closes with what it had
+    assert i2.tolist() == [63, 99] and v2.tolist() == [63.0, 99.0]
+    i3, _ = dec.flush()                        # samples 200..209 lie in bin 3 (189..251)
+    assert i3.tolist() == [200, 209]
+
+
+def test_error_is_aligned_by_first_sample_and_current_is_C_L_dV_dt_across_blocks():
+    core = LiveViewCore(max_points_per_s=2 * FS)   # one sample per bin: nothing decimated away
+    core.set_drive_limits("voltage", "V", 2.0e-6)
+    desired = np.linspace(0.0, 1.0, 300)
+    drive = 10.0 * np.sin(np.arange(300) / 20.0)
+    measured = desired + 0.1
+    for f in (0, 100, 200):
+        core.add("desired", 1000 + f, desired[f:f + 100], FS)
+    for f in (0, 100, 200):
+        out = dict(core.add("drive", 1000 + f, drive[f:f + 100], FS, "voltage", "V"))
+    current = np.array(out["current"]["value"], dtype=float)
+    # i = C_L (V[n] - V[n-1]) fs, with V[n-1] from the block before at the block's first sample
+    np.testing.assert_allclose(current, 2.0e-6 * np.diff(drive[199:300]) * FS, rtol=1e-12)
+    # measured arrives in other blocks than desired: the error pairs the same sample indices
+    out = dict(core.add("measured", 1050, measured[50:250], FS))
+    np.testing.assert_allclose(out["error"]["value"], 0.1, rtol=1e-12)
+    assert out["error"]["sample_index"] == list(range(1050, 1250))
+    loop = out["hysteresis"]
+    np.testing.assert_array_equal(loop["drive"], drive[np.array(loop["sample_index"]) - 1000])
+    np.testing.assert_array_equal(loop["measured_um"], measured[np.array(loop["sample_index"]) - 1000])
+
+
+def test_the_bounded_queue_drops_the_oldest_and_counts_it():
+    q = DropOldestQueue(3)
+    assert [q.put(k) for k in range(5)] == [0, 0, 0, 1, 1]
+    assert q.dropped == 2 and len(q) == 3
+    assert [q.get(0.0) for _ in range(4)] == [2, 3, 4, None]
