@@ -68,11 +68,12 @@ class TestNode:
 @contextmanager
 def graph(test_node: TestNode, drive_mode="voltage", feedforward_mode="dc_gain", overrides=None,
           namespace="/piezo", log_dir=None, params_files=None, extra_subscribers=None, with_monitor=True,
-          with_recorder=False, recorder_parameters=None, hardware="sim", realtime=False):
+          with_recorder=False, recorder_parameters=None, hardware="sim", realtime=False, with_view=False):
     """Start the positioning graph (all nodes active) and stop it afterwards (safely: ramps first)."""
     specs = positioning_graph(drive_mode, feedforward_mode, overrides, with_monitor=with_monitor,
                               with_recorder=with_recorder, recorder_parameters=recorder_parameters,
-                              extra_subscribers=extra_subscribers, hardware=hardware, realtime=realtime)
+                              extra_subscribers=extra_subscribers, hardware=hardware, realtime=realtime,
+                              with_view=with_view)
     files = [default_params_file()] + list(params_files or [])
     procs = GraphProcesses(specs, namespace, files, env=dict(os.environ), log_dir=log_dir)
     try:

@@ -21,6 +21,7 @@ NODES = [
     ("piezo_bringup", "tracking_monitor", "tracking_monitor"),
     ("piezo_bringup", "recorder", "recorder"),
     ("piezo_bringup", "relay", "relay"),
+    ("piezo_bringup", "live_view", "live_view"),
     ("piezo_daq", "daq_driver", "daq_driver"),
 ]
 PAGE = Path(__file__).resolve().parents[1] / "docs" / "parameters.md"

@@ -17,7 +17,7 @@ setup(
         ("share/ament_index/resource_index/packages", ["resource/" + package_name]),
         ("share/" + package_name, ["package.xml"]),
         ("share/" + package_name + "/launch", glob("launch/*.launch.py")),
-        ("share/" + package_name + "/config", glob("config/*.yaml") + glob("config/*.xml")),
+        ("share/" + package_name + "/config", glob("config/*.yaml") + glob("config/*.xml") + glob("config/*.json")),
         ("bin", ["scripts/piezo-launch"]),
     ],
     install_requires=["setuptools"],
@@ -26,7 +26,7 @@ setup(
     maintainer_email="maintainers@piezo-positioning.org",
     description=(
         "The run layer of the piezo positioning stack: graph description, launch file, launcher, "
-        "tracking monitor, rosbag2 recorder, relay, analysis of recorded runs."
+        "tracking monitor, rosbag2 recorder, relay, live view (Foxglove WebSocket), analysis of recorded runs."
     ),
     license="Apache-2.0",
     entry_points={
@@ -35,6 +35,7 @@ setup(
             "recorder = piezo_bringup.recorder_node:main",
             "launcher = piezo_bringup.launcher:main",
             "relay = piezo_bringup.relay_node:main",
+            "live_view = piezo_bringup.live_view_node:main",
         ],
     },
 )

@@ -17,8 +17,10 @@ our amplifier and tube_sim; external: your DAQ driver, started separately; daq: 
 driver, at the shipped config/daq.yaml's 62500 S/s, a rate the card makes exactly; with the
 driver's ``card_rate: follow`` the card is asked first and every node runs the rate it makes),
 ``realtime`` (true: every node paced by the wall clock; false: batch, as fast as the graph goes),
-``record`` (true adds the rosbag2 recorder), ``nodes`` (only these nodes of the graph, comma separated:
-the others run on another host, launched there with the same arguments; README "Two machines").
+``record`` (true adds the rosbag2 recorder), ``view`` (true adds the live view: the graph over the
+Foxglove WebSocket protocol on ws://127.0.0.1:8765, for the Foxglove app or Lichtblick), ``nodes``
+(only these nodes of the graph, comma separated: the others run on another host, launched there
+with the same arguments; README "Two machines").
 
 Example::
 
@@ -192,6 +194,7 @@ def _setup(context):
     hardware = LaunchConfiguration("hardware").perform(context)
     realtime = LaunchConfiguration("realtime").perform(context).lower() in TRUE
     record = LaunchConfiguration("record").perform(context).lower() in TRUE
+    view = LaunchConfiguration("view").perform(context).lower() in TRUE
     # The shipped defaults (with hardware:=daq also config/daq.yaml: a rate the card makes exactly), then
     # the user's file (its node-specific sections win over them).
     defaults = [shipped] + [os.path.join(os.path.dirname(shipped), f.name) for f in hardware_params_files(hardware)]
@@ -201,7 +204,8 @@ def _setup(context):
         # The counts follow the values these files set (a recorder's topics), and their sections are
         # checked: a misspelled node or parameter ends the launch with the valid names.
         return positioning_graph(drive_mode, feedforward_mode, rate_overrides, with_recorder=record,
-                                 hardware=hardware, realtime=realtime, params_files=files, namespace=namespace)
+                                 hardware=hardware, realtime=realtime, params_files=files, namespace=namespace,
+                                 with_view=view)
 
     specs = graph({})
     only = [n.strip() for n in LaunchConfiguration("nodes").perform(context).split(",") if n.strip()]
@@ -260,6 +264,8 @@ def generate_launch_description():
                               description="sim: our amplifier and tube_sim; external: your DAQ driver; daq: piezo_daq"),
         DeclareLaunchArgument("realtime", default_value="true", description="Pace every node by the wall clock"),
         DeclareLaunchArgument("record", default_value="false", description="Also start the rosbag2 recorder"),
+        DeclareLaunchArgument("view", default_value="false",
+                              description="Also start the live view (Foxglove WebSocket, ws://127.0.0.1:8765)"),
         DeclareLaunchArgument("nodes", default_value="",
                               description="Only these nodes, comma separated (the others run on another host)"),
         OpaqueFunction(function=_setup),

@@ -255,7 +255,8 @@ def reader_counts(in_force, with_monitor: bool, with_recorder: bool, feedforward
 def positioning_graph(drive_mode: str = "voltage", feedforward_mode: str = "dc_gain", overrides: dict | None = None,
                       with_monitor: bool = True, with_recorder: bool = False, recorder_parameters: dict | None = None,
                       extra_subscribers: dict | None = None, hardware: str = "sim",
-                      realtime: bool = False, params_files=(), namespace: str = DEFAULT_NAMESPACE) -> list[NodeSpec]:
+                      realtime: bool = False, params_files=(), namespace: str = DEFAULT_NAMESPACE,
+                      with_view: bool = False) -> list[NodeSpec]:
     """The graph's nodes with the parameters the choices imply.
 
     Parameters
@@ -283,6 +284,9 @@ def positioning_graph(drive_mode: str = "voltage", feedforward_mode: str = "dc_g
         (a recorder's ``topics`` set there), and their sections are checked like the overrides.
     namespace : str
         The graph's namespace (which sections of the files apply).
+    with_view : bool
+        Include the ``live_view`` (the graph over the Foxglove WebSocket protocol). An observer only:
+        no producer waits for it, so a view that is slow or absent changes nothing upstream.
 
     """
     _check_choices(drive_mode, feedforward_mode, hardware)
@@ -300,11 +304,11 @@ def positioning_graph(drive_mode: str = "voltage", feedforward_mode: str = "dc_g
     waits = reader_counts(in_force, with_monitor, with_recorder, feedforward_mode, namespace,
                           extra_subscribers or {})
     return _node_specs(drive_mode, feedforward_mode, overrides, waits, with_monitor, with_recorder, hardware,
-                       realtime)
+                       realtime, with_view)
 
 
 def _node_specs(drive_mode: str, feedforward_mode: str, overrides: dict, waits: dict, with_monitor: bool,
-                with_recorder: bool, hardware: str, realtime: bool) -> list[NodeSpec]:
+                with_recorder: bool, hardware: str, realtime: bool, with_view: bool = False) -> list[NodeSpec]:
     """The specs in start order, each with the graph's values and then the overrides."""
     # The generator starts its clock only when the hardware side subscribes (it does when active);
     # other readers of its input (recorder, probe) must not count for it.
@@ -337,6 +341,8 @@ def _node_specs(drive_mode: str, feedforward_mode: str, overrides: dict, waits: 
         specs.append(NodeSpec("piezo_bringup", "tracking_monitor", "tracking_monitor", params("tracking_monitor", {})))
     if with_recorder:
         specs.append(NodeSpec("piezo_bringup", "recorder", "recorder", params("recorder", {})))
+    if with_view:
+        specs.append(NodeSpec("piezo_bringup", "live_view", "live_view", params("live_view", {})))
     # Last, so that everything downstream is up when the first block leaves.
     # In real time the stream starts on the wall clock, so a restarted generator continues ahead of
     # where it stopped (downstream sees a gap, not a rewind).

@@ -11,7 +11,7 @@ parameters, 3 if a graph already runs in the namespace (it is left alone).
 Usage::
 
     piezo-launch [--namespace /piezo] [--params-file FILE ...] [--drive-mode voltage]
-                 [--feedforward-mode dc_gain] [--hardware sim|external|daq] [--batch] [--record]
+                 [--feedforward-mode dc_gain] [--hardware sim|external|daq] [--batch] [--record] [--view]
                  [--nodes NAME,...]
                  [-p node.param:=value ...]
 """
@@ -140,6 +140,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--batch", action="store_true",
                         help="run as fast as the graph goes, with flow control (default: real time)")
     parser.add_argument("--record", action="store_true", help="also start the rosbag2 recorder")
+    parser.add_argument("--view", action="store_true",
+                        help="also start the live view: the graph in the Foxglove app or Lichtblick, "
+                             "ws://127.0.0.1:8765 (config/foxglove_layout.json)")
     parser.add_argument("-p", "--param", action="append", metavar="NODE.PARAM:=VALUE", help="override a parameter")
     parser.add_argument("--nodes", default="",
                         help="start only these nodes of the graph, comma separated (the others run on another host, "
@@ -167,7 +170,7 @@ def graph_from_arguments(args: argparse.Namespace) -> tuple[list[NodeSpec], list
     def graph(extra: dict) -> list[NodeSpec]:
         return positioning_graph(args.drive_mode, args.feedforward_mode, merge_overrides(overrides, extra),
                                  with_recorder=args.record, hardware=args.hardware, realtime=not args.batch,
-                                 params_files=files, namespace=args.namespace)
+                                 params_files=files, namespace=args.namespace, with_view=args.view)
 
     specs = graph({})
     wanted = [n.strip() for n in args.nodes.split(",") if n.strip()] if args.nodes else [s.name for s in specs]

@@ -67,6 +67,17 @@ def test_launcher_counts_follow_p_and_params_files(tmp_path):
     assert _waits(specs)["amplifier"] == 2 and _waits(specs)["wait_for_topics"] == ["amplifier_input:2", "drive:2"]
 
 
+def test_launcher_view_adds_the_live_view_with_its_parameters_and_no_wait_for_it():
+    specs, _ = _launcher_graph("--batch", "--view", "-p", "live_view.view_port:=9000")
+    plain, _ = _launcher_graph("--batch")
+    view = next(s for s in specs if s.name == "live_view")
+    assert (view.package, view.executable, view.parameters) == ("piezo_bringup", "live_view", {"view_port": 9000})
+    assert _waits([s for s in specs if s.name != "live_view"]) == _waits(plain)
+    assert "live_view" not in {s.name for s in plain}
+    with pytest.raises(ValueError, match="live_view: unknown parameter 'view_prot'"):
+        _launcher_graph("--view", "-p", "live_view.view_prot:=9000")
+
+
 @pytest.mark.parametrize("overrides,named", [
     ({"tube_simm": {"seed": 1}}, ["unknown node 'tube_simm' (did you mean 'tube_sim'?)", "tracking_monitor"]),
     ({"daq_driver": {"bogus_param": 1}}, ["daq_driver: unknown parameter 'bogus_param'", "ao_channel"]),

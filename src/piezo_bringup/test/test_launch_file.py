@@ -103,12 +103,12 @@ def _run_setup(monkeypatch, tmp_path, user_params: str = "", **args):
     description = module.generate_launch_description()
     declared = {a.args[0] for a in description.args[0] if a.args}
     assert {"namespace", "params_file", "drive_mode", "feedforward_mode", "hardware", "realtime", "record",
-            "nodes"} <= declared
+            "nodes", "view"} <= declared
     setup = description.args[0][-1].kwargs["function"]
     created["functions"].clear()
     context = {"namespace": "/piezo_y", "params_file": str(user_file), "drive_mode": "voltage",
                "feedforward_mode": "dc_gain", "hardware": "sim", "realtime": "true", "record": "false", "nodes": "",
-               **args}
+               "view": "false", **args}
     created["actions"] = setup(context)
     # The namespace is checked for a running graph before anything starts, for every node of it.
     assert checked == [("/piezo_y", [n.kwargs["name"] for n in created["nodes"]])]
@@ -162,6 +162,20 @@ def test_launch_file_external_hardware_leaves_the_emulators_out(monkeypatch, tmp
     gen = _own(nodes["trajectory_generator"])
     assert gen["wait_for_topics"] == ["amplifier_input:1"] and gen["realtime"] is False
     assert [f for f in created["functions"] if f.kwargs["function"].__name__ == "_start_bring_up"] == []
+
+
+def test_view_true_adds_the_live_view_and_no_producer_waits_for_it(monkeypatch, tmp_path):
+    without, _ = _run_setup(monkeypatch, tmp_path, hardware="sim")
+    created, _ = _run_setup(monkeypatch, tmp_path, hardware="sim", view="true")
+    nodes = {n.kwargs["executable"]: n for n in created["nodes"]}
+    assert set(nodes) - {n.kwargs["executable"] for n in without["nodes"]} == {"live_view"}
+    assert nodes["live_view"].kwargs["package"] == "piezo_bringup"
+    # started before the generator, like every reader; the producers' waits are those without it
+    order = [n.kwargs["executable"] for n in created["nodes"]]
+    assert order.index("live_view") < order.index("trajectory_generator")
+    for name in ("trajectory_generator", "feedforward", "amplifier", "tube_sim"):
+        before = _own(next(n for n in without["nodes"] if n.kwargs["executable"] == name))
+        assert _own(nodes[name])["wait_for_subscribers"] == before["wait_for_subscribers"], name
 
 
 def test_launch_file_starts_only_the_nodes_asked_for_with_the_whole_graphs_counts(monkeypatch, tmp_path):

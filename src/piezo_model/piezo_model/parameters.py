@@ -26,8 +26,8 @@ from piezo_model.drives import DRIVE_MODES
 from piezo_model.inverse import MODES as FIR_MODES
 
 __all__ = [
-    "DAQ_DRIVER", "NODE_PARAMETERS", "ParameterSpec", "TERMINAL_CONFIGS", "TRAJECTORY_KINDS", "defaults", "node_table",
-    "parse_overrides", "resolve",
+    "DAQ_DRIVER", "LIVE_VIEW", "NODE_PARAMETERS", "ParameterSpec", "TERMINAL_CONFIGS", "TRAJECTORY_KINDS", "defaults",
+    "node_table", "parse_overrides", "resolve",
     "spec", "validate", "validate_all",
 ]
 
@@ -315,6 +315,25 @@ RELAY = (
        "latency)"),
 )
 
+#: The live view (piezo_bringup's live_view): the running graph over the Foxglove WebSocket protocol.
+LIVE_VIEW = (
+    _p("view_host", "127.0.0.1", "Address the WebSocket server binds; anything but loopback (127.0.0.1, ::1, "
+       "localhost) is logged as a warning: the view has no authentication"),
+    _p("view_port", 8765, "TCP port of the WebSocket server (0: any free port, logged and on /diagnostics)",
+       (0, 65535)),
+    _p("view_allow_control", False, "Let clients change parameters of the graph's nodes; not implemented yet: "
+       "true is refused at start-up. Clients can never publish or call services"),
+    _p("max_points_per_s", 2000.0, "Points per second of signal per series at most (min and max of each bin "
+       "of ceil(2 fs / this) samples) [1/s]", (10.0, 1.0e6)),
+    _p("queue_blocks", 1024, "Blocks waiting to be encoded and sent at most; when full the oldest is dropped and "
+       "counted (dropped_blocks on /diagnostics)", (1, 100000)),
+    _p("client_backlog_messages", 256, "Messages queued per client at most; a client that does not read loses "
+       "its oldest (the server says when a client's outbox is full: client_outbox_full on /diagnostics)",
+       (1, 100000)),
+    _p("history_samples", 1 << 18, "Samples of desired_position and drive kept to meet measured_position "
+       "(error, hysteresis loop) [samples]", (1024, 1 << 26)),
+)
+
 TERMINAL_CONFIGS = ("DEFAULT", "RSE", "NRSE", "DIFF", "PSEUDO_DIFF")
 _AMP = {s.name: s for s in AMPLIFIER}
 
@@ -377,6 +396,7 @@ NODE_PARAMETERS: dict[str, tuple[ParameterSpec, ...]] = {
     "recorder": RECORDER,
     "relay": RELAY,
     "daq_driver": DAQ_DRIVER,
+    "live_view": LIVE_VIEW,
 }
 
 

@@ -1,0 +1,256 @@
+"""``live_view``: the running graph in a browser, over the Foxglove WebSocket protocol.
+
+Serves the Foxglove WebSocket protocol (the Foxglove SDK, ``foxglove-sdk``) on
+``view_host:view_port`` (127.0.0.1:8765): open it in the Foxglove app or Lichtblick
+(``ws://127.0.0.1:8765``) with the shipped layout ``config/foxglove_layout.json``. Channels, all
+JSON with a JSON schema (Foxglove has no schema of its own for a sampled series), named under the
+node's namespace (``/piezo/view/...``):
+
+- ``view/desired``, ``view/measured``, ``view/error`` [um], ``view/drive`` [V, or C in the charge
+  modes], ``view/current`` [A]: one message per block, decimated to at most ``max_points_per_s``
+  points per second with the min and max of each bin, each point with its sample index n and its
+  time n / fs (:mod:`piezo_bringup.live_view`);
+- ``view/hysteresis``: drive against measured position at the same samples;
+- ``view/drive_limits`` (the latched ``drive_limits``, sent again every second for late clients),
+  ``view/tracking`` (each ``tracking`` report), ``view/diagnostics`` (the latest status of every
+  node on ``/diagnostics``, twice a second).
+
+The raster image (``topography``) is not carried yet.
+
+It never slows the graph: the subscriptions (waveform QoS) only copy each block into a bounded
+queue, and one thread of its own decodes, decimates, encodes and sends. A full queue drops its
+oldest block (``dropped_blocks`` on ``/diagnostics``); each client has a bounded outbox in the
+server (``client_backlog_messages``) that loses its oldest messages when the client does not read
+(``client_outbox_full`` counts the server's reports of it). Clients can neither publish nor call
+services (no such capability is advertised); ``view_allow_control: true`` is refused at start-up.
+Binding anything but loopback prints a warning: the protocol has no authentication.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+
+import foxglove
+import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray
+from piezo_model.parameters import LIVE_VIEW
+from piezo_waveform import WARN
+from piezo_waveform.ros_glue import (
+    DiagnosticsReporter,
+    declare_parameters,
+    latched_qos,
+    run_node,
+    samples_of,
+    subscribe_waveform,
+)
+from rclpy.node import Node
+
+from piezo_bringup.live_view import DropOldestQueue, LiveViewCore
+from piezo_msgs.msg import DriveLimits, TrackingReport, Waveform
+
+LOOPBACK = ("127.0.0.1", "::1", "localhost")
+
+_NUMBERS = {"type": "array", "items": {"type": ["number", "null"]}}
+_INTEGERS = {"type": "array", "items": {"type": "integer"}}
+
+
+def _schema(title: str, properties: dict) -> dict:
+    return {"title": title, "type": "object", "properties": properties, "required": sorted(properties)}
+
+
+SERIES_SCHEMA = _schema("piezo.view.Series", {
+    "series": {"type": "string"}, "quantity": {"type": "string"}, "unit": {"type": "string"},
+    "sample_rate_hz": {"type": "number"}, "bin_samples": {"type": "integer"}, "first_sample": {"type": "integer"},
+    "block_samples": {"type": "integer"},
+    "sample_index": _INTEGERS, "t_s": _NUMBERS, "value": _NUMBERS})
+HYSTERESIS_SCHEMA = _schema("piezo.view.Hysteresis", {
+    "sample_index": _INTEGERS, "t_s": _NUMBERS, "drive": _NUMBERS, "drive_unit": {"type": "string"},
+    "measured_um": _NUMBERS})
+DRIVE_LIMITS_SCHEMA = _schema("piezo.view.DriveLimits", {
+    "drive_quantity": {"type": "string"}, "drive_unit": {"type": "string"}, "gain": {"type": "number"},
+    "output_voltage_limit_v": {"type": "number"}, "output_current_limit_a": {"type": "number"},
+    "load_capacitance_f": {"type": "number"}, "input_range_v": {"type": "number"}})
+TRACKING_FIELDS = ("first_sample", "samples_compared", "samples_missing", "periods", "sample_rate", "range_um",
+                   "rms_error_percent", "max_error_percent", "rms_error_um", "max_error_um",
+                   "hysteresis_width_percent", "hysteresis_width_um")
+TRACKING_SCHEMA = _schema("piezo.view.TrackingReport", {
+    f: {"type": "integer" if f in ("first_sample", "samples_compared", "samples_missing", "periods") else "number"}
+    for f in TRACKING_FIELDS})
+DIAGNOSTICS_SCHEMA = _schema("piezo.view.Diagnostics", {
+    "worst_level": {"type": "integer"},
+    "statuses": {"type": "array", "items": _schema("piezo.view.DiagnosticStatus", {
+        "name": {"type": "string"}, "level": {"type": "integer"}, "message": {"type": "string"},
+        "values": {"type": "object"}})}})
+
+#: Channel (under ``<namespace>/view/``) -> its JSON schema.
+CHANNELS = {**{s: SERIES_SCHEMA for s in ("desired", "measured", "error", "drive", "current")},
+            "hysteresis": HYSTERESIS_SCHEMA, "drive_limits": DRIVE_LIMITS_SCHEMA, "tracking": TRACKING_SCHEMA,
+            "diagnostics": DIAGNOSTICS_SCHEMA}
+
+
+class _OutboxFullCounter(logging.Handler):
+    """Counts the SDK's reports that a client's outbox is full (it then drops that client's oldest messages)."""
+
+    def __init__(self):
+        super().__init__(logging.INFO)
+        self.count = 0
+
+    def emit(self, record: logging.LogRecord) -> None:
+        text = record.getMessage()
+        if "outbox" in text and "full" in text:
+            self.count += 1
+
+
+class _Subscriptions:
+    """Server listener: how many channel subscriptions the clients hold (for /diagnostics)."""
+
+    def __init__(self):
+        self.active = 0
+        self.total = 0
+
+    def on_subscribe(self, client, channel) -> None:
+        self.active += 1
+        self.total += 1
+
+    def on_unsubscribe(self, client, channel) -> None:
+        self.active = max(0, self.active - 1)
+
+
+class LiveView(Node):
+    """Decimates the graph's streams and serves them over the Foxglove WebSocket protocol."""
+
+    def __init__(self):
+        super().__init__("live_view")
+        self.params = p = declare_parameters(self, LIVE_VIEW)
+        if p["view_allow_control"]:
+            raise ValueError("view_allow_control: true is not supported yet (parameter changes from the browser "
+                             "are for later); the view serves read-only: set it to false")
+        self.diag = DiagnosticsReporter(self, "live_view")
+        if p["view_host"] not in LOOPBACK:
+            self.diag.condition(WARN, f"view_host {p['view_host']!r} is not loopback: anyone who reaches it sees the "
+                                      "graph (the Foxglove WebSocket protocol has no authentication)")
+        self.core = LiveViewCore(p["max_points_per_s"], p["history_samples"])
+        self.queue = DropOldestQueue(p["queue_blocks"])
+        self.outbox_full = _OutboxFullCounter()
+        sdk_log = logging.getLogger("foxglove")
+        sdk_log.addHandler(self.outbox_full)
+        sdk_log.setLevel(logging.INFO)
+        foxglove.set_log_level(logging.INFO)   # the SDK's own log, forwarded to Python's
+        self.fox_context = foxglove.Context()
+        ns = self.get_namespace().rstrip("/")
+        self.channels = {name: foxglove.Channel(f"{ns}/view/{name}", schema=schema, context=self.fox_context)
+                         for name, schema in CHANNELS.items()}
+        self.listener = _Subscriptions()
+        # No capabilities: clients may subscribe, nothing else (no publishing, services or parameters).
+        try:
+            self.server = foxglove.start_server(
+                name=f"piezo {ns or '/'} live_view", host=p["view_host"], port=p["view_port"], capabilities=[],
+                server_listener=self.listener, context=self.fox_context,
+                message_backlog_size=p["client_backlog_messages"])
+        except Exception as exc:  # noqa: BLE001 - the SDK's error types are its own: say where it failed
+            raise OSError(f"cannot serve on {p['view_host']}:{p['view_port']}: {exc}") from exc
+        self.port = self.server.port
+        self.get_logger().info(f"Foxglove WebSocket server on ws://{p['view_host']}:{self.port} "
+                               f"(channels {ns}/view/...)")
+        self.sent = 0
+        self.statuses: dict[str, dict] = {}
+        self.drive_limits: dict | None = None
+        self._reported = {"dropped_blocks": 0, "client_outbox_full": 0}
+        self.diag.provide(lambda: {"view_port": self.port, "queued_blocks": len(self.queue),
+                                   "sent_messages": self.sent, "subscriptions": self.listener.active})
+        self.stopping = threading.Event()
+        self.worker = threading.Thread(target=self._work, name="live_view_sender", daemon=True)
+        self.worker.start()
+        for topic, stream in (("desired_position", "desired"), ("drive", "drive"),
+                              ("measured_position", "measured")):
+            subscribe_waveform(self, topic, lambda m, s=stream: self._on_block(s, m), self.diag)
+        self.create_subscription(DriveLimits, "drive_limits", self._on_limits, latched_qos())
+        self.create_subscription(TrackingReport, "tracking", self._on_tracking, 100)
+        self.create_subscription(DiagnosticArray, "/diagnostics", self._on_diagnostics, 100)
+        self.create_timer(0.5, self._tick)
+
+    # ------------------------------------------------------------------ ROS side: copy and queue only
+    def _put(self, item) -> None:
+        self.queue.put(item)
+
+    def _on_block(self, stream: str, msg: Waveform) -> None:
+        self._put(("block", stream, int(msg.first_sample), np.array(samples_of(msg)), float(msg.sample_rate),
+                   msg.quantity, msg.unit))
+
+    def _on_limits(self, msg: DriveLimits) -> None:
+        self.drive_limits = {f: getattr(msg, f) for f in DRIVE_LIMITS_SCHEMA["properties"]}
+        self._put(("limits", dict(self.drive_limits)))
+
+    def _on_tracking(self, msg: TrackingReport) -> None:
+        self._put(("tracking", {f: getattr(msg, f) for f in TRACKING_FIELDS}))
+
+    def _on_diagnostics(self, msg: DiagnosticArray) -> None:
+        for st in msg.status:
+            level = st.level if isinstance(st.level, int) else int.from_bytes(st.level, "little")
+            self.statuses[st.name] = {"name": st.name, "level": level, "message": st.message,
+                                      "values": {kv.key: kv.value for kv in st.values}}
+
+    def _tick(self) -> None:
+        statuses = sorted(self.statuses.values(), key=lambda s: s["name"])
+        self._put(("diagnostics", {"worst_level": max([s["level"] for s in statuses] or [0]), "statuses": statuses}))
+        if self.drive_limits is not None:     # again for clients that came later (the protocol keeps nothing)
+            self._put(("limits", dict(self.drive_limits)))
+        for kind, now, text in (("dropped_blocks", self.queue.dropped, "oldest blocks dropped from the view's "
+                                 "queue (the sender fell behind)"),
+                                ("client_outbox_full", self.outbox_full.count, "a client does not read: the server "
+                                 "drops its oldest messages")):
+            new = now - self._reported[kind]
+            if new > 0:
+                self._reported[kind] = now
+                self.diag.event(kind, f"{text} ({now} so far)", WARN, count=new)
+
+    # ------------------------------------------------------------------ sender thread
+    def _work(self) -> None:
+        while not self.stopping.is_set():
+            item = self.queue.get(timeout_s=0.2)
+            if item is None:
+                continue
+            try:
+                self._send(item)
+            except Exception as exc:  # noqa: BLE001 - the view must not die on one bad message
+                self.get_logger().error(f"live view: {type(exc).__name__}: {exc}", throttle_duration_sec=1.0)
+
+    def _log(self, name: str, message: dict, log_time_ns: int | None = None) -> None:
+        self.channels[name].log(message, log_time=log_time_ns if log_time_ns is not None else time.time_ns())
+        self.sent += 1
+
+    def _send(self, item) -> None:
+        kind = item[0]
+        if kind == "block":
+            _, stream, first, samples, fs, quantity, unit = item
+            # The messages' log time is the block's own time on the sample clock (first_sample / fs).
+            stamp = int(round(first / fs * 1e9))
+            for name, message in self.core.add(stream, first, samples, fs, quantity, unit):
+                self._log(name, message, stamp)
+        elif kind == "limits":
+            limits = item[1]
+            self.core.set_drive_limits(limits["drive_quantity"], limits["drive_unit"], limits["load_capacitance_f"])
+            self._log("drive_limits", limits)
+        elif kind == "tracking":
+            report = item[1]
+            stamp = int(round(report["first_sample"] / report["sample_rate"] * 1e9)) if report["sample_rate"] else None
+            self._log("tracking", report, stamp)
+        elif kind == "diagnostics":
+            self._log("diagnostics", item[1])
+
+    def destroy_node(self) -> None:
+        self.stopping.set()
+        self.worker.join(timeout=2.0)
+        self.server.stop()
+        logging.getLogger("foxglove").removeHandler(self.outbox_full)
+        super().destroy_node()
+
+
+def main(args=None) -> int:
+    return run_node(LiveView, "live_view", args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,259 @@
+"""The live view over the Foxglove WebSocket protocol, seen by a client of our own.
+
+The graph runs with ``live_view`` (real executables, as ``ros2 run`` finds them); a WebSocket
+client (the ``websockets`` package) speaks the protocol itself: it reads the server's info and
+advertisements, subscribes to every channel and decodes each message against the JSON schema its
+channel advertises. The measured series must be what the same decimation makes of the
+measured_position blocks a probe of ours receives. A client that never reads must cost the graph
+nothing: no block lost, no underrun, the view's memory bounded, its losses counted on /diagnostics.
+
+The SDK (foxglove-sdk 0.30) speaks the protocol under the subprotocol name ``foxglove.sdk.v1``
+(the same protocol as ``foxglove.websocket.v1``, renamed; it refuses a client that offers only the
+old name): our client offers both, as current Foxglove and Lichtblick clients do.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import socket
+import struct
+import threading
+import time
+
+import numpy as np
+import pytest
+from diagnostic_msgs.msg import DiagnosticArray
+from graph_helpers import graph
+from piezo_bringup.live_view import MinMaxDecimator
+from websockets.sync.client import connect
+
+from piezo_msgs.msg import Waveform
+
+SUBPROTOCOLS = ["foxglove.websocket.v1", "foxglove.sdk.v1"]
+CHANNELS = {"desired", "measured", "error", "drive", "current", "hysteresis", "drive_limits", "tracking",
+            "diagnostics"}
+BLOCK = 1024
+FS = 63000.0
+JSON_TYPES = {"string": str, "integer": int, "number": (int, float), "array": list, "object": dict, "boolean": bool,
+              "null": type(None)}
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def check_against_schema(value, schema: dict, where: str) -> None:
+    """The value has the schema's type, required properties and item types (the subset our schemas use)."""
+    types = schema.get("type")
+    if types is not None:
+        types = types if isinstance(types, list) else [types]
+        ok = any(isinstance(value, JSON_TYPES[t]) and not (t in ("integer", "number") and isinstance(value, bool))
+                 for t in types)
+        assert ok, f"{where}: {value!r} is not {types}"
+    if isinstance(value, dict):
+        for name in schema.get("required", []):
+            assert name in value, f"{where}: required {name!r} missing"
+        for name, sub in schema.get("properties", {}).items():
+            if name in value:
+                check_against_schema(value[name], sub, f"{where}.{name}")
+    if isinstance(value, list) and "items" in schema:
+        for k, item in enumerate(value):
+            check_against_schema(item, schema["items"], f"{where}[{k}]")
+
+
+class ViewClient:
+    """A Foxglove WebSocket client in a thread: subscribes to every advertised channel, keeps what comes."""
+
+    def __init__(self, port: int, read: bool = True, sock=None, decode: bool = True):
+        self.decode = decode
+        self.ws = connect(f"ws://127.0.0.1:{port}", subprotocols=SUBPROTOCOLS, sock=sock, max_size=None,
+                          **({} if read else {"max_queue": 1})).__enter__()
+        self.server_info = json.loads(self.ws.recv(timeout=10))
+        self.channels: dict[int, dict] = {}
+        self.messages: dict[str, list] = {}      # channel name (after view/) -> [(log_time_ns, payload)]
+        self.errors: list[str] = []
+        deadline = time.monotonic() + 10
+        while len(self.channels) < len(CHANNELS) and time.monotonic() < deadline:
+            frame = self.ws.recv(timeout=10)
+            if isinstance(frame, str):
+                op = json.loads(frame)
+                if op["op"] == "advertise":
+                    for ch in op["channels"]:
+                        self.channels[ch["id"]] = ch
+        self.by_sub = {}
+        subs = []
+        for k, (cid, ch) in enumerate(sorted(self.channels.items())):
+            self.by_sub[k + 1] = ch
+            subs.append({"id": k + 1, "channelId": cid})
+        self.ws.send(json.dumps({"op": "subscribe", "subscriptions": subs}))
+        self.thread = None
+        if read:
+            self.thread = threading.Thread(target=self._read, daemon=True)
+            self.thread.start()
+
+    def _read(self) -> None:
+        try:
+            for frame in self.ws:
+                if isinstance(frame, bytes) and frame[0] == 0x01:      # Message Data
+                    sub, log_time = struct.unpack_from("<IQ", frame, 1)
+                    ch = self.by_sub[sub]
+                    if not self.decode:      # count only: a reader that keeps up without competing for the GIL
+                        self.messages.setdefault(ch["topic"].rsplit("/", 1)[-1], []).append((log_time, None))
+                        continue
+                    payload = json.loads(frame[13:])
+                    try:
+                        check_against_schema(payload, json.loads(ch["schema"]), ch["topic"])
+                    except AssertionError as exc:
+                        self.errors.append(str(exc))
+                    self.messages.setdefault(ch["topic"].rsplit("/", 1)[-1], []).append((log_time, payload))
+        except Exception as exc:  # noqa: BLE001 - the connection closing at the end of the test
+            if "close" not in type(exc).__name__.lower() and "Closed" not in str(type(exc)):
+                self.errors.append(f"{type(exc).__name__}: {exc}")
+
+    def count(self, name: str) -> int:
+        return len(self.messages.get(name, []))
+
+    def close(self) -> None:
+        self.ws.close()
+        if self.thread is not None:
+            self.thread.join(5)
+
+
+def view_overrides(port: int) -> dict:
+    return {"live_view": {"view_port": port}}
+
+
+def view_graph(test_node, port: int, **kw):
+    return graph(test_node, overrides=view_overrides(port), with_view=True, **kw)
+
+
+def test_a_protocol_client_gets_every_channel_decoded_against_its_schema_and_the_measured_series_exactly(
+        test_node, tmp_path):
+    port = free_port()
+    measured = test_node.collect(Waveform, "measured_position")
+    diags = test_node.collect(DiagnosticArray, "/diagnostics", 1000)
+    with view_graph(test_node, port, log_dir=tmp_path, realtime=True) as procs:
+        assert test_node.spin_until(lambda: _view_serving(diags, port), 60, procs), "live_view never said it serves"
+        client = ViewClient(port)
+        try:
+            info = client.server_info
+            assert info["op"] == "serverInfo" and client.ws.subprotocol == "foxglove.sdk.v1"
+            # Read-only: no capability to publish, call services or set parameters is offered.
+            assert not {"clientPublish", "services", "parameters", "parametersSubscribe"} & set(info["capabilities"])
+            names = {ch["topic"] for ch in client.channels.values()}
+            assert names == {f"/piezo/view/{c}" for c in CHANNELS}
+            assert all(ch["encoding"] == "json" and ch["schemaEncoding"] == "jsonschema"
+                       for ch in client.channels.values())
+            assert test_node.spin_until(lambda: all(client.count(c) >= 2 for c in CHANNELS)
+                                        and client.count("measured") >= 60, 120, procs), \
+                {c: client.count(c) for c in CHANNELS}
+        finally:
+            client.close()
+    assert client.errors == []
+    # The measured series against the probe's blocks, decimated the same way (bins on the sample grid).
+    blocks = {m.first_sample: np.array(m.samples) for m in measured}
+    fs = measured[0].sample_rate
+    compared = 0
+    series = [m for _, m in client.messages["measured"]]
+    for prev, msg in zip(series, series[1:]):
+        # Only where the view's own stream ran on from the block before (its bins then are whole).
+        if prev["first_sample"] + prev["block_samples"] != msg["first_sample"] or not msg["sample_index"]:
+            continue
+        idx = np.array(msg["sample_index"], dtype=np.int64)
+        value = np.array(msg["value"], dtype=float)
+        b = msg["bin_samples"]
+        assert msg["t_s"] == [n / fs for n in msg["sample_index"]] and msg["sample_rate_hz"] == fs
+        lo, hi = int(idx[0]) - int(idx[0]) % b, int(idx[-1]) - int(idx[-1]) % b + b
+        starts = range(lo - lo % BLOCK, hi, BLOCK)
+        if not all(s in blocks for s in starts):
+            continue
+        dec = MinMaxDecimator(fs, 2000.0)
+        x = np.concatenate([blocks[s] for s in starts])
+        ei, ev = dec.add(starts[0], x, fs)
+        sel = (ei >= lo) & (ei < hi)
+        np.testing.assert_array_equal(idx, ei[sel])
+        np.testing.assert_allclose(value, ev[sel], rtol=0, atol=1e-9)
+        compared += len(idx)
+    assert compared >= 60 * 30, compared     # points of at least 60 blocks were checked
+    # 2000 points per second of signal at most, on each series
+    for name in ("desired", "measured", "drive"):
+        idx = np.concatenate([np.array(m["sample_index"]) for _, m in client.messages[name]])
+        seconds = (idx[-1] - idx[0] + 1) / fs
+        assert len(idx) <= 2000 * seconds + 2, (name, len(idx), seconds)
+    limits = client.messages["drive_limits"][-1][1]
+    assert limits["drive_quantity"] == "voltage" and limits["load_capacitance_f"] > 0
+    assert any(s["name"].endswith("tube_sim") for s in client.messages["diagnostics"][-1][1]["statuses"])
+
+
+def _view_serving(diags, port: int) -> bool:
+    """live_view's status on /diagnostics names the port it serves (it listens before its first status)."""
+    return _count(diags, "/piezo/live_view", "view_port") == port
+
+
+def _rss_kb(pid: int) -> int:
+    with open(f"/proc/{pid}/status") as f:
+        return int(f.read().split("VmRSS:")[1].split()[0])
+
+
+def _count(diags, node: str, key: str) -> int:
+    values = [int(kv.value) for arr in diags for st in arr.status if st.name.startswith(node)
+              for kv in st.values if kv.key == key]
+    return max(values or [0])
+
+
+STALL_S = float(os.environ.get("PIEZO_VIEW_STALL_S", "15"))
+
+
+def test_a_client_that_never_reads_costs_the_graph_nothing_and_the_view_counts_its_losses(
+        test_node, tmp_path):
+    port = free_port()
+    measured = test_node.collect(Waveform, "measured_position")
+    diags = test_node.collect(DiagnosticArray, "/diagnostics", 1000)
+    # Batch: the graph as fast as it goes, so a lost block is a hole in the stream, never a late one (a
+    # real-time graph on a loaded machine underruns with or without the view).
+    with view_graph(test_node, port, log_dir=tmp_path) as procs:
+        assert test_node.spin_until(lambda: _view_serving(diags, port), 60, procs), "live_view never said it serves"
+        # A small receive buffer, and websockets stops reading after one queued message: the server's
+        # writes to this client stall within a second or two.
+        sock = socket.socket()
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
+        sock.connect(("127.0.0.1", port))
+        stalled = ViewClient(port, read=False, sock=sock)
+        healthy = ViewClient(port, decode=False)
+        pid = procs.procs["live_view"].pid
+        assert test_node.spin_until(lambda: len(measured) >= 20, 120, procs)
+        rss, start = [], time.monotonic()
+        while time.monotonic() - start < STALL_S:
+            test_node.spin_for(0.5)
+            rss.append(_rss_kb(pid))
+        n_healthy = healthy.count("measured")
+        assert test_node.spin_until(lambda: healthy.count("measured") > n_healthy + 20, 30, procs)
+        outbox_full = _count(diags, "/piezo/live_view", "client_outbox_full")
+        healthy.close()
+        stalled.ws.close_socket()
+    firsts = np.array([m.first_sample for m in measured])
+    steps = np.diff(firsts)
+    print(f"stalled {STALL_S:g} s: {len(measured)} measured blocks, RSS of live_view {rss[0]}..{max(rss)} kB "
+          f"(first {rss[0]}, last {rss[-1]}), client_outbox_full {outbox_full}, view dropped_blocks "
+          f"{_count(diags, '/piezo/live_view', 'dropped_blocks')}; RSS every 0.5 s {rss}")
+    # The graph: no block lost on the way (contiguous, in order), no underrun, nothing lost in DDS.
+    assert np.all(steps == BLOCK), sorted(set(steps.tolist()))[:5]
+    for node in ("/piezo/tube_sim", "/piezo/amplifier", "/piezo/feedforward", "/piezo/tracking_monitor"):
+        for key in ("underrun", "late_dropped", "messages_lost", "gap"):
+            assert _count(diags, node, key) == 0, (node, key)
+    # The view: it said its client's outbox overflowed, and it kept serving the healthy client meanwhile.
+    assert outbox_full >= 1
+    # Memory bounded: after the first seconds of the stall (buffers filling), RSS grows by less than 20 MB.
+    settle = len(rss) // 3
+    assert max(rss[settle:]) - rss[settle] < 20_000, rss
+    assert healthy.errors == []
+
+
+@pytest.fixture(autouse=True)
+def _no_proxy(monkeypatch):
+    # websockets honours a proxy from the environment; the view is on loopback.
+    for key in ("http_proxy", "https_proxy", "HTTP_PROXY", "HTTPS_PROXY", "all_proxy", "ALL_PROXY"):
+        monkeypatch.delenv(key, raising=False)
