@@ -24,7 +24,7 @@ import time
 import numpy as np
 import pytest
 from diagnostic_msgs.msg import DiagnosticArray
-from graph_helpers import graph
+from graph_helpers import graph, run_executable
 from piezo_bringup.live_view import MinMaxDecimator
 from websockets.sync.client import connect
 
@@ -75,6 +75,7 @@ class ViewClient:
         self.channels: dict[int, dict] = {}
         self.messages: dict[str, list] = {}      # channel name (after view/) -> [(log_time_ns, payload)]
         self.errors: list[str] = []
+        self.statuses: list[dict] = []     # the server's status messages (its answers to what it refuses)
         deadline = time.monotonic() + 10
         while len(self.channels) < len(CHANNELS) and time.monotonic() < deadline:
             frame = self.ws.recv(timeout=10)
@@ -97,7 +98,11 @@ class ViewClient:
     def _read(self) -> None:
         try:
             for frame in self.ws:
-                if isinstance(frame, bytes) and frame[0] == 0x01:      # Message Data
+                if isinstance(frame, str):
+                    op = json.loads(frame)
+                    if op["op"] in ("status", "serviceCallFailure"):
+                        self.statuses.append(op)
+                elif frame[0] == 0x01:      # Message Data
                     sub, log_time = struct.unpack_from("<IQ", frame, 1)
                     ch = self.by_sub[sub]
                     if not self.decode:      # count only: a reader that keeps up without competing for the GIL
@@ -147,6 +152,20 @@ def test_a_protocol_client_gets_every_channel_decoded_against_its_schema_and_the
             assert names == {f"/piezo/view/{c}" for c in CHANNELS}
             assert all(ch["encoding"] == "json" and ch["schemaEncoding"] == "jsonschema"
                        for ch in client.channels.values())
+            # Trying anyway: publish on a graph topic, call a service, set a parameter: each refused.
+            client.ws.send(json.dumps({"op": "advertise", "channels": [
+                {"id": 7, "topic": "/piezo/amplifier_input", "encoding": "json", "schemaName": "Waveform"}]}))
+            client.ws.send(b"\x01" + struct.pack("<I", 7) + b'{"samples": [300.0]}')
+            client.ws.send(b"\x02" + struct.pack("<III", 1, 1, 4) + b"json" + b"{}")
+            client.ws.send(json.dumps({"op": "setParameters", "parameters": [
+                {"name": "/piezo/amplifier.output_voltage_limit_v", "value": 1000.0}]}))
+            assert test_node.spin_until(lambda: len(client.statuses) >= 4, 30, procs), client.statuses
+            errors = [st["message"] for st in client.statuses if st["op"] == "status" and st["level"] == 2]
+            failed_calls = [st for st in client.statuses if st["op"] == "serviceCallFailure"]
+            assert any("does not support clientPublish" in t for t in errors), client.statuses
+            assert any("Unknown channel ID: 7" in t for t in errors), client.statuses
+            assert any("does not support parameters" in t for t in errors), client.statuses
+            assert [(st["serviceId"], st["callId"]) for st in failed_calls] == [(1, 1)], client.statuses
             assert test_node.spin_until(lambda: all(client.count(c) >= 2 for c in CHANNELS)
                                         and client.count("measured") >= 60, 120, procs), \
                 {c: client.count(c) for c in CHANNELS}
@@ -257,3 +276,10 @@ def _no_proxy(monkeypatch):
     # websockets honours a proxy from the environment; the view is on loopback.
     for key in ("http_proxy", "https_proxy", "HTTP_PROXY", "HTTPS_PROXY", "all_proxy", "ALL_PROXY"):
         monkeypatch.delenv(key, raising=False)
+
+
+def test_view_allow_control_true_is_refused_at_start_up_with_the_reason():
+    code, out = run_executable("piezo_bringup", "live_view", "-p", "view_allow_control:=true", "-p",
+                               f"view_port:={free_port()}")
+    assert code == 2, out
+    assert "view_allow_control: true is not supported yet" in out and "set it to false" in out, out

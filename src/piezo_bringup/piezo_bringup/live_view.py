@@ -25,16 +25,27 @@ encodes and sends: when it is full the oldest entry goes, and it is counted.
 from __future__ import annotations
 
 import collections
+import ipaddress
 import math
 import threading
 
 import numpy as np
 
 __all__ = ["DropOldestQueue", "LiveViewCore", "MinMaxDecimator", "SampleHistory", "bin_samples_for",
-           "decimate_min_max", "series_message"]
+           "decimate_min_max", "is_loopback", "series_message"]
 
 #: The series the view carries, with the unit of their values (drive's unit follows the drive).
 SERIES = ("desired", "measured", "error", "drive", "current")
+
+
+def is_loopback(host: str) -> bool:
+    """Whether binding ``host`` keeps the server on this machine (127.0.0.0/8, ::1, localhost)."""
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:     # a host name: whatever it resolves to, say so
+        return False
 
 
 def bin_samples_for(sample_rate_hz: float, max_points_per_s: float) -> int:

@@ -47,10 +47,8 @@ from piezo_waveform.ros_glue import (
 )
 from rclpy.node import Node
 
-from piezo_bringup.live_view import DropOldestQueue, LiveViewCore
+from piezo_bringup.live_view import DropOldestQueue, LiveViewCore, is_loopback
 from piezo_msgs.msg import DriveLimits, TrackingReport, Waveform
-
-LOOPBACK = ("127.0.0.1", "::1", "localhost")
 
 _NUMBERS = {"type": "array", "items": {"type": ["number", "null"]}}
 _INTEGERS = {"type": "array", "items": {"type": "integer"}}
@@ -128,7 +126,7 @@ class LiveView(Node):
             raise ValueError("view_allow_control: true is not supported yet (parameter changes from the browser "
                              "are for later); the view serves read-only: set it to false")
         self.diag = DiagnosticsReporter(self, "live_view")
-        if p["view_host"] not in LOOPBACK:
+        if not is_loopback(p["view_host"]):
             self.diag.condition(WARN, f"view_host {p['view_host']!r} is not loopback: anyone who reaches it sees the "
                                       "graph (the Foxglove WebSocket protocol has no authentication)")
         self.core = LiveViewCore(p["max_points_per_s"], p["history_samples"])

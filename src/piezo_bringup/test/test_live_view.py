@@ -10,6 +10,7 @@ from piezo_bringup.live_view import (
     MinMaxDecimator,
     bin_samples_for,
     decimate_min_max,
+    is_loopback,
 )
 
 FS = 63000.0
@@ -127,3 +128,31 @@ def test_the_bounded_queue_drops_the_oldest_and_counts_it():
     assert [q.put(k) for k in range(5)] == [0, 0, 0, 1, 1]
     assert q.dropped == 2 and len(q) == 3
     assert [q.get(0.0) for _ in range(4)] == [2, 3, 4, None]
+
+
+def test_only_loopback_addresses_count_as_loopback():
+    assert all(is_loopback(h) for h in ("127.0.0.1", "127.3.4.5", "::1", "localhost"))
+    assert not any(is_loopback(h) for h in ("0.0.0.0", "::", "192.168.1.20", "10.0.0.1", "myhost.example"))
+
+
+def test_the_shipped_layout_names_only_channels_the_view_advertises():
+    import json
+    from pathlib import Path
+
+    from piezo_bringup.live_view_node import CHANNELS
+
+    layout = json.loads((Path(__file__).resolve().parents[1] / "config" / "foxglove_layout.json").read_text())
+    advertised = {f"/piezo/view/{name}" for name in CHANNELS}
+    named = set()
+    for panel in layout["configById"].values():
+        paths = [p["value"] for p in panel.get("paths", [])] + [panel.get("xAxisPath", {}).get("value", "")]
+        paths.append(panel.get("topicPath", ""))
+        for path in filter(None, paths):
+            named.add(path.split(".", 1)[0])
+    assert named and named <= advertised, named - advertised
+    # each series the node sends is on some panel
+    assert {f"/piezo/view/{s}" for s in ("desired", "measured", "error", "drive", "current", "hysteresis")} <= named
+    # and every panel the mosaic shows has a config
+    def leaves(node):
+        return [node] if isinstance(node, str) else leaves(node["first"]) + leaves(node["second"])
+    assert sorted(leaves(layout["layout"])) == sorted(layout["configById"])
