@@ -127,12 +127,9 @@ class ViewClient:
             self.thread.join(5)
 
 
-def view_overrides(port: int) -> dict:
-    return {"live_view": {"view_port": port}}
-
-
-def view_graph(test_node, port: int, **kw):
-    return graph(test_node, overrides=view_overrides(port), with_view=True, **kw)
+def view_graph(test_node, port: int, view_parameters: dict | None = None, **kw):
+    overrides = {"live_view": {"view_port": port, **(view_parameters or {})}}
+    return graph(test_node, overrides=overrides, with_view=True, **kw)
 
 
 def test_a_protocol_client_gets_every_channel_decoded_against_its_schema_and_the_measured_series_exactly(
@@ -140,7 +137,7 @@ def test_a_protocol_client_gets_every_channel_decoded_against_its_schema_and_the
     port = free_port()
     measured = test_node.collect(Waveform, "measured_position")
     diags = test_node.collect(DiagnosticArray, "/diagnostics", 1000)
-    with view_graph(test_node, port, log_dir=tmp_path, realtime=True) as procs:
+    with view_graph(test_node, port, log_dir=tmp_path) as procs:
         assert test_node.spin_until(lambda: _view_serving(diags, port), 60, procs), "live_view never said it serves"
         client = ViewClient(port)
         try:
@@ -233,7 +230,8 @@ def test_a_client_that_never_reads_costs_the_graph_nothing_and_the_view_counts_i
     diags = test_node.collect(DiagnosticArray, "/diagnostics", 1000)
     # Batch: the graph as fast as it goes, so a lost block is a hole in the stream, never a late one (a
     # real-time graph on a loaded machine underruns with or without the view).
-    with view_graph(test_node, port, log_dir=tmp_path) as procs:
+    # A short queue (128 blocks, about 1 MB): what the view holds is full within the first seconds.
+    with view_graph(test_node, port, {"queue_blocks": 128}, log_dir=tmp_path) as procs:
         assert test_node.spin_until(lambda: _view_serving(diags, port), 60, procs), "live_view never said it serves"
         # A small receive buffer, and websockets stops reading after one queued message: the server's
         # writes to this client stall within a second or two.
@@ -265,9 +263,10 @@ def test_a_client_that_never_reads_costs_the_graph_nothing_and_the_view_counts_i
             assert _count(diags, node, key) == 0, (node, key)
     # The view: it said its client's outbox overflowed, and it kept serving the healthy client meanwhile.
     assert outbox_full >= 1
-    # Memory bounded: after the first seconds of the stall (buffers filling), RSS grows by less than 20 MB.
-    settle = len(rss) // 3
-    assert max(rss[settle:]) - rss[settle] < 20_000, rss
+    # Memory bounded: over the second half of the stall RSS grows by less than 6 MB (an outbox that
+    # kept every message grew by 11 MB there, and on by about 2.4 MB/s).
+    half = len(rss) // 2
+    assert max(rss[half:]) - rss[half] < 6_000, rss
     assert healthy.errors == []
 
 
