@@ -180,7 +180,11 @@ class SampleHistory:
         """Samples first_sample .. first_sample + n - 1 (NaN where this history has none)."""
         out = np.full(int(n), np.nan)
         lo, hi = int(first_sample), int(first_sample) + int(n)
-        for f, s in self.blocks:
+        # Newest first: the samples asked for are recent; stop at the first block wholly before them
+        # (older ones are older still, unless the stream restarted: then they are stale anyway).
+        for f, s in reversed(self.blocks):
+            if f + len(s) <= lo:
+                break
             a, b = max(lo, f), min(hi, f + len(s))
             if a < b:
                 out[a - lo:b - lo] = s[a - f:b - f]
@@ -203,10 +207,19 @@ def series_message(series: str, quantity: str, unit: str, sample_rate_hz: float,
     """
     return {"series": series, "quantity": quantity, "unit": unit, "sample_rate_hz": float(sample_rate_hz),
             "bin_samples": int(bin_samples), "first_sample": int(first_sample), "block_samples": int(block_samples),
-            "sample_index": [int(i) for i in indices],
+            "sample_index": np.asarray(indices, dtype=np.int64).tolist(),
             # t = n / fs: the point's own sample time on the graph's clock [s]
             "t_s": (np.asarray(indices, dtype=np.int64) / float(sample_rate_hz)).tolist(),
-            "value": [None if not math.isfinite(v) else float(v) for v in values]}
+            "value": _json_numbers(values)}
+
+
+def _json_numbers(values) -> list:
+    """Floats for JSON, None (null) where a value is not finite (JSON has no NaN)."""
+    values = np.asarray(values, dtype=np.float64)
+    out = values.tolist()
+    if not np.isfinite(values).all():
+        out = [v if math.isfinite(v) else None for v in out]
+    return out
 
 
 class LiveViewCore:
@@ -278,7 +291,7 @@ class LiveViewCore:
             both = np.isfinite(drive_at) & np.isfinite(v)
             if both.any():
                 out.append(("hysteresis", {
-                    "sample_index": [int(x) for x in i[both]], "t_s": (i[both] / fs).tolist(),
+                    "sample_index": i[both].tolist(), "t_s": (i[both] / fs).tolist(),
                     "drive": drive_at[both].tolist(), "drive_unit": self.drive_unit,
                     "measured_um": v[both].tolist()}))
         else:
