@@ -317,7 +317,7 @@ RELAY = (
 
 #: The live view (piezo_bringup's live_view): the running graph over the Foxglove WebSocket protocol.
 LIVE_VIEW = (
-    _p("view_host", "127.0.0.1", "Address the WebSocket server binds; anything but loopback (127.0.0.1, ::1, "
+    _p("view_host", "127.0.0.1", "Address the WebSocket server binds; anything but loopback (127.0.0.0/8, ::1, "
        "localhost) is logged as a warning: the view has no authentication"),
     _p("view_port", 8765, "TCP port of the WebSocket server (0: any free port, logged and on /diagnostics)",
        (0, 65535)),
