@@ -12,6 +12,17 @@ from piezo_bringup.errors import GraphError
 
 __all__ = ["LifecycleClient"]
 
+#: The primary state each transition ends in when it succeeds (lifecycle_msgs' state machine).
+_GOAL_STATE = {
+    Transition.TRANSITION_CONFIGURE: "inactive",
+    Transition.TRANSITION_ACTIVATE: "active",
+    Transition.TRANSITION_DEACTIVATE: "inactive",
+    Transition.TRANSITION_CLEANUP: "unconfigured",
+    Transition.TRANSITION_UNCONFIGURED_SHUTDOWN: "finalized",
+    Transition.TRANSITION_INACTIVE_SHUTDOWN: "finalized",
+    Transition.TRANSITION_ACTIVE_SHUTDOWN: "finalized",
+}
+
 
 class LifecycleClient:
     """Takes managed nodes through their transitions over ``<node>/change_state`` (lifecycle_msgs)."""
@@ -50,10 +61,20 @@ class LifecycleClient:
         return self._call(GetState, f"{fqn}/get_state", GetState.Request(), timeout_s).current_state.label
 
     def transition(self, fqn: str, transition_id: int, timeout_s: float = 10.0) -> bool:
-        """Request one transition; True if the node took it (False: refused, see the node's log)."""
+        """Request one transition; True if the node took it (False: refused, see the node's log).
+
+        A request is sent again when its answer is late (see :meth:`_call`); a transition that
+        takes longer than that (a configure on a loaded machine) then answers the first request
+        late and refuses the second, as it is no longer available. So a refusal is checked against
+        the node's state: if it went from another state to this transition's goal, it took it.
+        """
+        goal = _GOAL_STATE.get(transition_id)
+        before = self.state(fqn, timeout_s) if goal is not None else None
         req = ChangeState.Request()
         req.transition = Transition(id=transition_id)
-        return bool(self._call(ChangeState, f"{fqn}/change_state", req, timeout_s).success)
+        if self._call(ChangeState, f"{fqn}/change_state", req, timeout_s).success:
+            return True
+        return goal is not None and before != goal and self.state(fqn, timeout_s) == goal
 
     def activate(self, fqn: str, timeout_s: float = 30.0) -> None:
         """Configure (if unconfigured) then activate; re-reads the state if a reply was lost."""
