@@ -3,7 +3,8 @@
 :class:`ProbeSimCore` is what the ``probe_sim`` node runs. It takes two streams, the true position of
 the x axis and of the y axis (each a ``tube_sim``'s ``true_position``: the simulation's ground
 truth, before the sensor), pairs them sample by sample on the shared clock, and turns each pair
-into a height with :class:`piezo_model.sample.TopographyProbe` (sample, first-order z loop, z noise).
+into a height with :class:`piezo_model.sample.TopographyProbe` (sample, first-order z loop, z noise),
+built by :mod:`piezo_model.builders.probe` (as the DAQ emulator's height channel builds it).
 The output, ``topography`` [um], carries the indices of its inputs, so ``topography[n]`` belongs to
 ``measured_position[n]`` of both axes.
 
@@ -26,58 +27,18 @@ Nothing else is lost: every sample that has a partner is computed and published 
 from __future__ import annotations
 
 from collections import deque
-from pathlib import Path
 
 import numpy as np
-from piezo_model.sample import Grating, HeightMap, Sample, Steps, TopographyProbe
+from piezo_model.builders.probe import probe_from_params, sample_from_params
+from piezo_model.builders.probe import probe_parameter_problems as parameter_problems
 from piezo_waveform import WARN, BlockIntake, BlockSequencer
 
 __all__ = ["AXES", "POSITION_LIMIT_UM", "AxisPairer", "ProbeSimCore", "parameter_problems", "sample_from_params"]
 
 AXES = ("x", "y")
-NM_TO_UM = 1e-3
 #: True positions beyond +-this are clamped (and counted): a tube spans micrometres, so anything near
 #: this is a broken stream, and an unbounded value would make a terrace index overflow [um].
 POSITION_LIMIT_UM = 1.0e4
-
-
-def parameter_problems(values: dict) -> list[str]:
-    """Reasons against a full set of probe_sim parameters that one value alone cannot show (empty if none).
-
-    The per-value checks (type, range, choices) are ``piezo_model.parameters.validate``'s; these are
-    the height map file and the z loop against the sample rate.
-    """
-    problems = []
-    if values["sample"] == "file":
-        name = values["height_map_file"]
-        path = Path(name).expanduser()
-        if not name:
-            problems.append("sample 'file' needs height_map_file")
-        elif not path.is_file():
-            problems.append(f"height_map_file {name!r} does not exist (or is not a file)")
-        elif path.suffix not in (".npy", ".gwy"):
-            problems.append(f"height_map_file {name!r}: expected a .npy or .gwy file")
-        elif path.suffix == ".npy" and not values["height_map_size_um"] > 0:
-            problems.append(f"height_map_file {name!r} is a .npy, which holds no size: set height_map_size_um")
-    if values["z_loop_bandwidth_hz"] >= values["sample_rate_hz"] / 2:
-        problems.append(f"z_loop_bandwidth_hz ({values['z_loop_bandwidth_hz']:g}) must be below Nyquist "
-                        f"({values['sample_rate_hz'] / 2:g} Hz)")
-    return problems
-
-
-def sample_from_params(values: dict) -> Sample:
-    """The sample that the probe_sim parameters describe (raises ValueError naming what is wrong)."""
-    kind = values["sample"]
-    depth_um = values["depth_nm"] * NM_TO_UM
-    if kind == "grating":
-        return Grating(pitch_um=values["pitch_um"], duty_cycle=values["duty_cycle"], depth_um=depth_um,
-                       kind=values["feature"])
-    if kind == "steps":
-        return Steps(step_height_um=depth_um, terrace_width_um=values["pitch_um"], axis="x")
-    if kind == "file":
-        side = values["height_map_size_um"]
-        return HeightMap.from_file(values["height_map_file"], size_um=(side, side) if side > 0 else None)
-    raise ValueError(f"unknown sample {kind!r}")
 
 
 class AxisPairer:
@@ -205,9 +166,7 @@ class ProbeSimCore:
         self.report = report or (lambda kind, detail, level, count: None)
         self.sample_rate_hz = float(self.params["sample_rate_hz"])
         self.sample = sample_from_params(self.params)
-        self.probe = TopographyProbe(self.sample, z_noise_rms_um=self.params["z_noise_rms_nm"] * NM_TO_UM,
-                                     z_bandwidth_hz=self.params["z_loop_bandwidth_hz"],
-                                     sample_rate_hz=self.sample_rate_hz, seed=self.params["seed"])
+        self.probe = probe_from_params(self.params, self.sample)
         self.intakes = {a: BlockIntake(BlockSequencer(self.sample_rate_hz, {"position": {"um"}},
                                                       max_block_samples=self.params["max_block_samples"]),
                                        self.report, stream=a, limit=POSITION_LIMIT_UM) for a in AXES}

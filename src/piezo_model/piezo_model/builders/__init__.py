@@ -12,5 +12,7 @@ it a second of start-up.
 - :mod:`~piezo_model.builders.amplifier`: the amplifier emulation (eqs. 1-5), its limits and the
   ``DriveLimits`` it publishes;
 - :mod:`~piezo_model.builders.plant`: the simulated tube (truth, hysteresis) and its sensor;
+- :mod:`~piezo_model.builders.probe`: the sample and the z signal of a scanning probe (``probe_sim``, and
+  the DAQ emulator's height channel);
 - :mod:`~piezo_model.builders.feedforward`: the feedforward's two-sided FIR (eqs. 6 and 8).
 """

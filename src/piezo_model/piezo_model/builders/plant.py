@@ -29,12 +29,22 @@ class Plant:
 
     def process(self, quantity: str, drive) -> tuple[np.ndarray, int]:
         """One drive block -> (measured position [um], number of drive samples clamped)."""
+        _, measured, clamped = self.process_with_truth(quantity, drive)
+        return measured, clamped
+
+    def process_with_truth(self, quantity: str, drive) -> tuple[np.ndarray, np.ndarray, int]:
+        """One drive block -> (true position [um], measured position [um], drive samples clamped).
+
+        The true position is the tube's output before the sensor (noise, low-pass, ADC): what a
+        probe's tip really touches (the DAQ emulator's height channel reads the sample there).
+        """
         lim = self.drive_limits[quantity]
         x = np.asarray(drive, dtype=float)
         clamped = int(np.count_nonzero(np.abs(x) > lim))
         if clamped:
             x = np.clip(x, -lim, lim)
-        return self.sensor.process(self.tubes[quantity].process(x)), clamped
+        true = self.tubes[quantity].process(x)
+        return true, self.sensor.process(true), clamped
 
     def reset(self) -> None:
         for tube in self.tubes.values():
