@@ -3,12 +3,19 @@
 # (trajectory: raster_fast), y its slow axis (raster_slow), both from the same raster_* values, so
 # x[n] and y[n] are one raster's two axes at every sample n. The driver subscribes
 # /piezo_x/amplifier_input and /piezo_y/amplifier_input and publishes /piezo_x/measured_position
-# and /piezo_y/measured_position (and drive_limits in each).
+# and /piezo_y/measured_position (and drive_limits in each). The AFM's z signal on ai2 is read in the
+# same AI task, tick for tick, and published as /piezo_z/topography (height, um), where probe_sim
+# publishes it in simulation: topography[n] belongs to measured_position[n] of both axes. The
+# emulator reads a sample there with `daq_emulator --axes /piezo_x,/piezo_y --height-channel ai2`
+# (the sample: the probe_sim sections of the same parameter files, for /piezo_z).
 /**/daq_driver:
   ros__parameters:
     axes: [/piezo_x, /piezo_y]  # channel order: x on ao0/ai0, y on ao1/ai1
     ao_channel: ao0:1
     ai_channel: ai0:1
+    height_channel: ai2         # '' if the rig has no z signal
+    height_gain_um_per_v: 1.0   # height = 1.0 um/V * AI + 0 um
+    height_offset_um: 0.0
     device: Dev1
     grpc_address: ''
 /**/trajectory_generator:

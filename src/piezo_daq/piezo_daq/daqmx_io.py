@@ -7,7 +7,9 @@ Device Server (``grpc_options``; the ``daq_emulator`` speaks the same protocol):
 - AO: ``add_ao_voltage_chan`` (all axes in one task), continuous sample clock at ``sample_rate_hz``,
   regeneration off, an output buffer of ``prefill_blocks + 4`` blocks;
 - AI: ``add_ai_voltage_chan``, sample clock ``/<dev>/ao/SampleClock``, started by the digital edge
-  ``/<dev>/ao/StartTrigger``: AI sample n and AO sample n are the same tick;
+  ``/<dev>/ao/StartTrigger``: AI sample n and AO sample n are the same tick; the height channel
+  (``height_channel``), if any, is one more channel of this task (its own range and terminal
+  configuration), after the sensors: read with them, tick for tick;
 - ``AnalogMultiChannelWriter/Reader`` with ``verify_array_shape`` off (the driver shapes its arrays
   itself; it saves two calls per block over gRPC).
 
@@ -273,7 +275,8 @@ class DaqmxDevice:
         dev = system.devices[match[0]]
         self.product_type = dev.product_type
         for kind, wanted, have in (("AO", s.ao_channels, dev.ao_physical_chans.channel_names),
-                                   ("AI", s.ai_channels, dev.ai_physical_chans.channel_names)):
+                                   ("AI", s.ai_channels + ((s.height_channel,) if s.has_height else ()),
+                                    dev.ai_physical_chans.channel_names)):
             known = {c.casefold() for c in have}
             for ch in wanted:
                 if ch.casefold() not in known:
@@ -318,6 +321,14 @@ class DaqmxDevice:
         except Exception as exc:  # noqa: BLE001
             raise _configure_error(exc, f"adding AI channel(s) {', '.join(s.ai_channels)} at +-{s.ai_range_v:g} V, "
                                    f"{s.ai_terminal_config}", self.where) from None
+        if s.has_height:
+            try:
+                self.ai.ai_channels.add_ai_voltage_chan(
+                    s.height_channel, terminal_config=TerminalConfiguration[s.height_terminal_config],
+                    min_val=-s.height_range_v, max_val=s.height_range_v)
+            except Exception as exc:  # noqa: BLE001
+                raise _configure_error(exc, f"adding the height channel {s.height_channel} at +-{s.height_range_v:g} "
+                                       f"V, {s.height_terminal_config}", self.where) from None
         self.ai.timing.cfg_samp_clk_timing(s.sample_rate_hz, source=f"/{s.device}/ao/SampleClock",
                                            sample_mode=AcquisitionType.CONTINUOUS, samps_per_chan=s.ai_buffer_samples)
         self.ai.in_stream.input_buf_size = s.ai_buffer_samples

@@ -51,7 +51,7 @@ class DeviceIO(Protocol):
     def write(self, block: np.ndarray) -> None: ...
 
     def read(self, out: np.ndarray, n: int) -> int:
-        """Read ``n`` samples per channel into ``out[:, :n]`` (volts)."""
+        """Read ``n`` samples per AI channel into ``out[:, :n]`` (volts): a row per axis' sensor, then the height's."""
 
     def generated(self) -> int | None:
         """Samples per channel put out since the start (None if unknown)."""

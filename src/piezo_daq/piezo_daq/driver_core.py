@@ -31,6 +31,12 @@ and data-paced strategies), :mod:`~piezo_daq.measured` (measured blocks), :mod:`
   written whenever there is nothing to write.
 - **Measured blocks.** One ``measured_position`` block per input block, same first sample (a block
   whose head came late gives its tail), in um: gain * volts + offset. Held stretches give none.
+- **Height** (``height_channel``, an AFM's z signal). One more channel of the AI task, read at the same
+  ticks as the sensors: ``height[n]`` is the reading taken with ``measured_position[n]`` of every axis. One
+  height block per block written with an index (held stretches of an axis included: the tip still reads
+  the sample; slips give none), in um: ``height_gain_um_per_v`` * volts + ``height_offset_um``. A
+  non-finite reading is held at the last finite one, one at the range's rail limited to it, both reported
+  (``height_nonfinite``, ``height_out_of_range``).
 - **Safety.** Every written sample lies within +-``ao_range_v`` (clipped, counted) and is finite.
   Stopping (deactivate) appends a raised-cosine ramp to zero over ``stop_ramp_s`` (within the slew
   limit, ``ramp_step_v`` per sample), measures it, and stops with zeros still queued.
@@ -51,7 +57,7 @@ from piezo_waveform import ERROR, WARN, BlockIntake, BlockSequencer
 from piezo_daq.assembly import BlockAssembler
 from piezo_daq.clocks import HostClock
 from piezo_daq.device_seam import DeviceFault, DeviceIO
-from piezo_daq.engine import Emit, Report, StreamEngine
+from piezo_daq.engine import Emit, EmitHeight, Report, StreamEngine
 from piezo_daq.parameters import DriverSettings
 
 __all__ = ["DriverCore"]
@@ -71,13 +77,18 @@ class DriverCore:
         ``state(name, detail)`` on engine state changes (from the I/O thread).
     clock : HostClock, optional
         The I/O thread's time and waits (tests pass a simulated one).
+    emit_height : callable, optional
+        ``emit_height(first_sample, height_um)`` for every height block (with a ``height_channel``; from the
+        I/O thread).
 
     """
 
     def __init__(self, settings: DriverSettings, emit: Emit, report: Report,
-                 state: Callable[[str, str], None] | None = None, clock: HostClock | None = None):
+                 state: Callable[[str, str], None] | None = None, clock: HostClock | None = None,
+                 emit_height: EmitHeight | None = None):
         self.s = settings
         self.emit = emit
+        self.emit_height = emit_height
         self.report = report
         self.on_state = state
         self.clock = clock
@@ -141,7 +152,8 @@ class DriverCore:
         self.assembler.clear()
         for intake in self.intakes:
             intake.reset()
-        self.engine = StreamEngine(self.s, device, self.assembler, self.emit, self.report, self.on_state, self.clock)
+        self.engine = StreamEngine(self.s, device, self.assembler, self.emit, self.report, self.on_state, self.clock,
+                                   self.emit_height)
         self.thread = threading.Thread(target=self.engine.run, name="daq_io", daemon=True)
         self.thread.start()
 

@@ -6,8 +6,11 @@ the clock tick that put out ``amplifier_input[n]``, so it reflects the input up 
 latched, ``drive_limits`` (piezo_msgs/DriveLimits: the amplifier's gain and limits from the parameters,
 ``input_range_v`` = ``ao_range_v``) for the feedforward's saturation check. With ``axes: [/piezo_x,
 /piezo_y]`` it does all of this in each namespace, one AO and one AI channel per axis in one AO and
-one AI task (one clock). The work is :class:`piezo_daq.driver_core.DriverCore` on a
-:class:`piezo_daq.daqmx_io.DaqmxDevice`; this node does ROS.
+one AI task (one clock). With a ``height_channel`` (an AFM's z signal) it also publishes the height,
+read in the same AI task at the same ticks, on ``height_topic`` (default ``/piezo_z/topography``, where
+``probe_sim`` publishes it in simulation: quantity ``height``, um), with measured_position's indices:
+``topography[n]`` was read with ``measured_position[n]`` of every axis. The work is
+:class:`piezo_daq.driver_core.DriverCore` on a :class:`piezo_daq.daqmx_io.DaqmxDevice`; this node does ROS.
 
 Lifecycle: ``configure`` checks the parameters, opens the device (local NI-DAQmx or ``grpc_address``)
 and creates the tasks, refusing with the reason (what to install, which device or channel does not
@@ -70,6 +73,8 @@ class DaqDriver(ManagedWaveformNode):
         self.outbox: collections.deque = collections.deque()
         self.guard = self.create_guard_condition(self._drain)
         self.outputs: list[MatchedPublisher] = []
+        self.height_output: MatchedPublisher | None = None
+        self._height_pub = None
         self._lc_pubs = []
         self._limit_pubs = []
         self._subs = []
@@ -115,7 +120,7 @@ class DaqDriver(ManagedWaveformNode):
             self.get_logger().warning(f"card_rate follow: {clock.describe()}; this driver runs and publishes "
                                       f"{clock.made_hz:.9g} Hz, and takes amplifier_input only at that rate")
         self.device = device
-        self.core = DriverCore(self.settings, self._emit, self._report, self._state)
+        self.core = DriverCore(self.settings, self._emit, self._report, self._state, emit_height=self._emit_height)
         s = self.settings
         qos = waveform_qos()
         for axis in range(s.n_axes):
@@ -126,6 +131,10 @@ class DaqDriver(ManagedWaveformNode):
             limits = self.create_publisher(DriveLimits, self._topic(axis, "drive_limits"), latched_qos())
             limits.publish(self._limits_msg())
             self._limit_pubs.append(limits)
+        if s.has_height:
+            self._height_pub = self.create_lifecycle_publisher(Waveform, s.height_topic, qos)
+            self.height_output = matched_publisher(self, self._height_pub, s.height_topic,
+                                                   s.height_wait_for_subscribers, self.diag)
         self._published = [0] * s.n_axes
         self._acked_at = [0] * s.n_axes
         self._behind = [False] * s.n_axes
@@ -140,7 +149,9 @@ class DaqDriver(ManagedWaveformNode):
         self.get_logger().info(f"configured: {device.describe()}, clock {clock_text}, {axes}, +-{s.ao_range_v:g} V "
                                f"out, +-{s.ai_range_v:g} V in ({s.ai_terminal_config}), "
                                f"{s.drive_limits.drive_quantity} drive x{s.drive_limits.gain:g}, "
-                               f"{'real time' if s.realtime else 'data-paced'}")
+                               f"{'real time' if s.realtime else 'data-paced'}"
+                               + (f", height {s.height_channel} -> {self._height_pub.topic_name} at +-"
+                                  f"{s.height_range_v:g} V ({s.height_terminal_config})" if s.has_height else ""))
         self.diag.condition(message="")
         gc.freeze()  # the tasks, channels and stubs live until cleanup: keep the collector's full passes off them
         return super().on_configure(state)
@@ -200,6 +211,9 @@ class DaqDriver(ManagedWaveformNode):
         for pub in self._limit_pubs:
             self.destroy_publisher(pub)
         self._lc_pubs, self._limit_pubs, self.outputs = [], [], []
+        if self._height_pub is not None:
+            self.destroy_lifecycle_publisher(self._height_pub)
+        self._height_pub = self.height_output = None
         if self.core is not None and self.core.running:
             self.core.stop()
         if self.device is not None:
@@ -208,12 +222,16 @@ class DaqDriver(ManagedWaveformNode):
 
     def prepare_stop(self) -> None:
         super().prepare_stop()  # an active node deactivates: ramp to zero
-        for pub in self._lc_pubs:
+        for pub in self._lc_pubs + ([self._height_pub] if self._height_pub is not None else []):
             pub.wait_for_all_acked(Duration(seconds=1.0))
 
     # ------------------------------------------------------------------ from the I/O thread
     def _emit(self, axis: int, first: int, position_um) -> None:
         self.outbox.append(("block", axis, first, position_um))
+        self.guard.trigger()
+
+    def _emit_height(self, first: int, height_um) -> None:
+        self.outbox.append(("height", first, height_um))
         self.guard.trigger()
 
     def _report(self, kind: str, detail: str, level: int, count: int) -> None:
@@ -236,6 +254,10 @@ class DaqDriver(ManagedWaveformNode):
                     self.outputs[axis].publish(waveform_msg(first, samples, self.settings.sample_rate_hz, "position",
                                                             "um", stamp=self.get_clock().now().to_msg()))
                     self._published[axis] += 1
+            elif item[0] == "height":
+                if self.height_output is not None:
+                    self.height_output.publish(waveform_msg(item[1], item[2], self.settings.sample_rate_hz, "height",
+                                                            "um", stamp=self.get_clock().now().to_msg()))
             elif item[0] == "event":
                 _, kind, detail, level, count = item
                 if level == OK:
@@ -261,6 +283,8 @@ class DaqDriver(ManagedWaveformNode):
     def _flush(self) -> None:
         for out in self.outputs:
             out.flush()
+        if self.height_output is not None:
+            self.height_output.flush()
 
     # ------------------------------------------------------------------ input and health
     def _on_input(self, axis: int, msg: Waveform) -> None:
@@ -273,6 +297,8 @@ class DaqDriver(ManagedWaveformNode):
         snap = self.core.snapshot()
         for key in ("blocks_written", "blocks_measured", "hold_blocks", "partial_blocks", "ramps", "reanchors"):
             self.diag.set_value(key, snap.get(key, 0))
+        if self.settings.has_height:
+            self.diag.set_value("height_blocks", snap.get("height_blocks", 0))
         for key in ("held_samples", "clipped_samples", "late_samples", "last_written_v", "blocks_in"):
             if key in snap:
                 self.diag.set_value(key, " ".join(f"{x:.6g}" if isinstance(x, float) else str(x) for x in snap[key]))
@@ -289,7 +315,8 @@ class DaqDriver(ManagedWaveformNode):
                 self.diag.event("reader_behind", f"a reader of {pub.topic_name} has not acknowledged the last "
                                 f"{backlog} blocks; beyond {WAVEFORM_QOS_DEPTH} (the QoS depth) it loses blocks", WARN)
         if self.outputs:
-            self.diag.set_value("unmatched_dropped", sum(o.dropped for o in self.outputs))
+            self.diag.set_value("unmatched_dropped", sum(o.dropped for o in self.outputs)
+                                + (self.height_output.dropped if self.height_output is not None else 0))
         self.diag.publish(force=force)
 
     def _limits_msg(self) -> DriveLimits:

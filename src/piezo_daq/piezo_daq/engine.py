@@ -17,15 +17,16 @@ from piezo_waveform import ERROR, OK, WARN, hold_last_finite
 from piezo_daq.assembly import BlockAssembler
 from piezo_daq.clocks import DeviceClock, HostClock
 from piezo_daq.device_seam import DeviceFault, DeviceIO
-from piezo_daq.measured import MeasuredStream
+from piezo_daq.measured import HeightInput, MeasuredStream
 from piezo_daq.output_guard import clip_block, ramp_to_zero
 from piezo_daq.parameters import DriverSettings
 from piezo_daq.streaming import PacedStreaming, RealTimeStreaming
 
-__all__ = ["Emit", "Report", "StreamEngine"]
+__all__ = ["Emit", "EmitHeight", "Report", "StreamEngine"]
 
 Report = Callable[[str, str, int, int], None]
 Emit = Callable[[int, int, np.ndarray], None]
+EmitHeight = Callable[[int, np.ndarray], None]
 
 
 class StreamEngine(RealTimeStreaming, PacedStreaming):
@@ -51,12 +52,15 @@ class StreamEngine(RealTimeStreaming, PacedStreaming):
         ``state(name, detail)`` when the engine's state changes (``waiting``, ``running``, ``stopped``, ``fault``).
     clock : HostClock, optional
         The host's time and waits (tests pass a simulated one).
+    emit_height : callable, optional
+        ``emit_height(first_sample, height_um)`` for every height block (with a ``height_channel``): one
+        per block written with an index, labelled as the measured blocks are (from the I/O thread).
 
     """
 
     def __init__(self, settings: DriverSettings, device: DeviceIO, assembler: BlockAssembler, emit: Emit,
                  report: Report, state: Callable[[str, str], None] | None = None,
-                 clock: HostClock | None = None):
+                 clock: HostClock | None = None, emit_height: EmitHeight | None = None):
         self.s = settings
         self.dev = device
         self.asm = assembler
@@ -67,6 +71,9 @@ class StreamEngine(RealTimeStreaming, PacedStreaming):
         self.now = self.host_clock.now
         n = settings.n_axes
         self.streams = [MeasuredStream() for _ in range(n)]
+        self.height = HeightInput(settings.height_gain_um_per_v, settings.height_offset_um,
+                                  settings.height_range_v) if settings.has_height else None
+        self.emit_height = emit_height or (lambda first, height_um: None)
         self.last_written = np.zeros(n)
         self.history: collections.deque = collections.deque(maxlen=settings.prefill_blocks + 8)  # (tick, block)
         self.stop_event = threading.Event()
@@ -84,7 +91,7 @@ class StreamEngine(RealTimeStreaming, PacedStreaming):
         self.ticks_read = 0
         self.tick_map: collections.deque = collections.deque()  # [first tick, ticks, first index or None]
         self.slip_debt = 0  # ticks of latency the slips added and no skip has paid back
-        self._buf = np.zeros((n, settings.block_size))
+        self._buf = np.zeros((settings.n_ai, settings.block_size))  # a row per AI channel: sensors, then height
         self._holding = [False] * n
         self._clock: DeviceClock | None = None
 
@@ -187,6 +194,8 @@ class StreamEngine(RealTimeStreaming, PacedStreaming):
                 self._holding[axis] = False
                 self.report(self._kind(axis, "input_resumed"), f"amplifier_input{self._axis_name(axis)} back at "
                             f"sample {first}", OK, 1)
+        if self.height is not None:
+            self.height.stream.wrote_block(first, n)
         block, clipped = clip_block(block, self.s.ao_range_v)
         for axis in np.nonzero(clipped)[0]:
             self.clipped[axis] += int(clipped[axis])
@@ -216,7 +225,7 @@ class StreamEngine(RealTimeStreaming, PacedStreaming):
 
     def _read(self, n: int) -> None:
         """Read ``n`` ticks, publish what is complete (a partial read before a fault too)."""
-        buf = self._buf if n <= self._buf.shape[1] else np.zeros((self.s.n_axes, n))
+        buf = self._buf if n <= self._buf.shape[1] else np.zeros((self.s.n_ai, n))
         try:
             k = self.dev.read(buf, n)
         except DeviceFault as fault:
@@ -229,8 +238,10 @@ class StreamEngine(RealTimeStreaming, PacedStreaming):
 
     def _ingest(self, volts: np.ndarray) -> None:
         """AI volts for the next ticks -> um, labelled by the tick map; samples of slips are dropped."""
-        um = volts * self.s.sensor_gain_um_per_v + self.s.sensor_offset_um
+        n_axes = self.s.n_axes
+        um = volts[:n_axes] * self.s.sensor_gain_um_per_v + self.s.sensor_offset_um
         pos, k = 0, volts.shape[1]
+        nonfinite = railed = 0
         while pos < k and self.tick_map:
             entry = self.tick_map[0]
             tick0, m, index = entry
@@ -241,10 +252,28 @@ class StreamEngine(RealTimeStreaming, PacedStreaming):
                     for f, samples in stream.read(index + offset, um[axis, pos:pos + take]):
                         self.emit(axis, f, samples)
                         self.stats["blocks_measured"] += 1
+                if self.height is not None:
+                    # The same ticks as the sensors' samples above, so the same indices: height[n] is the
+                    # reading taken at the tick of measured_position[n].
+                    height_um, bad, over = self.height.convert(volts[n_axes, pos:pos + take])
+                    nonfinite, railed = nonfinite + bad, railed + over
+                    for f, samples in self.height.stream.read(index + offset, height_um):
+                        self._emit_height(f, samples)
             self.ticks_read += take
             pos += take
             if self.ticks_read >= tick0 + m:
                 self.tick_map.popleft()
+        if nonfinite:
+            self.report("height_nonfinite", f"{nonfinite} non-finite height readings held at the last finite one "
+                        f"({self.height.nonfinite} so far)", WARN, nonfinite)
+        if railed:
+            self.report("height_out_of_range", f"{railed} height readings at or beyond +-{self.s.height_range_v:g} V "
+                        f"(height_range_v: the converter's rail) limited to it ({self.height.out_of_range} so far)",
+                        WARN, railed)
+
+    def _emit_height(self, first: int, height_um: np.ndarray) -> None:
+        self.emit_height(first, height_um)
+        self.stats["height_blocks"] += 1
 
     # ------------------------------------------------------------------ steady state
     def _stream(self) -> None:
@@ -267,6 +296,8 @@ class StreamEngine(RealTimeStreaming, PacedStreaming):
             blk = ramp[:, k:k + b]
             for stream in self.streams:
                 stream.wrote_ramp(self.write_pos, b)
+            if self.height is not None:
+                self.height.stream.wrote_ramp(self.write_pos, b)
             self._write(blk, self.write_pos)
             self.write_pos += b
             self._read(b)
@@ -303,6 +334,9 @@ class StreamEngine(RealTimeStreaming, PacedStreaming):
                 self.emit(axis, f, samples)
                 self.stats["blocks_measured"] += 1
                 self.stats["partial_blocks"] += 1
+        if self.height is not None:
+            for f, samples in self.height.stream.flush():
+                self._emit_height(f, samples)
 
     def _held_output(self) -> np.ndarray:
         """What the output holds after the generation stopped: the last generated sample, if the card says which."""

@@ -1,7 +1,10 @@
 """Measured blocks: the AI samples read back for each written input block, one measured block per input block.
 
 Pure (numpy only). :class:`MeasuredStream` is one axis' record of what was written from which input
-block, matched with the AI samples as they are read.
+block, matched with the AI samples as they are read. :class:`HeightInput` is the height channel's:
+volts to micrometres, with its bad readings held or limited and counted, and a stream of its own
+with one block per block written (the height is read at every tick that carries an index, held
+stretches of an axis included).
 """
 
 from __future__ import annotations
@@ -10,8 +13,13 @@ import collections
 import dataclasses
 
 import numpy as np
+from piezo_waveform import hold_last_finite
 
-__all__ = ["MeasuredStream"]
+__all__ = ["RAIL_FRACTION", "HeightInput", "MeasuredStream"]
+
+#: A reading at or beyond this fraction of the range is at the converter's rail: the positive full scale of a
+#: 16-bit converter is one code (2^-15 of the range) below the range, the negative full scale is the range.
+RAIL_FRACTION = 1.0 - 2.0 ** -15
 
 
 @dataclasses.dataclass
@@ -59,6 +67,10 @@ class MeasuredStream:
             self._close_last()
 
     def wrote_ramp(self, first: int, n: int) -> None:
+        self.wrote_block(first, n)
+
+    def wrote_block(self, first: int, n: int) -> None:
+        """Block ``[first, first + n)`` was written whole and is measured as one block (a ramp block; the height)."""
         self._close_last()
         self.runs.append(_Run(first, first + n, first + n, True))
 
@@ -96,3 +108,41 @@ class MeasuredStream:
         self.buf = np.zeros(0)
         self.read_end = None
         return out
+
+
+class HeightInput:
+    """The height channel: AI volts -> height [um] (gain * volts + offset), and its measured blocks.
+
+    The height never reaches an actuator, but its readers build images from it, so a bad reading is
+    treated as every other input's (README, "Bad input"): a non-finite sample is held at the last
+    finite one, a reading at or beyond the range (``RAIL_FRACTION``: the converter at its rail, or a
+    server sending nonsense) is limited to the range; both are counted for the engine to report.
+
+    Parameters
+    ----------
+    gain_um_per_v, offset_um : float
+        The scaling: height = gain * volts + offset.
+    range_v : float
+        The channel's range +-this [V].
+
+    """
+
+    def __init__(self, gain_um_per_v: float, offset_um: float, range_v: float):
+        self.gain = float(gain_um_per_v)
+        self.offset = float(offset_um)
+        self.range_v = float(range_v)
+        self.stream = MeasuredStream()
+        self.last_finite_v = 0.0
+        self.nonfinite = 0
+        self.out_of_range = 0
+
+    def convert(self, volts: np.ndarray) -> tuple[np.ndarray, int, int]:
+        """Volts of consecutive ticks -> (height [um], samples held as non-finite, samples at the rail)."""
+        v, replaced, self.last_finite_v = hold_last_finite(volts, self.last_finite_v)
+        railed = (v >= self.range_v * RAIL_FRACTION) | (v <= -self.range_v)
+        over = int(np.count_nonzero(railed))
+        if over:
+            v = np.clip(v, -self.range_v, self.range_v)
+        self.nonfinite += replaced
+        self.out_of_range += over
+        return v * self.gain + self.offset, replaced, over

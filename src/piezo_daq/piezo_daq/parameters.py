@@ -57,6 +57,7 @@ def amplifier_mismatches(driver: dict, amplifier: dict) -> list[str]:
     return reasons
 
 _NAMESPACE = re.compile(r"^/?[A-Za-z][A-Za-z0-9_]*(/[A-Za-z][A-Za-z0-9_]*)*$")
+_TOPIC = re.compile(r"^/?[A-Za-z_][A-Za-z0-9_]*(/[A-Za-z_][A-Za-z0-9_]*)*$")
 _ADDRESS = re.compile(r"^(\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9_.\-]+):(\d{1,5})$")
 
 
@@ -103,10 +104,26 @@ class DriverSettings:
     amplifier: dict
     stop_ramp_s: float
     card_rate: str = "refuse"      # a rate the card cannot make: 'refuse' or 'follow' (its own rate)
+    height_channel: str = ""       # the height's AI channel, a full name ('Dev1/ai2'); '' = none
+    height_gain_um_per_v: float = 1.0
+    height_offset_um: float = 0.0
+    height_range_v: float = 10.0
+    height_terminal_config: str = "DIFF"
+    height_topic: str = "/piezo_z/topography"
+    height_wait_for_subscribers: int = 1
 
     @property
     def n_axes(self) -> int:
         return len(self.axes)
+
+    @property
+    def has_height(self) -> bool:
+        return bool(self.height_channel)
+
+    @property
+    def n_ai(self) -> int:
+        """AI channels read per tick: one sensor per axis, then the height if there is one."""
+        return self.n_axes + int(self.has_height)
 
     @property
     def block_period_s(self) -> float:
@@ -177,6 +194,7 @@ def driver_settings(values: dict) -> DriverSettings:
             reasons.append(f"{key} {v[key]!r} names a channel twice")
     if v["sensor_gain_um_per_v"] == 0:
         reasons.append("sensor_gain_um_per_v must not be 0")
+    height = _height_channel(v, device, chans.get("ai_channel", []), reasons)
     address = v["grpc_address"].strip()
     if address and not (_ADDRESS.match(address) or address.startswith(("unix:", "dns:", "ipv4:", "ipv6:"))):
         reasons.append(f"grpc_address {address!r}: expected host:port (e.g. 127.0.0.1:31763), or '' for the local "
@@ -203,5 +221,30 @@ def driver_settings(values: dict) -> DriverSettings:
         grpc_address=address, rpc_timeout_s=float(v["rpc_timeout_s"]), realtime=bool(v["realtime"]),
         axis_timeout_s=float(v["axis_timeout_s"]), max_block_samples=int(v["max_block_samples"]),
         wait_for_subscribers=int(v["wait_for_subscribers"]), drive_limits=limits, amplifier=amplifier,
-        stop_ramp_s=float(v["stop_ramp_s"]), card_rate=v["card_rate"])
+        stop_ramp_s=float(v["stop_ramp_s"]), card_rate=v["card_rate"], height_channel=height,
+        height_gain_um_per_v=float(v["height_gain_um_per_v"]), height_offset_um=float(v["height_offset_um"]),
+        height_range_v=float(v["height_range_v"]), height_terminal_config=v["height_terminal_config"],
+        height_topic=v["height_topic"].strip(), height_wait_for_subscribers=int(v["height_wait_for_subscribers"]))
+
+
+def _height_channel(v: dict, device: str, sensors: list[str], reasons: list[str]) -> str:
+    """The height's full channel name ('' = none); what is wrong with it goes to ``reasons``."""
+    spec = v["height_channel"].strip()
+    if not spec:
+        return ""
+    try:
+        names = expand_channels(spec, device)
+    except ValueError as exc:
+        reasons.append(f"height_channel: {exc}")
+        return ""
+    if len(names) != 1:
+        reasons.append(f"height_channel {spec!r} names {len(names)} channels ({', '.join(names)}): give one")
+        return ""
+    if names[0].casefold() in {c.casefold() for c in sensors}:
+        reasons.append(f"height_channel {names[0]!r} is also in ai_channel: the height needs a channel of its own")
+    if v["height_gain_um_per_v"] == 0:
+        reasons.append("height_gain_um_per_v must not be 0")
+    if not _TOPIC.match(v["height_topic"].strip()):
+        reasons.append(f"height_topic {v['height_topic']!r} is not a topic name (e.g. '/piezo_z/topography')")
+    return names[0]
 

@@ -364,6 +364,18 @@ DAQ_DRIVER = (
        "subscriptions (each axis)", (0, 100)),
     _p("axes", [], "Namespaces of the axes, in channel order ([/piezo_x, /piezo_y]): one AO and one AI channel "
        "each, in one AO and one AI task; [] = the node's own namespace"),
+    _p("height_channel", "", "AI channel of the height (an AFM's z signal), e.g. 'ai2' or 'Dev1/ai2': one more "
+       "channel of the AI task, on the same clock and ticks as the sensors, published on height_topic; '' = none"),
+    _p("height_gain_um_per_v", 1.0, "Height scaling: height = gain * AI volts + offset [um/V] (non-zero)",
+       (-1.0e6, 1.0e6)),
+    _p("height_offset_um", 0.0, "Height scaling: height at 0 V [um]", (-1.0e6, 1.0e6)),
+    _p("height_range_v", 10.0, "AI range of the height channel +-this [V]; a reading at or beyond it (the "
+       "converter at its rail) is reported as height_out_of_range and limited to it", (0.01, 100.0)),
+    _p("height_terminal_config", "DIFF", "AI terminal configuration of the height input", choices=TERMINAL_CONFIGS),
+    _p("height_topic", "/piezo_z/topography", "Where the height goes (quantity height, um, measured_position's "
+       "first_sample): probe_sim's topic, so its readers need no change"),
+    _p("height_wait_for_subscribers", 1, "Hold the first height blocks until height_topic has this many "
+       "subscriptions", (0, 100)),
 )
 
 
