@@ -76,45 +76,53 @@ def crossings(sample, u_um: np.ndarray, axis: str) -> int:
     return int(sum(np.count_nonzero(np.diff(np.sign(u_um - e))) for e in edges(sample, axis, u_um)))
 
 
-@pytest.mark.parametrize("kind", list(SAMPLES))
-def test_the_height_channel_gives_the_samples_height_at_both_measured_axes_of_the_same_index(test_node, tmp_path,
-                                                                                               kind):
-    params, sample = SAMPLES[kind]
+def stream(test_node, tmp_path, params: dict, emulated_um_per_v: float, driver_um_per_v: float, until=None):
+    """Both axes' path through driver + emulator reading the sample ``params`` describes; (diags, x, y, height).
+
+    Returns the first ``N_BLOCKS`` blocks' samples of each stream by index, checked to be there, at the same
+    indices block for block, and the height's quantity and unit. ``until(diags, height_blocks)``: also wait
+    for this.
+    """
     diags = collect(test_node)[0]
     got = {ns: test_node.collect(Waveform, f"{ns}/measured_position") for ns in ("/piezo_x", "/piezo_y")}
     height = test_node.collect(Waveform, "/piezo_z/topography")
-    probe = [f"probe_sim.{k}:={v}" for k, v in params.items()]
     emu_args = ["--axes", "/piezo_x,/piezo_y", "--clock", "paced", "--height-channel", "ai2",
-                "--height-gain-um-per-v", str(HEIGHT_UM_PER_V), "-p", "tube_sim.sensor_noise_rms:=0.0"]
-    for p in probe:
-        emu_args += ["-p", p]
+                "--height-gain-um-per-v", repr(emulated_um_per_v), "-p", "tube_sim.sensor_noise_rms:=0.0"]
+    for k, v in params.items():
+        emu_args += ["-p", f"probe_sim.{k}:={v}"]
+    end = N_BLOCKS * BLOCK
+
+    def all_there():
+        return all(sum(len(b.samples) for b in blocks if b.first_sample < end) >= end
+                   for blocks in (*got.values(), height)) and (until is None or until(diags, height))
+
     with emulator(*emu_args, log_path=tmp_path / "emu.log") as emu, \
             driver(emu.address, "axes:=[/piezo_x, /piezo_y]", "ao_channel:=ao0:1", "ai_channel:=ai0:1",
-                   "height_channel:=ai2", f"height_gain_um_per_v:={HEIGHT_UM_PER_V}", "realtime:=false",
+                   "height_channel:=ai2", f"height_gain_um_per_v:={driver_um_per_v!r}", "realtime:=false",
                    log_path=tmp_path / "drv.log") as proc:
         Feeder(test_node, "/piezo_x/amplifier_input", x_volts, n_blocks=N_BLOCKS)
         Feeder(test_node, "/piezo_y/amplifier_input", y_volts, n_blocks=N_BLOCKS)
         lc = test_node.lifecycle()
-        assert lc.transition(FQN, CONFIGURE, 20.0) and lc.transition(FQN, ACTIVATE, 10.0)
-        end = N_BLOCKS * BLOCK
-
-        def all_there():
-            return all(sum(len(b.samples) for b in blocks if b.first_sample < end) >= end
-                       for blocks in (*got.values(), height))
-
+        assert lc.transition(FQN, CONFIGURE, 60.0) and lc.transition(FQN, ACTIVATE, 20.0)
         assert test_node.spin_until(lambda: all_there() or proc.poll() is not None, 60.0)
         assert all_there(), {k: len(v) for k, v in got.items()} | {"height": len(height)}
         assert lc.transition(FQN, DEACTIVATE, 10.0)
         assert proc.poll() is None
     assert stop_process(proc) == 0
     assert all((b.quantity, b.unit, b.sample_rate) == ("height", "um", FS) for b in height)
-    x, y, z = by_index(got["/piezo_x"]), by_index(got["/piezo_y"]), by_index(height)
-    n = np.arange(end)
-    assert set(n) <= set(x) and set(n) <= set(y) and set(n) <= set(z)
     # The same indices, block for block: a reader pairs topography[n] with measured_position[n] as from probe_sim.
     firsts = [sorted(int(b.first_sample) for b in blocks if b.first_sample < end) for blocks in (*got.values(), height)]
     assert firsts[0] == firsts[1] == firsts[2] == [k * BLOCK for k in range(N_BLOCKS)]
-    mx, my, h = (np.array([d[i] for i in n]) for d in (x, y, z))
+    n = np.arange(end)
+    x, y, z = by_index(got["/piezo_x"]), by_index(got["/piezo_y"]), by_index(height)
+    return (diags, *(np.array([d[i] for i in n]) for d in (x, y, z)))
+
+
+@pytest.mark.parametrize("kind", list(SAMPLES))
+def test_the_height_channel_gives_the_samples_height_at_both_measured_axes_of_the_same_index(test_node, tmp_path,
+                                                                                               kind):
+    params, sample = SAMPLES[kind]
+    diags, mx, my, h = stream(test_node, tmp_path, params, HEIGHT_UM_PER_V, HEIGHT_UM_PER_V)
     want = sample.height_um(mx, my)
     clear = ~(near_an_edge(sample, mx, "x") | near_an_edge(sample, my, "y"))
     # Known height at known indices: every clear sample is on its level (a pit floor, the top surface, a
@@ -131,3 +139,25 @@ def test_the_height_channel_gives_the_samples_height_at_both_measured_axes_of_th
         wrong = sample.height_um(np.roll(mx, shift), np.roll(my, shift))
         assert np.count_nonzero(np.abs(h - wrong)[clear][1:-1] > HEIGHT_UM_PER_V * LSB_V) > 50
     assert counter(diags, "height_out_of_range") == 0 and counter(diags, "height_nonfinite") == 0
+
+
+def test_a_height_beyond_the_channels_range_is_limited_and_reported_on_diagnostics(test_node, tmp_path):
+    """The pits read -20 V on a +-10 V channel: the card's ADC sits at its rail, the driver says so, once a sample."""
+    params, sample = SAMPLES["grating"]
+    gain = DEPTH_NM * 1e-3 / 20.0  # the pit floor at -20 V
+    end = N_BLOCKS * BLOCK
+
+    def railed(blocks) -> int:
+        return sum(int(np.count_nonzero(samples_of(b) == -10.0 * gain)) for b in blocks if b.first_sample < end)
+
+    # The driver reports a read's railed samples after publishing its blocks: wait for the report of them all.
+    diags, mx, my, h = stream(test_node, tmp_path, params, gain, gain,
+                              until=lambda d, blocks: counter(d, "height_out_of_range") >= railed(blocks) > 0)
+    want = sample.height_um(mx, my)
+    clear = ~(near_an_edge(sample, mx, "x") | near_an_edge(sample, my, "y"))
+    floor = clear & (want < 0)
+    assert np.count_nonzero(floor) > 5000
+    assert np.all(h[floor] == -10.0 * gain)  # limited to the range: -0.05 um, never the 0.1 um pit
+    assert np.all(np.abs(h[clear & (want == 0)]) <= gain * LSB_V)
+    assert counter(diags, "height_out_of_range") >= np.count_nonzero(h == -10.0 * gain) >= np.count_nonzero(floor)
+    assert counter(diags, "height_nonfinite") == 0
