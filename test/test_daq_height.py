@@ -16,7 +16,19 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from daq_helpers import ACTIVATE, BLOCK, CONFIGURE, DEACTIVATE, FS, Feeder, collect, counter, driver, emulator
+from daq_helpers import (
+    ACTIVATE,
+    BLOCK,
+    CONFIGURE,
+    DEACTIVATE,
+    FS,
+    Feeder,
+    collect,
+    counter,
+    driver,
+    emulator,
+    wait_state,
+)
 from graph_helpers import stop_process
 from piezo_model.sample import Grating, Steps
 from piezo_waveform.ros_glue import samples_of
@@ -103,7 +115,10 @@ def stream(test_node, tmp_path, params: dict, emulated_um_per_v: float, driver_u
         Feeder(test_node, "/piezo_x/amplifier_input", x_volts, n_blocks=N_BLOCKS)
         Feeder(test_node, "/piezo_y/amplifier_input", y_volts, n_blocks=N_BLOCKS)
         lc = test_node.lifecycle()
-        assert lc.transition(FQN, CONFIGURE, 60.0) and lc.transition(FQN, ACTIVATE, 20.0)
+        # A transition slower than the client's 2 s resend (a loaded machine) answers its resend with a
+        # refusal ("not available in state inactive"): the state says whether the first one took.
+        assert lc.transition(FQN, CONFIGURE, 60.0) or wait_state(test_node, FQN, "inactive", 30.0)
+        assert lc.transition(FQN, ACTIVATE, 20.0) or wait_state(test_node, FQN, "active", 30.0)
         assert test_node.spin_until(lambda: all_there() or proc.poll() is not None, 60.0)
         assert all_there(), {k: len(v) for k, v in got.items()} | {"height": len(height)}
         assert lc.transition(FQN, DEACTIVATE, 10.0)
