@@ -238,6 +238,10 @@ TUBE_SIM = (
     _p("truth_gain_error", 0.0, "Relative error of the truth's DC gain", (-0.9, 10.0)),
     _p("hysteresis_enabled", True, "Simulate the rate-independent hysteresis (false: linear studies)"),
     _p("hysteresis_file", "", "Prandtl-Ishlinskii parameters (YAML); '' uses the shipped calibration"),
+    _p("charge_crossover_hz", 0.0, "Charge drive: below this the amplifier sets the piezo's voltage, not its "
+       "charge, and the voltage-drive hysteresis returns, low-passed here (1/(2 pi R_L C_L), Fig. 1(b)); the graph "
+       "sets it from the amplifier with drive_mode charge_dc_accurate; 0 = charge at every frequency [Hz]",
+       (0.0, 1.0e3)),
     _p("sensor_noise_rms", 0.02, "Sensor noise, rms over the full sample-rate bandwidth [um]", (0.0, 10.0)),
     _p("sensor_bandwidth_hz", 0.0, "Extra first-order sensor roll-off [Hz]; 0 = none (Tables 1-2 already include "
        "the sensor)", (0.0, 1.0e7)),

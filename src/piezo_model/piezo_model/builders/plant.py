@@ -54,7 +54,8 @@ def plant_from_params(params: dict) -> Plant:
     fs = params["sample_rate_hz"]
     hysteresis = load_hysteresis_config(params["hysteresis_file"])
     tubes = {q: TubeActuator(truth_model(params, q), fs, hysteresis_enabled=params["hysteresis_enabled"],
-                             hysteresis_config=hysteresis) for q in DRIVE_QUANTITIES}
+                             hysteresis_config=hysteresis, charge_crossover_hz=params["charge_crossover_hz"])
+             for q in DRIVE_QUANTITIES}
     sensor = InductiveSensor(noise_rms_um=params["sensor_noise_rms"], bandwidth_hz=params["sensor_bandwidth_hz"],
                              adc_bits=params["adc_bits"], adc_full_scale_um=params["adc_full_scale_um"],
                              seed=params["seed"], sample_rate_hz=fs)
