@@ -31,7 +31,7 @@ import difflib
 from pathlib import Path
 
 import yaml
-from piezo_model.drives import DRIVE_MODES, model_for_drive
+from piezo_model.drives import DRIVE_MODES, charge_crossover_hz, model_for_drive
 from piezo_model.inverse import MODES as FIR_MODES
 from piezo_model.parameters import NODE_PARAMETERS, node_table, resolve, spec, validate
 
@@ -299,13 +299,20 @@ def positioning_graph(drive_mode: str = "voltage", feedforward_mode: str = "dc_g
 
     waits = reader_counts(in_force, with_monitor, with_recorder, feedforward_mode, namespace,
                           extra_subscribers or {})
+    # The simulated tube's hysteresis follows the amplifier in force (its R_L C_L, Fig. 1(b)).
+    amplifier = resolve("amplifier", namespace, params_files,
+                        overrides={"drive_mode": drive_mode, **overrides.get("amplifier", {})})
+    tube = {"realtime": realtime}
+    crossover_hz = charge_crossover_hz(amplifier)
+    if crossover_hz > 0:
+        tube["charge_crossover_hz"] = crossover_hz
     return _node_specs(drive_mode, feedforward_mode, overrides, waits, with_monitor, with_recorder, hardware,
-                       realtime)
+                       realtime, tube)
 
 
 def _node_specs(drive_mode: str, feedforward_mode: str, overrides: dict, waits: dict, with_monitor: bool,
-                with_recorder: bool, hardware: str, realtime: bool) -> list[NodeSpec]:
-    """The specs in start order, each with the graph's values and then the overrides."""
+                with_recorder: bool, hardware: str, realtime: bool, tube: dict) -> list[NodeSpec]:
+    """The specs in start order, each with the graph's values and then the overrides (``tube``: tube_sim's)."""
     # The generator starts its clock only when the hardware side subscribes (it does when active);
     # other readers of its input (recorder, probe) must not count for it.
     chain_up = [f"amplifier_input:{waits['feedforward']}"]
@@ -323,7 +330,7 @@ def _node_specs(drive_mode: str, feedforward_mode: str, overrides: dict, waits: 
     if hardware == "sim":
         specs += [
             NodeSpec("piezo_plant_sim", "tube_sim", "tube_sim",
-                     params("tube_sim", {"realtime": realtime}, waits["measured"]), lifecycle=True),
+                     params("tube_sim", tube, waits["measured"]), lifecycle=True),
             NodeSpec("piezo_charge_amp", "amplifier", "amplifier",
                      params("amplifier", {"drive_mode": drive_mode}, waits["amplifier"]), lifecycle=True),
         ]

@@ -26,7 +26,9 @@ CHAIN = ("trajectory_generator", "feedforward", "amplifier", "tube_sim")
 def node_parameters(params_files, drive_mode: str = "voltage", feedforward_mode: str = "dc_gain",
                     overrides: dict | None = None, namespace: str = DEFAULT_NAMESPACE) -> dict:
     """``{node: parameters}`` of the chain as the graph gives them (files, the graph's own values, overrides)."""
-    specs = {s.name: s for s in positioning_graph(drive_mode, feedforward_mode, overrides)}
+    params_files = list(params_files)
+    specs = {s.name: s for s in positioning_graph(drive_mode, feedforward_mode, overrides, params_files=params_files,
+                                                  namespace=namespace)}
     return {name: resolve(name, namespace, params_files, overrides=specs[name].parameters) for name in CHAIN}
 
 

@@ -7,6 +7,7 @@ piezo_experiments/test/test_cli_params.py).
 
 from __future__ import annotations
 
+import math
 import subprocess
 import sys
 
@@ -182,3 +183,26 @@ def test_where_the_drivers_log_is_not_seen_a_refused_rate_is_said_before_anythin
         follow_card_rate({"card_rate": "refuse", "sample_rate_hz": 63000.0}, card, check_refused=True)
     assert follow_card_rate({"card_rate": "refuse", "sample_rate_hz": 62500.0}, card, check_refused=True) == ({}, "")
     assert card.asked == [63000.0, 62500.0]
+
+
+def _tube(specs) -> dict:
+    return next(s for s in specs if s.name == "tube_sim").parameters
+
+
+def test_the_tube_gets_the_dc_accurate_amplifiers_crossover_from_the_amplifier_in_force(tmp_path):
+    from piezo_bringup.offline_chain import node_parameters
+
+    crossover = _tube(positioning_graph("charge_dc_accurate", params_files=[SHIPPED]))["charge_crossover_hz"]
+    assert crossover == pytest.approx(1.0 / (2 * math.pi * 10e6 * 15e-9), rel=1e-12)   # 1/(2 pi R_L C_L)
+    for mode in ("voltage", "charge"):   # voltage drive and the classic amplifier: the tube's default (0) stands
+        assert "charge_crossover_hz" not in _tube(positioning_graph(mode, params_files=[SHIPPED]))
+    leaky = _file(tmp_path, "/**/amplifier:\n  ros__parameters:\n    load_resistance_ohm: 20.0e6\n")
+    assert _tube(positioning_graph("charge_dc_accurate", params_files=[SHIPPED, leaky]))[
+        "charge_crossover_hz"] == pytest.approx(crossover / 2, rel=1e-12)
+    # The offline chain resolves the same amplifier, so it simulates the same tube as the graph.
+    assert node_parameters([SHIPPED, leaky], "charge_dc_accurate")["tube_sim"]["charge_crossover_hz"] == \
+        pytest.approx(crossover / 2, rel=1e-12)
+    # An override of the tube's own value wins.
+    off = positioning_graph("charge_dc_accurate", overrides={"tube_sim": {"charge_crossover_hz": 0.0}},
+                            params_files=[SHIPPED])
+    assert _tube(off)["charge_crossover_hz"] == 0.0

@@ -188,3 +188,16 @@ def test_the_backend_rebuilds_at_the_cards_rate_and_observes_without_stepping():
     out = backend.process(np.full((2, 500), 1.0))
     seen = backend.observe(np.zeros(2), 10)
     assert np.all(seen[0] == out[0, -1]) and np.all(seen[1] == out[1, -1]) and np.all(seen[2:] == 0.0)
+
+
+def test_the_card_tubes_hysteresis_follows_the_amplifier_as_in_the_simulated_graph():
+    """Behind a DC-accurate amplifier the tube lets H_vq through below 1/(2 pi R_L C_L); behind the others not."""
+    from piezo_model.drives import charge_crossover_hz
+
+    amp, tube = _plant_params()
+    for mode in ("voltage", "charge", "charge_dc_accurate"):
+        amp["drive_mode"] = mode
+        plant = ChannelPlant(amp, tube, 63000.0)
+        want = charge_crossover_hz(amp)
+        assert plant.plant.tubes["charge"].charge_crossover_hz == want
+        assert (want > 0) == (mode == "charge_dc_accurate")

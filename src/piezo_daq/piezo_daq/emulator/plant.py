@@ -28,7 +28,7 @@ from collections.abc import Iterable, Mapping, Sequence
 import numpy as np
 from piezo_model.builders.amplifier import amplifier_from_params
 from piezo_model.builders.plant import plant_from_params
-from piezo_model.drives import drive_quantity
+from piezo_model.drives import charge_crossover_hz, drive_quantity
 from piezo_model.parameters import resolve
 
 __all__ = ["ChannelPlant", "PlantBackend", "channel_parameters"]
@@ -69,6 +69,9 @@ class ChannelPlant:
     def __post_init__(self):
         amp = dict(self.amplifier_params, sample_rate_hz=float(self.rate_hz))
         tube = dict(self.tube_params, sample_rate_hz=float(self.rate_hz), adc_bits=0)  # the card's ADC quantises
+        crossover_hz = charge_crossover_hz(amp)
+        if crossover_hz > 0:  # the tube's hysteresis follows the amplifier, as in the simulated graph
+            tube["charge_crossover_hz"] = crossover_hz
         self.quantity = drive_quantity(amp["drive_mode"])
         self.amplifier = amplifier_from_params(amp)
         self.plant = plant_from_params(tube)
