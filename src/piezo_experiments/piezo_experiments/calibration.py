@@ -10,9 +10,12 @@ same numbers as the graph, a test checks it) and measure with the experiments' o
     charge drive (Table 2). Both Prandtl-Ishlinskii operators have a fixed, plausible shape (10
     plays, thresholds at the midpoints of [0, 1) x X_ref, geometrically decaying weights w_i ~ q^i)
     and one free parameter, the hysteretic fraction h = sum_i w_i (1 - f_i) (a0 = 1 - h by the
-    unity-secant normalisation). Two 1-D bisections, in this order: h_qx (residual H_qx) so that the
+    unity-secant normalisation). 1-D bisections in turn: h_qx (residual H_qx) so that the
     charge-drive width is 1.5 %, then h_vq (H_vq) with that H_qx so that the voltage-drive width is
-    8.8 %. Noise-free and deterministic. ``--write`` rewrites ``piezo_model/config/hysteresis.yaml``.
+    8.8 %, repeated until neither moves: the DC-accurate amplifier lets the low-passed H_vq through
+    below its crossover (``piezo_model.tube``, (split)), about 10 % of it at 10 Hz, so the charge
+    width depends on h_vq as well. Noise-free and deterministic. ``--write`` rewrites
+    ``piezo_model/config/hysteresis.yaml``.
 
 ``piezo-experiment calibrate-scenario``
     The grid the paper scenario (``config/paper.yaml``) was chosen from: sensor noise, the truth's
@@ -48,6 +51,7 @@ V_REF_V = 133.0                    # +-2 um / G_v(0) x 20 V/V = 133.0 V across t
 Q_REF_C = DEFAULT_LOAD_CAPACITANCE_F * V_REF_V   # 2.0e-6 C, also 2 um / T_c(0) for charge drive
 TARGET_VOLTAGE_PCT = 8.8
 TARGET_CHARGE_PCT = 1.5
+MAX_ROUNDS = 8                     # h_qx, h_vq in turn; they settle in a few rounds (H_vq's share is small)
 
 
 # --------------------------------------------------------------------------------- one cell, offline
@@ -129,10 +133,11 @@ def yaml_text(cfg: dict, widths: dict) -> str:
         f"#   charge drive  (Table 2): width {widths['charge']:.3f} % of 4 um (paper 1.5 %)",
         f"#   linear dynamics alone:   {widths['voltage_linear']:.3f} % (voltage), "
         f"{widths['charge_linear']:.3f} % (charge)",
-        "# Chain: voltage v -> H_vq -> q = C_L v_q -> H_qx -> q_x / C_L -> T_v(s);  charge q -> H_qx -> T_c(s).",
+        "# Chain: voltage v -> H_vq -> q = C_L v_q -> H_qx -> q_x / C_L -> T_v(s);  charge q -> H_qx -> T_c(s),",
+        "# DC-accurate charge q -> q + LP_c[C_L H_vq[q / C_L] - q] -> H_qx -> T_c(s), f_c = 1/(2 pi R_L C_L).",
         f"load_capacitance_f: {cfg['load_capacitance_f']!r}  # C_L [F]; converts volts to the charge H_qx acts on",
         section("voltage_to_charge", cfg["voltage_to_charge"],
-                "H_vq, dominant voltage-to-charge hysteresis (bypassed by charge drive)"),
+                "H_vq, dominant voltage-to-charge hysteresis (charge drive: only below f_c)"),
         section("charge_to_position", cfg["charge_to_position"],
                 "H_qx, residual charge-to-strain hysteresis (both drives)"),
         ""])
@@ -150,8 +155,14 @@ def calibrate_hysteresis(work: Path) -> tuple[dict, dict]:
 
     lin_v = dc_gain_width("voltage", None, hysteresis_enabled=False)["hysteresis_width_percent"]
     lin_c = dc_gain_width("charge", None, hysteresis_enabled=False)["hysteresis_width_percent"]
-    h_qx = bisect(lambda h: width("charge", 0.0, h), TARGET_CHARGE_PCT, 0.0, 0.5)
-    h_vq = bisect(lambda h: width("voltage", h, h_qx), TARGET_VOLTAGE_PCT, 0.0, 0.99)
+    h_vq = 0.0
+    for _ in range(MAX_ROUNDS):
+        h_qx = bisect(lambda h, h_vq=h_vq: width("charge", h_vq, h), TARGET_CHARGE_PCT, 0.0, 0.5)
+        h_vq_new = bisect(lambda h, h_qx=h_qx: width("voltage", h, h_qx), TARGET_VOLTAGE_PCT, 0.0, 0.99)
+        settled = abs(h_vq_new - h_vq) < 1e-6
+        h_vq = h_vq_new
+        if settled:
+            break
     cfg = hysteresis_config(h_vq, h_qx)
     widths = {"voltage": width("voltage", h_vq, h_qx), "charge": width("charge", h_vq, h_qx),
               "voltage_linear": lin_v, "charge_linear": lin_c, "h_vq": h_vq, "h_qx": h_qx}
