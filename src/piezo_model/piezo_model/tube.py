@@ -45,8 +45,10 @@ and H_vq returns in full, as under voltage drive ("the voltage amplifier, compri
 resistances R_L and R_s", Sec. 2.1.2). With the matched amplifier of eq. 5, R_L C_L = C_s R_s,
 so f_c is the crossover 1/(2 pi C_s R_s) of Fig. 1(b): 1.06 Hz with the defaults (10 Mohm,
 15 nF). d is evaluated at v_L = q / C_L, first order in the hysteresis (the exact v_L differs
-from it by the high-passed d, about a tenth of the signal near f_c). The low-pass LP_c is
-discretised by the bilinear transform, DC gain exactly 1, its state carried across blocks.
+from it by the high-passed d); against the exact implicit solution of (KCL), solved sample by
+sample, q_C differs by at most 0.08 % of its range for full-range sines of 0.1-10 Hz. The
+low-pass LP_c is discretised by the bilinear transform, DC gain exactly 1, its state carried
+across blocks.
 ``charge_crossover_hz = 0`` (the default) keeps charge drive charge at every frequency. The same
 division holds behind the classic amplifier of Fig. 1(a), whose drive the high-pass of eq. 2
 already empties below f_c; the graph sets f_c for the DC-accurate amplifier only
