@@ -1,7 +1,7 @@
 """A raster scan through the offline chain: the streams are the chain's own, and small versions of the image claims.
 
-The claims of issue 22 that need no change of the simulator, on rasters small enough for a unit
-test (8-16 lines); the full 128-line figures come from ``method_grid``.
+The claims of issue 22, on rasters small enough for a unit test (8-32 lines); the full 128-line
+figures come from ``method_grid``.
 """
 
 import numpy as np
@@ -9,7 +9,14 @@ import pytest
 from piezo_bringup.graph import default_params_file
 from piezo_bringup.offline_chain import node_parameters, simulate
 from piezo_experiments.common import params_path
-from piezo_experiments.raster.offline import lead_samples, raster_images, raster_metrics, run_axis, run_raster
+from piezo_experiments.raster.offline import (
+    lead_samples,
+    path_linearity_percent,
+    raster_images,
+    raster_metrics,
+    run_axis,
+    run_raster,
+)
 from piezo_feedforward.raster import RasterScan
 from piezo_model.sample import Grating
 
@@ -73,18 +80,29 @@ def at_10_hz():
     # 32 lines: rows 0.125 um apart, four through each band of pits (8 lines would put every row on a
     # pit's edge); with fewer rows the reconstruction's edges carry more of the 30 nm sensor noise.
     scan = RasterScan(lines=32, pixels_per_line=128, line_rate_hz=10.0, fast_shape="smoothed", flyback_lines=2)
-    return {method: metrics_of(scan, method, "dc")[2] for method in ("voltage", "charge")}
+    return {method: metrics_of(scan, method, "dc") for method in ("voltage", "charge")}
 
 
 def test_at_10_hz_charge_drive_halves_the_fast_axis_linearity_error(at_10_hz):
-    voltage = at_10_hz["voltage"]["open_loop"]["trace"]["linearity_x_percent"]
-    charge = at_10_hz["charge"]["open_loop"]["trace"]["linearity_x_percent"]
+    voltage = at_10_hz["voltage"][2]["open_loop"]["trace"]["linearity_x_percent"]
+    charge = at_10_hz["charge"][2]["open_loop"]["trace"]["linearity_x_percent"]
     assert voltage > 1.0            # the hysteresis of voltage drive bends the lines (Fig. 4(a))
     assert charge <= 0.5 * voltage
 
 
 def test_at_10_hz_the_measured_position_reconstruction_cuts_the_linearity_error_five_fold(at_10_hz):
     for direction in ("trace", "retrace"):
-        open_loop = at_10_hz["voltage"]["open_loop"][direction]["linearity_x_percent"]
-        measured = at_10_hz["voltage"]["measured"][direction]["linearity_x_percent"]
+        open_loop = at_10_hz["voltage"][2]["open_loop"][direction]["linearity_x_percent"]
+        measured = at_10_hz["voltage"][2]["measured"][direction]["linearity_x_percent"]
         assert measured <= open_loop / 5
+
+
+def test_at_10_hz_the_slow_axis_of_charge_drive_shows_the_hysteresis_that_returns_below_the_crossover(at_10_hz):
+    # The slow axis runs at 10 Hz / 34 lines = 0.29 Hz, below the DC-accurate amplifier's 1.06 Hz:
+    # it imposes the voltage there, and the tip's y path is bent as much as with voltage drive.
+    voltage, charge = (path_linearity_percent(at_10_hz[m][0], axis=1) for m in ("voltage", "charge"))
+    assert voltage > 2.0
+    assert charge >= 0.8 * voltage
+    # The fast axis (10 Hz, ten times the crossover) keeps charge drive's small hysteresis.
+    assert path_linearity_percent(at_10_hz["charge"][0], axis=0) <= 0.5 * path_linearity_percent(
+        at_10_hz["voltage"][0], axis=0)
