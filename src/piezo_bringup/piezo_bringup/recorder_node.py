@@ -60,6 +60,9 @@ KNOWN_TYPES = {
     "amplifier_input": "piezo_msgs/msg/Waveform",
     "drive": "piezo_msgs/msg/Waveform",
     "measured_position": "piezo_msgs/msg/Waveform",
+    # tube_sim's ground truth and probe_sim's height (a raster scan's streams).
+    "true_position": "piezo_msgs/msg/Waveform",
+    "topography": "piezo_msgs/msg/Waveform",
     "tracking": "piezo_msgs/msg/TrackingReport",
     "trajectory": "piezo_msgs/msg/TrajectoryInfo",
     "drive_limits": "piezo_msgs/msg/DriveLimits",
