@@ -38,7 +38,8 @@ from piezo_experiments.common import DRIVE, FEEDFORWARD
 from piezo_experiments.raster.images import DIRECTIONS, measured_image, open_loop_image, truth_image
 from piezo_experiments.raster.metrics import pair_metrics
 
-__all__ = ["IDEAL_SENSOR", "RasterRun", "lead_samples", "raster_images", "raster_metrics", "run_axis", "run_raster"]
+__all__ = ["IDEAL_SENSOR", "RasterRun", "frame_start_sample", "lead_samples", "method_grid", "path_linearity_percent",
+           "raster_images", "raster_metrics", "run_axis", "run_metrics", "run_raster"]
 
 #: tube_sim parameters of a sensor that passes the true position through unchanged.
 IDEAL_SENSOR = {"sensor_noise_rms": 0.0, "adc_bits": 0, "sensor_bandwidth_hz": 0.0}
@@ -73,6 +74,18 @@ class RasterRun:
 def lead_samples(scan) -> int:
     """Samples the chain runs before the frame (see the module notes)."""
     return max(scan.flyback_lines * scan.line_samples, int(round(MIN_LEAD_S * scan.sample_rate_hz)))
+
+
+def frame_start_sample(scan) -> int:
+    """The first frame boundary at least :func:`lead_samples` after sample 0: where a stream from 0 images.
+
+    A generator that plays the raster itself (``raster_fast``, ``raster_slow``) and starts at
+    ``frame_start_sample(scan) - lead_samples(scan)`` (never negative) puts out, from its own first
+    sample on, what :func:`run_axis` plays from its chain's sample 0: the same samples (each a
+    function of its index modulo the frame), so the same chain gives the same frame.
+    """
+    frame = scan.frame_samples
+    return -(-lead_samples(scan) // frame) * frame
 
 
 def run_axis(params: dict, trajectory, lead: int, n: int, work_dir: Path) -> tuple[np.ndarray, np.ndarray]:
@@ -168,6 +181,18 @@ def path_linearity_percent(run: RasterRun, axis: int = 0, direction: str = "trac
     return float(100.0 * np.max(np.abs(t - (a + b * d))) / run.scan.scan_size_um[axis])
 
 
+def run_metrics(run: RasterRun, sample, images: dict | None = None) -> dict:
+    """The metrics of one run, offline or recorded through the graph.
+
+    ``{'open_loop': pair_metrics, 'measured': pair_metrics, 'path_linearity_x_percent', 'path_linearity_y_percent'}``;
+    ``images`` is :func:`raster_images` of the run if it was formed already.
+    """
+    images = raster_images(run, sample) if images is None else images
+    return {**raster_metrics(images, sample),
+            "path_linearity_x_percent": path_linearity_percent(run, 0),
+            "path_linearity_y_percent": path_linearity_percent(run, 1)}
+
+
 def method_grid(scans: dict, sample, methods: dict, params_files=(), overrides: dict | None = None,
                 progress=None, **probe) -> list[dict]:
     """Metrics of every (method, scan): ``scans`` {label: RasterScan}, ``methods`` {key: (drive, feedforward)}.
@@ -179,9 +204,7 @@ def method_grid(scans: dict, sample, methods: dict, params_files=(), overrides: 
     for label, scan in scans.items():
         for key, (drive, feedforward) in methods.items():
             run = run_raster(scan, sample, drive, feedforward, params_files, overrides, **probe)
-            row = {"method": key, "scan": label, **raster_metrics(raster_images(run, sample), sample),
-                   "path_linearity_x_percent": path_linearity_percent(run, 0),
-                   "path_linearity_y_percent": path_linearity_percent(run, 1)}
+            row = {"method": key, "scan": label, **run_metrics(run, sample)}
             rows.append(row)
             if progress:
                 progress(row)
