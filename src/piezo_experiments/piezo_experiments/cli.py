@@ -11,6 +11,8 @@ and computes its numbers from the bag. The last line printed is one JSON object.
 - ``table3``: the paper's Table 3, 4 methods x 11 frequencies (``--ilc`` adds iterative learning).
 - ``report``: report.md with Figs. 2-5, error versus frequency and Table 3.
 - ``identify``: a model (eq. 9) identified through the topics; ``ilc``: iterative learning.
+- ``raster``: raster images of a grating, four methods x line rates, two axes and probe_sim
+  through the graph (``.gwy`` files, a figure grid, the metrics table).
 - ``calibrate-hysteresis``, ``calibrate-scenario``: how the shipped hysteresis and the paper
   scenario were calibrated (offline, the same cores).
 
@@ -35,12 +37,13 @@ from piezo_bringup.bagio import BagError
 from piezo_bringup.hosts import RIG_ENV, run_split
 from piezo_bringup.launcher import EXIT_ALREADY_RUNNING, GraphError, GraphRunning
 
-from piezo_experiments import analyse_cmd, calibration, characterise, identify_cmd, learning, run_demo
+from piezo_experiments import analyse_cmd, calibration, characterise, identify_cmd, learning, raster_cmd, run_demo
 from piezo_experiments.table3 import commands as table3_commands
 
 __all__ = ["build_parser", "main"]
 
-COMMAND_MODULES = (run_demo, analyse_cmd, characterise, table3_commands, identify_cmd, learning, calibration)
+COMMAND_MODULES = (run_demo, analyse_cmd, characterise, table3_commands, identify_cmd, learning, calibration,
+                   raster_cmd)
 
 
 def build_parser() -> argparse.ArgumentParser:

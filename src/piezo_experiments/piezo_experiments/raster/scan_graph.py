@@ -1,0 +1,227 @@
+"""A raster scan through the node graph: two positioning chains (x, y) and probe_sim, recorded, read back.
+
+The graph (:func:`raster_graphs`), every node its own process as ``ros2 run`` starts it:
+
+- ``/piezo_x``: trajectory_generator (``raster_fast``), feedforward, amplifier, tube_sim (with
+  ``true_position``) and the recorder, which keeps every stream of the scan
+  (:func:`~.recorded.recorded_topics`, absolute names, the other namespaces' too);
+- ``/piezo_y``: the same chain with ``raster_slow`` and no recorder;
+- ``/piezo_z``: probe_sim, the height at both true positions.
+
+Both generators get ``params.yaml``, ``config/raster.yaml`` and the run's files in that order, then
+the run's line rate (and lines), so they play one raster (:func:`~.recorded.scan_from_generators`
+reads it back from their parameters); the run's overrides go to both chains, as offline.
+
+**The same numbers as offline.** :func:`~.offline.run_raster` runs each axis through the offline
+chain from frame sample ``-lead`` on; here both generators start at ``frame_start_sample - lead``
+(:func:`~.offline.frame_start_sample`), so from its first sample on each chain gets the same
+samples, block by block, as offline (the cores only count from their stream's start), and the
+frame at ``frame_start_sample`` is the offline frame. The y axis' tube_sim gets the x seed + 1, as
+offline; probe_sim's height at the true position is a pure function of it (with its default
+z loop and z noise off; with z noise its seed would start at the stream's start, not the frame's).
+The metrics of one frame are then those of :func:`~.offline.method_grid` for the same
+configuration, exactly (a topic-level test checks it).
+
+Batch mode (the generators paced by the measured position, no wall clock): a run's samples do not
+depend on the machine's load, only its duration does.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import os
+import shutil
+import signal
+from pathlib import Path
+
+from piezo_bringup.graph import NodeSpec, check_overrides, default_params_file, positioning_graph
+from piezo_bringup.graph_run import GraphSession, run_until
+from piezo_bringup.processes import GraphProcesses
+from piezo_model.parameters import resolve
+from piezo_waveform.ros_glue import waveform_qos
+
+from piezo_experiments.common import DRIVE, FEEDFORWARD
+from piezo_experiments.raster.offline import PREVIEW_MARGIN_SAMPLES, RasterRun, frame_start_sample, lead_samples
+from piezo_experiments.raster.recorded import (
+    AXIS_NAMESPACES,
+    PROBE_NAMESPACE,
+    raster_run_from_bag,
+    recorded_topics,
+    scan_from_generators,
+)
+from piezo_msgs.msg import Waveform
+
+__all__ = ["GraphRaster", "NamespacedGraphs", "raster_files", "raster_graphs", "raster_scan", "run_raster_graph",
+           "scan_overrides"]
+
+#: The readers of ``topography``: the recorder and the experiment's own probe (it says when the frame is in).
+TOPOGRAPHY_READERS = 2
+
+
+def raster_files(params_files=()) -> list[Path]:
+    """Parameter files of both chains: the shipped params.yaml and raster.yaml, then the run's."""
+    shipped = default_params_file()
+    return [shipped, shipped.parent / "raster.yaml", *[Path(p) for p in params_files]]
+
+
+def scan_overrides(line_rate_hz: float, lines: int | None = None) -> dict:
+    """``{'trajectory_generator': {...}}`` that sets the run's raster on both generators."""
+    raster = {"raster_line_rate_hz": float(line_rate_hz)}
+    if lines:
+        raster["raster_lines"] = int(lines)
+    return {"trajectory_generator": raster}
+
+
+def _merge(*dicts) -> dict:
+    out: dict = {}
+    for d in dicts:
+        for node, params in (d or {}).items():
+            out.setdefault(node, {}).update(params)
+    return out
+
+
+def raster_scan(files, overrides: dict | None = None):
+    """The raster both generators will play with these files and overrides (ValueError if they differ)."""
+    gen = (overrides or {}).get("trajectory_generator", {})
+    x, y = (resolve("trajectory_generator", ns, files, overrides=gen) for ns in AXIS_NAMESPACES.values())
+    return scan_from_generators(x, y)
+
+
+@dataclasses.dataclass
+class GraphRaster:
+    """One raster run through the graph: the nodes per namespace and where the image frame lies.
+
+    Attributes
+    ----------
+    graphs : dict
+        ``{namespace: [NodeSpec, ...]}``, the x graph first (it holds the recorder).
+    scan : piezo_feedforward.raster.RasterScan
+    stream_first_sample, frame_first_sample : int
+        The generators' first sample, and the first sample of the imaged frame.
+    duration_s : float
+        The generators' signal [s].
+
+    """
+
+    graphs: dict
+    scan: object
+    stream_first_sample: int
+    frame_first_sample: int
+    duration_s: float
+
+
+def raster_graphs(drive: str, feedforward: str, files, overrides: dict | None, bag_dir) -> GraphRaster:
+    """The three graphs of one run of ``drive`` x ``feedforward`` (command-line names), recording to ``bag_dir``.
+
+    ``overrides`` is ``{node: {param: value}}``: the chain nodes' go to both axes (with the raster's
+    own, :func:`scan_overrides`), ``probe_sim``'s to probe_sim.
+    """
+    overrides = {k: dict(v) for k, v in (overrides or {}).items()}
+    probe = overrides.pop("probe_sim", {})
+    check_overrides({"probe_sim": probe})
+    scan = raster_scan(files, overrides)
+    lead = lead_samples(scan)
+    frame_first = frame_start_sample(scan)
+    gen = resolve("trajectory_generator", AXIS_NAMESPACES["x"], files, overrides=overrides.get("trajectory_generator"))
+    fs, block = float(gen["sample_rate_hz"]), int(gen["block_size"])
+    # As long as the offline chain runs: the lead, the frame and the feedforward's preview.
+    duration_s = (lead + scan.image_samples + PREVIEW_MARGIN_SAMPLES + 4 * block) / fs
+    run = {"trajectory_generator": {"start_sample": frame_first - lead, "duration_s": duration_s, "realtime": False},
+           "tube_sim": {"publish_true_position": True}}
+    x_over = _merge(overrides, run)
+    seed = resolve("tube_sim", AXIS_NAMESPACES["x"], files, overrides=x_over.get("tube_sim"))["seed"]
+    y_over = _merge(x_over, {"tube_sim": {"seed": int(seed) + 1}})   # the two sensors' noises differ, as offline
+    drive_mode, ff_mode = DRIVE[drive], FEEDFORWARD[feedforward]
+    topics = recorded_topics()
+    x = positioning_graph(drive_mode, ff_mode, x_over, with_monitor=False, with_recorder=True,
+                          recorder_parameters={"output": str(bag_dir), "topics": topics}, params_files=files,
+                          namespace=AXIS_NAMESPACES["x"])
+    # The recorder in /piezo_x reads y's desired and measured position: y's producers wait for it too.
+    y = positioning_graph(drive_mode, ff_mode, y_over, with_monitor=False,
+                          extra_subscribers={"desired_position": 1, "measured_position": 1}, params_files=files,
+                          namespace=AXIS_NAMESPACES["y"])
+    z = [NodeSpec("piezo_plant_sim", "probe_sim", "probe_sim",
+                  {"wait_for_subscribers": TOPOGRAPHY_READERS, **probe}, lifecycle=True)]
+    return GraphRaster({AXIS_NAMESPACES["x"]: x, AXIS_NAMESPACES["y"]: y, PROBE_NAMESPACE: z}, scan,
+                       frame_first - lead, frame_first, duration_s)
+
+
+class NamespacedGraphs:
+    """Several graphs, one per namespace, started and stopped as one (what ``run_until`` drives).
+
+    Every process is started first (they boot in parallel), then every managed node is activated
+    at once; stopping stops each graph safely (its generator first, its amplifier ramped), in order.
+    """
+
+    def __init__(self, graphs: dict, params_files, env: dict | None = None, log_dir=None):
+        self.groups = [GraphProcesses(specs, ns, params_files, env=env,
+                                      log_dir=None if log_dir is None else Path(log_dir) / ns.strip("/"))
+                       for ns, specs in graphs.items()]
+
+    def start(self, lifecycle, activate_timeout_s: float = 30.0) -> None:
+        for g in self.groups:
+            g.lifecycle = lifecycle
+            for spec in g.specs:
+                g.start_node(spec)
+        managed = [g.fqn(s) for g in self.groups for s in g.specs if s.lifecycle]
+        self.check_alive()
+        lifecycle.activate_all(managed, activate_timeout_s, alive=self.check_alive)
+        self.check_alive()
+
+    def check_alive(self) -> None:
+        for g in self.groups:
+            g.check_alive()
+
+    def stop(self) -> dict:
+        """Every generator interrupted at once, then each graph stopped safely; ``{namespace: exit codes}``."""
+        # The sources first, together: each graph's safe stop then finds its generator exiting already.
+        for g in self.groups:
+            gen = g.procs.get("trajectory_generator")
+            if gen is not None and gen.poll() is None:
+                with contextlib.suppress(ProcessLookupError):
+                    os.killpg(gen.pid, signal.SIGINT)
+        return {g.namespace: g.stop() for g in self.groups}
+
+
+def run_raster_graph(session: GraphSession, drive: str, feedforward: str, files, overrides: dict | None, bag_dir,
+                     log_dir=None, timeout_s: float | None = None) -> tuple[RasterRun, dict]:
+    """Run one method over one raster through the graph; ``(RasterRun of the recorded frame, run facts)``.
+
+    Raises GraphRunning if a graph runs in one of the namespaces, GraphError if a node dies or the
+    run times out (``timeout_s``, by default 60 s plus 20 x the signal's duration), LostSamples if
+    the bag misses samples of the frame.
+    """
+    bag_dir = Path(bag_dir)
+    if bag_dir.exists():
+        shutil.rmtree(bag_dir)
+    bag_dir.parent.mkdir(parents=True, exist_ok=True)
+    plan = raster_graphs(drive, feedforward, files, overrides, bag_dir)
+    end = plan.frame_first_sample + plan.scan.image_samples
+    state = {"end": 0, "blocks": 0}
+
+    def on_topography(msg):
+        state["blocks"] += 1
+        state["end"] = max(state["end"], msg.first_sample + len(msg.samples))
+
+    namespaces = list(plan.graphs)
+    for ns in namespaces[1:]:
+        session.check_not_running([s.name for s in plan.graphs[ns]], ns)
+
+    def procs_factory(specs, namespace, params_files, env=None, log_dir=None):
+        return NamespacedGraphs(plan.graphs, params_files, env=env, log_dir=log_dir)
+
+    timeout = timeout_s if timeout_s is not None else 60.0 + 20.0 * plan.duration_s
+    wall_s = run_until(session, plan.graphs[namespaces[0]], files, lambda: state["end"] >= end, timeout,
+                       namespace=namespaces[0], log_dir=log_dir,
+                       subscriptions=[(Waveform, f"{PROBE_NAMESPACE}/topography", on_topography, waveform_qos())],
+                       progress=lambda: f"topography up to sample {state['end']} of {end}",
+                       procs_factory=procs_factory)
+    run = raster_run_from_bag(bag_dir, plan.scan, plan.frame_first_sample)
+    facts = {"drive": drive, "feedforward": feedforward, "line_rate_hz": plan.scan.line_rate_hz,
+             "lines": plan.scan.lines, "pixels_per_line": plan.scan.pixels_per_line,
+             "sample_rate_hz": plan.scan.sample_rate_hz, "stream_first_sample": plan.stream_first_sample,
+             "frame_first_sample": plan.frame_first_sample, "frame_samples": plan.scan.frame_samples,
+             "signal_s": round(plan.duration_s, 4), "wall_time_s": round(wall_s, 3),
+             "topography_blocks": state["blocks"], "bag": str(bag_dir)}
+    return run, facts
