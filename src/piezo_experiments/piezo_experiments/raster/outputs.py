@@ -81,7 +81,7 @@ def figure_grid(path, kind: str, images: dict, methods: dict, line_rates, levels
     fig.colorbar(shown, ax=axes, shrink=0.6, label="height [nm]")
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=90)
+    fig.savefig(path, dpi=90, bbox_inches="tight")
     plt.close(fig)
     return path
 
