@@ -25,9 +25,9 @@ from pathlib import Path
 
 from piezo_bringup.graph import check_overrides
 from piezo_bringup.graph_run import GraphSession
+from piezo_model.builders.probe import sample_from_params
 from piezo_model.parameters import parse_overrides, resolve
 from piezo_model.sample import Grating
-from piezo_plant_sim.probe import sample_from_params
 
 from piezo_experiments import paper
 from piezo_experiments.common import params_path, print_json
