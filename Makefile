@@ -48,7 +48,10 @@ test: build
 	./env.sh ruff check src test tools
 	./env.sh lint-imports
 	./env.sh python tools/param_reference.py --check   # docs/parameters.md is what the tables generate
-	./env.sh python -m pytest -q src test
+	# The cores' unit tests share the two cores (xdist); the graph tests run one at a time, since
+	# their real-time graphs need the CPU they were written for. The slowest are listed at the end.
+	./env.sh python -m pytest -q -n 2 src
+	./env.sh python -m pytest -q --durations=15 test
 
 bench: build
 	./env.sh python -m piezo_experiments.bench --out $(OUT)/bench $(BENCH_ARGS)
