@@ -20,6 +20,10 @@ in the stream closes the open bin.
 
 :class:`DropOldestQueue` is the bounded queue between the ROS callbacks and the thread that
 encodes and sends: when it is full the oldest entry goes, and it is counted.
+
+:func:`page_file_for` and :func:`content_type_for` are the page's HTTP server without the server:
+which file of the built bundle a request path names (only those files, never a path outside the
+bundle's folder, no listing), and the Content-Type it is sent with.
 """
 
 from __future__ import annotations
@@ -28,11 +32,12 @@ import collections
 import ipaddress
 import math
 import threading
+import urllib.parse
 
 import numpy as np
 
 __all__ = ["DropOldestQueue", "LiveViewCore", "MinMaxDecimator", "SampleHistory", "bin_samples_for",
-           "decimate_min_max", "is_loopback", "series_message"]
+           "content_type_for", "decimate_min_max", "is_loopback", "page_file_for", "series_message"]
 
 #: The series the view carries, with the unit of their values (drive's unit follows the drive).
 SERIES = ("desired", "measured", "error", "drive", "current")
@@ -46,6 +51,42 @@ def is_loopback(host: str) -> bool:
         return ipaddress.ip_address(host).is_loopback
     except ValueError:     # a host name: whatever it resolves to, say so
         return False
+
+
+#: The file the page asks for to learn where the WebSocket server is (made by the node, not a file).
+PAGE_CONFIG = "config.json"
+#: The page itself, served for ``/``.
+PAGE_INDEX = "index.html"
+_CONTENT_TYPES = {".html": "text/html; charset=utf-8", ".js": "text/javascript; charset=utf-8",
+                  ".css": "text/css; charset=utf-8", ".json": "application/json", ".png": "image/png",
+                  ".svg": "image/svg+xml", ".ico": "image/x-icon", ".map": "application/json"}
+
+
+def page_file_for(request_path: str, file_names) -> str | None:
+    """The name of the bundle's file that an HTTP request path names, or None (then 404).
+
+    Only a name in ``file_names`` (the bundle's folder, flat) is ever returned: ``/`` is
+    ``index.html``, a query or fragment is ignored, and anything with a folder in it (``../``,
+    ``%2e%2e/``, ``a/b``, a backslash), a hidden name or a NUL gives None, so no request reaches
+    a file outside the bundle and there is no listing.
+    """
+    path = urllib.parse.urlsplit(request_path).path
+    name = urllib.parse.unquote(path)
+    if name in ("", "/"):
+        name = PAGE_INDEX
+    elif name.startswith("/"):
+        name = name[1:]
+    else:
+        return None          # not a path (``*``)
+    if not name or "/" in name or "\\" in name or "\0" in name or name.startswith("."):
+        return None
+    return name if name in set(file_names) else None
+
+
+def content_type_for(file_name: str) -> str:
+    """Content-Type of a bundle file, by its extension (bytes for anything unknown)."""
+    dot = file_name.rfind(".")
+    return _CONTENT_TYPES.get(file_name[dot:].lower() if dot >= 0 else "", "application/octet-stream")
 
 
 def bin_samples_for(sample_rate_hz: float, max_points_per_s: float) -> int:

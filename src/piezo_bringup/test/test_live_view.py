@@ -13,6 +13,8 @@ from piezo_bringup.live_view import (
     is_loopback,
 )
 
+from piezo_bringup import live_view
+
 FS = 63000.0
 BLOCK = 1024
 
@@ -156,3 +158,36 @@ def test_the_shipped_layout_names_only_channels_the_view_advertises():
     def leaves(node):
         return [node] if isinstance(node, str) else leaves(node["first"]) + leaves(node["second"])
     assert sorted(leaves(layout["layout"])) == sorted(layout["configById"])
+
+
+# ---------------------------------------------------------------- the page's HTTP server, without the server
+BUNDLE = ("index.html", "bundle.js", "bundle.css", "style.css", "config.json")
+
+
+@pytest.mark.parametrize(("request_path", "expected"), [
+    ("/", "index.html"),
+    ("", "index.html"),
+    ("/index.html", "index.html"),
+    ("/bundle.js?v=3#top", "bundle.js"),
+    ("/config.json", "config.json"),
+    ("/%62undle.css", "bundle.css"),          # percent-encoded letters are the same name
+    ("http://127.0.0.1:8080/bundle.js", "bundle.js"),      # the absolute form a proxy sends
+])
+def test_page_file_for_names_only_the_bundles_files(request_path, expected):
+    assert live_view.page_file_for(request_path, BUNDLE) == expected
+
+
+@pytest.mark.parametrize("request_path", [
+    "/../index.html", "/../../etc/passwd", "/%2e%2e/setup.py", "/..%2findex.html", "/web/index.html",
+    "/dist/", "/.built", "/..", "/.", "/index.html/", "/bundle.js%00.html", "/..\\index.html", "//etc/passwd",
+    "*", "/missing.js", "/INDEX.HTML",
+])
+def test_page_file_for_refuses_folders_hidden_names_and_anything_outside_the_bundle(request_path):
+    assert live_view.page_file_for(request_path, BUNDLE) is None
+
+
+def test_content_type_for_the_bundles_kinds_of_file():
+    assert [live_view.content_type_for(n) for n in ("index.html", "bundle.js", "bundle.css", "config.json",
+                                                    "shot.PNG", "README", "x.wasm")] == [
+        "text/html; charset=utf-8", "text/javascript; charset=utf-8", "text/css; charset=utf-8",
+        "application/json", "image/png", "application/octet-stream", "application/octet-stream"]

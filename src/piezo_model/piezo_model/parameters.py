@@ -325,6 +325,8 @@ LIVE_VIEW = (
        "localhost) is logged as a warning: the view has no authentication"),
     _p("view_port", 8765, "TCP port of the WebSocket server (0: any free port, logged and on /diagnostics)",
        (0, 65535)),
+    _p("view_http_port", 8080, "TCP port of the HTTP server of the view's own page on view_host "
+       "(http://127.0.0.1:8080: live plots of the view's channels, no app needed); 0: no page", (0, 65535)),
     _p("view_allow_control", False, "Let clients change parameters of the graph's nodes; not implemented yet: "
        "true is refused at start-up. Clients can never publish or call services"),
     _p("max_points_per_s", 2000.0, "Points per second of signal per series at most (min and max of each bin "
