@@ -7,11 +7,19 @@ ROOT := $(CURDIR)
 VENV := $(ROOT)/.venv
 VENV_STAMP := $(VENV)/.installed
 BUILD_STAMP := $(ROOT)/install/.built
-SOURCES := $(shell find src -type f -not -path '*/__pycache__/*' -not -name '*.pyc' 2>/dev/null)
+WEB := src/piezo_bringup/web
+WEB_STAMP := $(WEB)/dist/.built
+NODE_STAMP := $(WEB)/node_modules/.installed
+NPM := $(shell command -v npm 2>/dev/null)
+SOURCES := $(shell find src -type f -not -path '*/__pycache__/*' -not -name '*.pyc' \
+  -not -path '$(WEB)/node_modules/*' -not -path '$(WEB)/dist/*' 2>/dev/null)
+WEB_SOURCES := $(WEB)/index.html $(WEB)/style.css $(wildcard $(WEB)/src/*.js)
+# The browser of the live view's page test (Debian 12's; the test skips only where it is absent).
+CHROMIUM_VERSION ?= 156.0.8078.149-1~deb12u1
 OUT ?= out
 BENCH_ARGS ?=
 
-.PHONY: all venv build demo test lint unit graph bench report table3 clean distclean
+.PHONY: all venv web web-absent browser build demo test lint unit graph bench report table3 clean distclean
 
 all: build
 
@@ -22,8 +30,36 @@ $(VENV_STAMP): requirements.txt
 	$(VENV)/bin/python -m pip install --quiet --disable-pip-version-check -r requirements.txt
 	@touch $@
 
-build: $(BUILD_STAMP)
-$(BUILD_STAMP): $(VENV_STAMP) $(SOURCES)
+# The live view's page: npm ci (exactly package-lock.json) when the lock file changed, the esbuild
+# bundle when a source changed; nothing when neither did. Without npm the build goes on without the
+# page (and says so; the node then answers 503 on the page's port).
+web: $(if $(NPM),$(WEB_STAMP),web-absent)
+web-absent:
+	@echo "== web: npm not found: the live view's page is not built (install node and npm, then make build)"
+$(NODE_STAMP): $(WEB)/package.json $(WEB)/package-lock.json
+	@echo "== web: npm ci ($(WEB)/package-lock.json)"
+	cd $(WEB) && npm ci --no-audit --no-fund --loglevel=error
+	@touch $@
+$(WEB_STAMP): $(NODE_STAMP) $(WEB_SOURCES)
+	@echo "== web: esbuild ($(WEB) -> $(WEB)/dist)"
+	cd $(WEB) && npm run --silent build
+	@touch $@
+
+# Chromium and its driver from Debian for test/test_live_view_page.py (root and apt-get needed).
+browser:
+	@if command -v chromium >/dev/null && command -v chromedriver >/dev/null; then \
+	  true; \
+	elif [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null; then \
+	  echo "== browser: apt-get install chromium chromium-driver $(CHROMIUM_VERSION)"; \
+	  apt-get update -qq && { apt-get install -y -qq --no-install-recommends chromium=$(CHROMIUM_VERSION) \
+	    chromium-driver=$(CHROMIUM_VERSION) || { echo "== browser: $(CHROMIUM_VERSION) not available, taking Debian's current one"; \
+	    apt-get install -y -qq --no-install-recommends chromium chromium-driver; }; }; \
+	else \
+	  echo "== browser: chromium/chromedriver absent and cannot be installed here (needs root and apt-get): test/test_live_view_page.py will be skipped"; \
+	fi
+
+build: web $(BUILD_STAMP)
+$(BUILD_STAMP): $(VENV_STAMP) $(SOURCES) $(if $(NPM),$(WEB_STAMP))
 	@echo "== overlay: colcon build (src/ -> install/)"
 	CMAKE_PREFIX_PATH=$(VENV) ./env.sh colcon build --symlink-install --event-handlers console_direct- \
 	  --cmake-args -DPython3_EXECUTABLE=$(VENV)/bin/python -DBUILD_TESTING=OFF
@@ -44,7 +80,7 @@ unit: build
 graph: build
 	./env.sh python -m pytest -q test
 
-test: build
+test: build browser
 	./env.sh ruff check src test tools
 	./env.sh lint-imports
 	./env.sh python tools/param_reference.py --check   # docs/parameters.md is what the tables generate
@@ -60,7 +96,7 @@ table3: build
 	./env.sh piezo-experiment table3 --out $(OUT)/table3
 
 clean:
-	rm -rf build install log
+	rm -rf build install log $(WEB)/dist
 
 distclean: clean
-	rm -rf $(VENV) $(OUT)
+	rm -rf $(VENV) $(OUT) $(WEB)/node_modules

@@ -18,6 +18,9 @@ setup(
         ("share/" + package_name, ["package.xml"]),
         ("share/" + package_name + "/launch", glob("launch/*.launch.py")),
         ("share/" + package_name + "/config", glob("config/*.yaml") + glob("config/*.xml") + glob("config/*.json")),
+        # The live view's page, bundled by `make build` (npm ci + esbuild in web/); absent when it was
+        # not built (no node/npm): the node then answers 503 and says why.
+        ("share/" + package_name + "/web", sorted(glob("web/dist/*"))),
         ("bin", ["scripts/piezo-launch"]),
     ],
     install_requires=["setuptools"],
