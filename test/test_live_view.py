@@ -128,7 +128,8 @@ class ViewClient:
 
 
 def view_graph(test_node, port: int, view_parameters: dict | None = None, **kw):
-    overrides = {"live_view": {"view_port": port, **(view_parameters or {})}}
+    # No page unless a test asks for one (its default port, 8080, may be taken on this machine).
+    overrides = {"live_view": {"view_port": port, "view_http_port": 0, **(view_parameters or {})}}
     return graph(test_node, overrides=overrides, with_view=True, **kw)
 
 

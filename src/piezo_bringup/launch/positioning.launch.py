@@ -18,7 +18,8 @@ driver, at the shipped config/daq.yaml's 62500 S/s, a rate the card makes exactl
 driver's ``card_rate: follow`` the card is asked first and every node runs the rate it makes),
 ``realtime`` (true: every node paced by the wall clock; false: batch, as fast as the graph goes),
 ``record`` (true adds the rosbag2 recorder), ``view`` (true adds the live view: the graph over the
-Foxglove WebSocket protocol on ws://127.0.0.1:8765, for the Foxglove app or Lichtblick), ``nodes``
+Foxglove WebSocket protocol on ws://127.0.0.1:8765, for the Foxglove app or Lichtblick, and our own page
+on http://127.0.0.1:8080), ``nodes``
 (only these nodes of the graph, comma separated: the others run on another host, launched there
 with the same arguments; README "Two machines").
 
@@ -265,7 +266,8 @@ def generate_launch_description():
         DeclareLaunchArgument("realtime", default_value="true", description="Pace every node by the wall clock"),
         DeclareLaunchArgument("record", default_value="false", description="Also start the rosbag2 recorder"),
         DeclareLaunchArgument("view", default_value="false",
-                              description="Also start the live view (Foxglove WebSocket, ws://127.0.0.1:8765)"),
+                              description="Also start the live view (Foxglove WebSocket, ws://127.0.0.1:8765; "
+                                          "its page on http://127.0.0.1:8080)"),
         DeclareLaunchArgument("nodes", default_value="",
                               description="Only these nodes, comma separated (the others run on another host)"),
         OpaqueFunction(function=_setup),

@@ -141,8 +141,8 @@ def build_parser() -> argparse.ArgumentParser:
                         help="run as fast as the graph goes, with flow control (default: real time)")
     parser.add_argument("--record", action="store_true", help="also start the rosbag2 recorder")
     parser.add_argument("--view", action="store_true",
-                        help="also start the live view: the graph in the Foxglove app or Lichtblick, "
-                             "ws://127.0.0.1:8765 (config/foxglove_layout.json)")
+                        help="also start the live view: the graph in a browser on http://127.0.0.1:8080, or in "
+                             "the Foxglove app or Lichtblick, ws://127.0.0.1:8765 (config/foxglove_layout.json)")
     parser.add_argument("-p", "--param", action="append", metavar="NODE.PARAM:=VALUE", help="override a parameter")
     parser.add_argument("--nodes", default="",
                         help="start only these nodes of the graph, comma separated (the others run on another host, "

@@ -17,6 +17,12 @@ node's namespace (``/piezo/view/...``):
 
 The raster image (``topography``) is not carried yet.
 
+A page of our own (``web/`` of this package, bundled at build time from pinned npm packages, installed
+to ``share/piezo_bringup/web``) is served on ``http://view_host:view_http_port`` (127.0.0.1:8080; 0:
+none) by a thread of its own: only the bundle's files and ``config.json`` (which tells the page the
+WebSocket port), nothing else (:func:`piezo_bringup.live_view.page_file_for`). The page speaks the same
+protocol to the same server as any other client.
+
 It never slows the graph: the subscriptions (waveform QoS) only copy each block into a bounded
 queue, and one thread of its own decodes, decimates, encodes and sends. A full queue drops its
 oldest block (``dropped_blocks`` on ``/diagnostics``); each client has a bounded outbox in the
@@ -28,9 +34,15 @@ Binding anything but loopback prints a warning: the protocol has no authenticati
 
 from __future__ import annotations
 
+import http.server
+import json
 import logging
+import math
+import os
+import socket
 import threading
 import time
+from pathlib import Path
 
 import foxglove
 import numpy as np
@@ -47,7 +59,14 @@ from piezo_waveform.ros_glue import (
 )
 from rclpy.node import Node
 
-from piezo_bringup.live_view import DropOldestQueue, LiveViewCore, is_loopback
+from piezo_bringup.live_view import (
+    PAGE_CONFIG,
+    DropOldestQueue,
+    LiveViewCore,
+    content_type_for,
+    is_loopback,
+    page_file_for,
+)
 from piezo_msgs.msg import DriveLimits, TrackingReport, Waveform
 
 _NUMBERS = {"type": "array", "items": {"type": ["number", "null"]}}
@@ -74,7 +93,8 @@ TRACKING_FIELDS = ("first_sample", "samples_compared", "samples_missing", "perio
                    "rms_error_percent", "max_error_percent", "rms_error_um", "max_error_um",
                    "hysteresis_width_percent", "hysteresis_width_um")
 TRACKING_SCHEMA = _schema("piezo.view.TrackingReport", {
-    f: {"type": "integer" if f in ("first_sample", "samples_compared", "samples_missing", "periods") else "number"}
+    f: {"type": "integer" if f in ("first_sample", "samples_compared", "samples_missing", "periods")
+        else ["number", "null"]}     # null: not finite (a window with no sample compared gives NaN)
     for f in TRACKING_FIELDS})
 DIAGNOSTICS_SCHEMA = _schema("piezo.view.Diagnostics", {
     "worst_level": {"type": "integer"},
@@ -86,6 +106,11 @@ DIAGNOSTICS_SCHEMA = _schema("piezo.view.Diagnostics", {
 CHANNELS = {**{s: SERIES_SCHEMA for s in ("desired", "measured", "error", "drive", "current")},
             "hysteresis": HYSTERESIS_SCHEMA, "drive_limits": DRIVE_LIMITS_SCHEMA, "tracking": TRACKING_SCHEMA,
             "diagnostics": DIAGNOSTICS_SCHEMA}
+
+
+def _finite_or_none(value):
+    """``value``, or None where it is a float that is not finite."""
+    return None if isinstance(value, float) and not math.isfinite(value) else value
 
 
 class _OutboxFullCounter(logging.Handler):
@@ -114,6 +139,73 @@ class _Subscriptions:
 
     def on_unsubscribe(self, client, channel) -> None:
         self.active = max(0, self.active - 1)
+
+
+def page_folder() -> Path:
+    """The installed bundle of the page (``PIEZO_VIEW_PAGE_DIR`` overrides it, e.g. for a page being edited)."""
+    if os.environ.get("PIEZO_VIEW_PAGE_DIR"):
+        return Path(os.environ["PIEZO_VIEW_PAGE_DIR"])
+    from ament_index_python.packages import get_package_share_directory
+    return Path(get_package_share_directory("piezo_bringup")) / "web"
+
+
+class PageServer:
+    """The page's HTTP server in a thread: the bundle's files (read at start) and ``config.json``, nothing else."""
+
+    def __init__(self, host: str, port: int, folder: Path, config: dict):
+        files = {}
+        if folder.is_dir():
+            files = {f.name: f.read_bytes() for f in folder.iterdir() if f.is_file()}
+        self.files = files
+        self.built = "bundle.js" in files and "index.html" in files
+        files[PAGE_CONFIG] = json.dumps(config).encode()
+        missing = (b"The live view's page was not built: run `make build` with node and npm installed "
+                   b"(the Foxglove WebSocket server runs all the same).\n")
+        served = self
+
+        class Handler(http.server.BaseHTTPRequestHandler):
+            server_version = "piezo-live-view"
+
+            def do_GET(self):  # noqa: N802 - the name http.server calls
+                self._answer(body=True)
+
+            def do_HEAD(self):  # noqa: N802
+                self._answer(body=False)
+
+            def _answer(self, body: bool) -> None:
+                name = page_file_for(self.path, served.files)
+                if name is None:
+                    code, data, kind = 404, b"not found\n", "text/plain; charset=utf-8"
+                elif not served.built and name != PAGE_CONFIG:
+                    code, data, kind = 503, missing, "text/plain; charset=utf-8"
+                else:
+                    code, data, kind = 200, served.files[name], content_type_for(name)
+                served.requests += 1
+                self.send_response(code)
+                self.send_header("Content-Type", kind)
+                self.send_header("Content-Length", str(len(data)))
+                self.send_header("Cache-Control", "no-store")
+                self.end_headers()
+                if body:
+                    self.wfile.write(data)
+
+            def log_message(self, format, *args):  # noqa: A002 - quiet: no line per request
+                pass
+
+        self.requests = 0
+        server_class = http.server.ThreadingHTTPServer
+        if ":" in host:          # an IPv6 address (::1)
+            server_class = type("ThreadingHTTPServer6", (server_class,), {"address_family": socket.AF_INET6})
+        self.httpd = server_class((host, port), Handler)
+        self.httpd.daemon_threads = True
+        self.port = self.httpd.server_address[1]
+        self.thread = threading.Thread(target=self.httpd.serve_forever, name="live_view_page", daemon=True)
+        self.thread.start()
+
+    def stop(self) -> None:
+        self.httpd.shutdown()
+        self.httpd.server_close()
+        self.thread.join(timeout=2.0)
 
 
 class LiveView(Node):
@@ -152,12 +244,28 @@ class LiveView(Node):
         self.port = self.server.port
         self.get_logger().info(f"Foxglove WebSocket server on ws://{p['view_host']}:{self.port} "
                                f"(channels {ns}/view/...)")
+        self.page = None
+        if p["view_http_port"]:
+            folder = page_folder()
+            try:
+                self.page = PageServer(p["view_host"], p["view_http_port"], folder,
+                                       {"view_port": self.port, "namespace": ns or "/"})
+            except OSError as exc:
+                self.server.stop()
+                raise OSError(f"cannot serve the page on {p['view_host']}:{p['view_http_port']}: {exc}") from exc
+            if self.page.built:
+                self.get_logger().info(f"the view's page on http://{p['view_host']}:{self.page.port}/")
+            else:
+                self.diag.condition(WARN, f"the view's page was not built ({folder} has no bundle.js and index.html: "
+                                          "make build needs node and npm); it answers 503")
         self.sent = 0
         self.statuses: dict[str, dict] = {}
         self.drive_limits: dict | None = None
         self._reported = {"dropped_blocks": 0, "client_outbox_full": 0}
-        self.diag.provide(lambda: {"view_port": self.port, "queued_blocks": len(self.queue),
-                                   "sent_messages": self.sent, "subscriptions": self.listener.active})
+        self.diag.provide(lambda: {"view_port": self.port, "view_http_port": self.page.port if self.page else 0,
+                                   "page_requests": self.page.requests if self.page else 0,
+                                   "queued_blocks": len(self.queue), "sent_messages": self.sent,
+                                   "subscriptions": self.listener.active})
         self.stopping = threading.Event()
         self.worker = threading.Thread(target=self._work, name="live_view_sender", daemon=True)
         self.worker.start()
@@ -182,7 +290,8 @@ class LiveView(Node):
         self._put(("limits", dict(self.drive_limits)))
 
     def _on_tracking(self, msg: TrackingReport) -> None:
-        self._put(("tracking", {f: getattr(msg, f) for f in TRACKING_FIELDS}))
+        # JSON has no NaN (a browser's JSON.parse refuses it): a value that is not finite goes as null.
+        self._put(("tracking", {f: _finite_or_none(getattr(msg, f)) for f in TRACKING_FIELDS}))
 
     def _on_diagnostics(self, msg: DiagnosticArray) -> None:
         for st in msg.status:
@@ -242,6 +351,8 @@ class LiveView(Node):
         self.stopping.set()
         self.worker.join(timeout=2.0)
         self.server.stop()
+        if self.page is not None:
+            self.page.stop()
         logging.getLogger("foxglove").removeHandler(self.outbox_full)
         super().destroy_node()
 

@@ -4,11 +4,14 @@
 /** The series channels (one message per block, min/max decimated by the node). */
 export const SERIES = ["desired", "measured", "error", "drive", "current"];
 
-/** Points kept per series at most (10 s of signal at the node's default 2000 points/s). */
-export const MAX_POINTS = 20000;
+/** Points kept per series (20 s of signal at the node's default 2000 points/s: in batch, desired and
+ * drive run up to 512 blocks, 8 s, ahead of measured). Up to a quarter more is held before the oldest
+ * go, so that the arrays are shifted once per many messages, not on each. */
+export const MAX_POINTS = 40000;
+const SLACK = 1.25;
 
 /** Messages remembered per series (the block each came from: where the node's stream jumped). */
-const MAX_MESSAGES = 2000;
+const MAX_MESSAGES = 4000;
 
 function emptySeries() {
   return { quantity: "", unit: "", sample_rate_hz: 0, bin_samples: 0, sample_index: [], t_s: [], value: [],
@@ -53,9 +56,10 @@ export function addSeries(state, name, msg) {
   }
   s.messages.push({ first_sample: msg.first_sample, block_samples: msg.block_samples, points: n });
   // Drop whole messages from the front, so that each remembered message still has all its points.
+  const total = s.sample_index.length;
+  if (total <= MAX_POINTS * SLACK && s.messages.length <= MAX_MESSAGES * SLACK) return;
   let excess = 0;
   let drop = 0;
-  let total = s.sample_index.length;
   while ((total - excess > MAX_POINTS || s.messages.length - drop > MAX_MESSAGES) && drop < s.messages.length - 1) {
     excess += s.messages[drop].points;
     drop += 1;
@@ -75,7 +79,7 @@ export function addHysteresis(state, msg) {
     h.measured_um.push(msg.measured_um[k]);
   }
   const excess = h.sample_index.length - MAX_POINTS;
-  if (excess > 0) trimFront([h.sample_index, h.drive, h.measured_um], excess);
+  if (h.sample_index.length > MAX_POINTS * SLACK) trimFront([h.sample_index, h.drive, h.measured_um], excess);
 }
 
 /** A message of any view channel, decoded from its JSON bytes, into the state. */
