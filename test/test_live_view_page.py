@@ -9,7 +9,8 @@ ours received. The HTTP server serves the bundle and nothing else (a ``../`` req
 A screenshot of the page goes to the test's tmp_path (and to ``$PIEZO_VIEW_SCREENSHOT`` when set:
 ``docs/figures/live_view.png`` was taken so).
 
-Skipped only where chromium or chromedriver is absent (``make browser`` installs them on Debian).
+The browser test is skipped only where chromium or chromedriver is absent (``make browser`` installs
+them on Debian); the HTTP server's own test (the node alone, no graph, no browser) always runs.
 """
 
 from __future__ import annotations
@@ -23,6 +24,7 @@ import time
 import numpy as np
 import pytest
 from diagnostic_msgs.msg import DiagnosticArray
+from graph_helpers import start_executable, stop_process
 from piezo_bringup.live_view import MinMaxDecimator
 from test_live_view import CHANNELS, _view_serving, free_port, view_graph
 
@@ -31,7 +33,7 @@ from piezo_msgs.msg import Waveform
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 CHROMEDRIVER = shutil.which("chromedriver")
 BLOCK = 1024
-pytestmark = pytest.mark.skipif(
+needs_browser = pytest.mark.skipif(
     CHROMIUM is None or CHROMEDRIVER is None,
     reason="the page test needs chromium and chromedriver (Debian: apt-get install chromium chromium-driver, "
            "or `make browser` as root); not found on PATH")
@@ -115,6 +117,7 @@ class Page:
         return state is not None and predicate(state)
 
 
+@needs_browser
 def test_the_page_shows_the_measured_trace_within_10_s_and_its_values_are_the_topics_decimated(
         test_node, browser, tmp_path):
     ws_port, http_port = free_port(), free_port()
@@ -199,3 +202,41 @@ def test_the_page_shows_the_measured_trace_within_10_s_and_its_values_are_the_to
         np.testing.assert_allclose(val, ev[sel], rtol=0, atol=1e-9)
         compared += len(idx)
     assert compared >= 50 * 30, compared     # points of at least 50 of the page's messages were checked
+
+
+def _serving(port: int, proc, timeout_s: float = 60.0) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline and proc.poll() is None:
+        try:
+            _get(port, "/config.json")
+            return True
+        except OSError:
+            time.sleep(0.1)
+    return False
+
+
+@pytest.mark.parametrize("built", [True, False])
+def test_the_page_server_serves_the_bundle_and_config_only_and_says_when_the_page_was_not_built(
+        built, tmp_path, monkeypatch):
+    ws_port, http_port = free_port(), free_port()
+    if not built:      # a build without npm: no bundle where the node looks
+        monkeypatch.setenv("PIEZO_VIEW_PAGE_DIR", str(tmp_path / "empty"))
+    proc = start_executable("piezo_bringup", "live_view", "-p", f"view_port:={ws_port}", "-p",
+                            f"view_http_port:={http_port}", log_path=tmp_path / "live_view.log")
+    try:
+        assert _serving(http_port, proc), (tmp_path / "live_view.log").read_text()
+        status, kind, body = _get(http_port, "/config.json")
+        assert (status, kind, json.loads(body)) == (200, "application/json",
+                                                    {"view_port": ws_port, "namespace": "/piezo"})
+        status, kind, body = _get(http_port, "/")
+        if built:
+            assert (status, kind) == (200, "text/html; charset=utf-8") and b'src="bundle.js"' in body
+            assert _get(http_port, "/bundle.js")[:2] == (200, "text/javascript; charset=utf-8")
+            assert _get(http_port, "/bundle.css")[:2] == (200, "text/css; charset=utf-8")
+        else:
+            assert (status, kind) == (503, "text/plain; charset=utf-8") and b"make build" in body, body
+        for outside in ("/../setup.py", "/..%2fsetup.py", "/%2e%2e/package.xml", "/web/", "/.built", "/dist/",
+                        "/../../../etc/passwd", "/config"):
+            assert _get(http_port, outside)[0] == 404, outside
+    finally:
+        stop_process(proc)

@@ -141,6 +141,10 @@ class _Subscriptions:
         self.active = max(0, self.active - 1)
 
 
+#: What the build puts in the bundle's folder (web/dist): the page asks for these.
+_PAGE_FILES = ("index.html", "bundle.js", "bundle.css", "style.css")
+
+
 def page_folder() -> Path:
     """The installed bundle of the page (``PIEZO_VIEW_PAGE_DIR`` overrides it, e.g. for a page being edited)."""
     if os.environ.get("PIEZO_VIEW_PAGE_DIR"):
@@ -157,7 +161,7 @@ class PageServer:
         if folder.is_dir():
             files = {f.name: f.read_bytes() for f in folder.iterdir() if f.is_file()}
         self.files = files
-        self.built = "bundle.js" in files and "index.html" in files
+        self.built = all(name in files for name in _PAGE_FILES)
         files[PAGE_CONFIG] = json.dumps(config).encode()
         missing = (b"The live view's page was not built: run `make build` with node and npm installed "
                    b"(the Foxglove WebSocket server runs all the same).\n")
@@ -173,7 +177,8 @@ class PageServer:
                 self._answer(body=False)
 
             def _answer(self, body: bool) -> None:
-                name = page_file_for(self.path, served.files)
+                # Not built: the page's own names answer 503 with the reason, anything else 404.
+                name = page_file_for(self.path, served.files if served.built else [*served.files, *_PAGE_FILES])
                 if name is None:
                     code, data, kind = 404, b"not found\n", "text/plain; charset=utf-8"
                 elif not served.built and name != PAGE_CONFIG:
@@ -256,7 +261,7 @@ class LiveView(Node):
             if self.page.built:
                 self.get_logger().info(f"the view's page on http://{p['view_host']}:{self.page.port}/")
             else:
-                self.diag.condition(WARN, f"the view's page was not built ({folder} has no bundle.js and index.html: "
+                self.diag.condition(WARN, f"the view's page was not built ({folder} lacks one of {', '.join(_PAGE_FILES)}: "
                                           "make build needs node and npm); it answers 503")
         self.sent = 0
         self.statuses: dict[str, dict] = {}
