@@ -261,8 +261,8 @@ class LiveView(Node):
             if self.page.built:
                 self.get_logger().info(f"the view's page on http://{p['view_host']}:{self.page.port}/")
             else:
-                self.diag.condition(WARN, f"the view's page was not built ({folder} lacks one of {', '.join(_PAGE_FILES)}: "
-                                          "make build needs node and npm); it answers 503")
+                self.diag.condition(WARN, f"the view's page was not built ({folder} lacks one of "
+                                          f"{', '.join(_PAGE_FILES)}: make build needs node and npm); it answers 503")
         self.sent = 0
         self.statuses: dict[str, dict] = {}
         self.drive_limits: dict | None = None
