@@ -55,7 +55,7 @@ browser:
 	    chromium-driver=$(CHROMIUM_VERSION) || { echo "== browser: $(CHROMIUM_VERSION) not available, taking Debian's current one"; \
 	    apt-get install -y -qq --no-install-recommends chromium chromium-driver; }; }; \
 	else \
-	  echo "== browser: chromium/chromedriver absent and cannot be installed here (needs root and apt-get): test/test_live_view_page.py will be skipped"; \
+	  echo "== browser: chromium/chromedriver absent and cannot be installed here (needs root and apt-get): the browser test of test/test_live_view_page.py will be skipped"; \
 	fi
 
 build: web $(BUILD_STAMP)
