@@ -10,6 +10,14 @@ sim`` with the same seeds. One quantity has one source: the emulated sensor take
 back), and the driver's amplifier values (its published ``drive_limits``) must equal the ``amplifier``
 section the emulator simulates: a run where they differ is refused, naming both values.
 
+Several axes (the driver's ``axes``, e.g. ``config/raster_two_axes.yaml``'s ``/piezo_x``,
+``/piezo_y``): the emulator gets one tube per axis (``--axes``, each the sections of its namespace;
+``axis_overrides`` gives each axis' own amplifier and tube_sim values, written to a parameter file
+for it). The driver's ``height_channel`` wires the emulator's height channel the same way as the
+sensor: its channel, ``height_gain_um_per_v`` and ``height_offset_um`` and the namespace of its
+``height_topic`` (where ``probe_sim`` would run, whose sections give the sample) come from the
+driver's parameters; the run's ``probe_sim`` overrides go to the emulator as ``-p probe_sim.*``.
+
 Experiments are batch runs: the emulator's clock is paced by the data (``--clock paced``, never an
 underflow whatever the host's load) and the driver waits for every block (``realtime: false``). A
 card given by address runs on its own clock: the driver stays real time.
@@ -25,7 +33,9 @@ from __future__ import annotations
 
 import contextlib
 import json
+import posixpath
 import sys
+import tempfile
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -42,7 +52,7 @@ __all__ = ["hardware_side"]
 
 @contextlib.contextmanager
 def hardware_side(hardware: str, drive_mode: str, params_files, overrides: dict, namespace: str = "/piezo",
-                  log_dir=None) -> Iterator[dict]:
+                  log_dir=None, axis_overrides: dict | None = None) -> Iterator[dict]:
     """Start what the graph's hardware side needs for one run; yield the overrides it adds.
 
     Parameters
@@ -54,11 +64,15 @@ def hardware_side(hardware: str, drive_mode: str, params_files, overrides: dict,
     params_files : list of path
         The run's parameter files after the shipped ``params.yaml``, in order.
     overrides : dict
-        The run's ``{node: {param: value}}``; its ``amplifier`` and ``tube_sim`` entries go to the emulator.
+        The run's ``{node: {param: value}}``; its ``amplifier``, ``tube_sim`` (unless ``axis_overrides``
+        gives them) and ``probe_sim`` entries go to the emulator.
     namespace : str
-        The graph's namespace (its sections of the files apply).
+        The driver's namespace (its sections of the files apply).
     log_dir : path, optional
-        Where ``daq_emulator.log`` goes.
+        Where ``daq_emulator.log`` (and the per-axis parameter file) go.
+    axis_overrides : dict, optional
+        ``{axis namespace: {node: {param: value}}}``: each axis' ``amplifier`` and ``tube_sim`` values
+        (e.g. its own sensor seed), in place of ``overrides``' ones.
 
     Yields
     ------
@@ -75,26 +89,53 @@ def hardware_side(hardware: str, drive_mode: str, params_files, overrides: dict,
     if driver["grpc_address"].strip():
         yield _at_card_rate(driver, {})
         return
-    amplifier = node_params("amplifier", files, overrides.get("amplifier"), namespace)
-    mismatches = amplifier_mismatches(dict(driver, drive_mode=drive_mode), dict(amplifier, drive_mode=drive_mode))
-    if mismatches:
-        raise GraphError("--hardware daq: the driver would publish drive limits of another amplifier than the "
-                         f"emulated one ({'; '.join(mismatches)}): give both sections the same values")
-    args = ["--namespace", namespace, "--drive-mode", drive_mode, "--clock", "paced",
-            "--sensor-gain-um-per-v", repr(float(driver["sensor_gain_um_per_v"])),
-            "--sensor-offset-um", repr(float(driver["sensor_offset_um"]))]
-    for f in files:
-        args += ["--params-file", str(f)]
-    for node in ("amplifier", "tube_sim"):
-        for name, value in (overrides.get(node) or {}).items():
-            args += ["-p", f"{node}.{name}:={json.dumps(value)}"]  # JSON is YAML
+    axes = [a.rstrip("/") for a in driver["axes"] or []]
+    per_axis = axis_overrides or {}
+    for ns in axes or [namespace]:
+        own = per_axis.get(ns, overrides)
+        amplifier = node_params("amplifier", files, own.get("amplifier"), ns)
+        mismatches = amplifier_mismatches(dict(driver, drive_mode=drive_mode),
+                                          dict(amplifier, drive_mode=drive_mode))
+        if mismatches:
+            raise GraphError("--hardware daq: the driver would publish drive limits of another amplifier than the "
+                             f"emulated one{f' of {ns}' if axes else ''} ({'; '.join(mismatches)}): give both "
+                             "sections the same values")
+    args = (["--axes", ",".join(axes)] if axes else ["--namespace", namespace]) + [
+        "--drive-mode", drive_mode, "--clock", "paced",
+        "--sensor-gain-um-per-v", repr(float(driver["sensor_gain_um_per_v"])),
+        "--sensor-offset-um", repr(float(driver["sensor_offset_um"]))]
+    height = driver["height_channel"].strip()
+    if height:
+        # The emulated z signal is scaled as the driver reads it: the height it publishes is the sample's.
+        args += ["--height-channel", height.rsplit("/", 1)[-1],
+                 "--height-gain-um-per-v", repr(float(driver["height_gain_um_per_v"])),
+                 "--height-offset-um", repr(float(driver["height_offset_um"])),
+                 "--height-namespace", posixpath.dirname(driver["height_topic"].strip()) or namespace]
     log_path = None
     if log_dir is not None:
         Path(log_dir).mkdir(parents=True, exist_ok=True)
         log_path = Path(log_dir) / "daq_emulator.log"
+    if per_axis:
+        files = files + [_axis_params_file(per_axis, log_dir)]
+    for f in files:
+        args += ["--params-file", str(f)]
+    for node in ("probe_sim",) + (() if per_axis else ("amplifier", "tube_sim")):
+        for name, value in (overrides.get(node) or {}).items():
+            args += ["-p", f"{node}.{name}:={json.dumps(value)}"]  # JSON is YAML
     # On a two-host rig it runs on host B, beside the driver (it listens on loopback there).
     with EmulatorProcess(*args, log_path=log_path, command_prefix=command_prefix("daq_emulator")) as emu:
         yield _at_card_rate(driver, {"daq_driver": {"grpc_address": emu.address, "realtime": False}})
+
+
+def _axis_params_file(axis_overrides: dict, log_dir) -> Path:
+    """The axes' own amplifier and tube_sim values as one parameter file (``/<axis>/<node>`` sections)."""
+    folder = Path(log_dir) if log_dir is not None else Path(tempfile.mkdtemp(prefix="piezo_axes_"))
+    folder.mkdir(parents=True, exist_ok=True)
+    sections = {f"{ns.rstrip('/')}/{node}": {"ros__parameters": dict(over[node])}
+                for ns, over in axis_overrides.items() for node in ("amplifier", "tube_sim") if over.get(node)}
+    path = folder / "emulator_axes.yaml"
+    path.write_text(json.dumps(sections, indent=1) + "\n")  # JSON is YAML, and every string stays quoted
+    return path
 
 
 def _at_card_rate(driver: dict, added: dict) -> dict:

@@ -12,12 +12,25 @@ the topography in a bag, and images one frame from the bag with the offline code
 
 ``--quick``: 75 Hz only. ``--compare-offline`` also runs each configuration through the offline
 chain (:func:`~piezo_experiments.raster.offline.method_grid`'s core) and reports the largest
-difference of any metric (0 expected: the same cores on the same samples). ``--hardware daq`` is
-refused (exit 2): the DAQ driver has no height channel yet.
+difference of any metric (0 expected: the same cores on the same samples).
+
+``--hardware daq``: both axes and the height through ``daq_driver`` and a ``daq_emulator`` with two
+tubes and the grating (:mod:`~piezo_experiments.raster.scan_graph`), at the card's 62.5 kS/s, 64 x 64
+pixels (piezo_daq's ``raster_two_axes.yaml``). A requested line rate that is no whole multiple of 4
+samples there becomes the nearest that is (:func:`~piezo_experiments.raster.recorded.nearest_line_rate_hz`:
+75 Hz -> 75.12 Hz), said on stderr and in each row (``requested_line_rate_hz``). The images and their
+metrics are formed as with sim (height and measured positions); the path linearity, which needs the
+tip's true path, is the measured path's there (``path_from``). ``--compare-sim`` also runs each
+configuration through the simulated graph with the same files (so the same rate, raster and seeds)
+and reports, per row, the relative difference of the table's metrics and the path linearity
+(:data:`COMPARED`, ``sim_relative_difference``; the simulator's path linearity then from its measured
+path too; values below :data:`FLOOR_STEPS` converter steps compared to those); exit 1 if one exceeds
+:data:`SIM_TOLERANCE` (5 %).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import sys
 import time
@@ -40,10 +53,11 @@ from piezo_experiments.raster.outputs import (
     write_run_images,
     write_table,
 )
-from piezo_experiments.raster.recorded import PROBE_NAMESPACE
+from piezo_experiments.raster.recorded import AXIS_NAMESPACES, PROBE_NAMESPACE, nearest_line_rate_hz
 from piezo_experiments.raster.scan_graph import raster_files, raster_scan, run_raster_graph, scan_overrides
 
-__all__ = ["LINE_RATES_HZ", "QUICK_LINE_RATES_HZ", "cmd_raster", "metric_difference", "register"]
+__all__ = ["LINE_RATES_HZ", "QUICK_LINE_RATES_HZ", "SIM_TOLERANCE", "cmd_raster", "metric_difference", "register",
+           "relative_differences"]
 
 LINE_RATES_HZ = (10.0, 25.0, 75.0, 150.0)
 QUICK_LINE_RATES_HZ = (75.0,)
@@ -51,6 +65,20 @@ QUICK_LINE_RATES_HZ = (75.0,)
 LABELS = {"voltage_dc": "voltage, DC gain", "voltage_ff": "voltage, optimal", "charge_dc": "charge, DC gain",
           "charge_ff": "charge, optimal"}
 EXIT_BAD_ARGUMENTS = 2
+#: ``--compare-sim``: the largest relative difference of a metric, DAQ against simulator.
+SIM_TOLERANCE = 0.05
+#: The metrics ``--compare-sim`` compares, ``(kind, direction, name)``: docs/results.md's table (trace
+#: images) and the path linearity (the measured path's on both sides).
+COMPARED = (("open_loop", "trace", "linearity_x_percent"), ("open_loop", "trace", "pitch_error_x_percent"),
+            ("open_loop", "trace", "linearity_y_percent"), ("open_loop", None, "trace_retrace_offset_nm"),
+            ("open_loop", "trace", "rms_height_error_nm"), ("measured", "trace", "linearity_x_percent"),
+            ("measured", "trace", "rms_height_error_nm"), (None, None, "path_linearity_x_percent"),
+            (None, None, "path_linearity_y_percent"))
+#: The card's converters (16 bits over +-ai_range_v).
+ADC_BITS = 16
+#: Below this many converter steps a metric is compared to the steps, not to its own value: a value that
+#: is 0 in simulation and one step on the card (the card quantises, the ideal path does not) is then 5 %.
+FLOOR_STEPS = 20
 
 
 def metric_difference(a, b) -> float:
@@ -71,6 +99,35 @@ def metric_difference(a, b) -> float:
     return abs(fa - fb)
 
 
+def relative_differences(row: dict, reference: dict, floor_percent: float = 0.0, floor_nm: float = 0.0) -> dict:
+    """``{metric: |row - reference| / max(|reference|, floor)}`` over :data:`COMPARED` (``kind.direction.name``).
+
+    ``floor_percent`` (metrics in % of the scan) and ``floor_nm`` (in nm) are the smallest values a
+    difference is taken relative to. Equal values give 0 (also both NaN); NaN against a number, inf.
+    """
+    out = {}
+    for kind, direction, name in COMPARED:
+        a, b = (m[name] if kind is None else (m[kind] if direction is None else m[kind][direction])[name]
+                for m in (row, reference))
+        fa, fb = (math.nan if v is None else float(v) for v in (a, b))
+        key = ".".join(p for p in (kind, direction, name) if p)
+        scale = max(abs(fb), floor_percent if name.endswith("_percent") else floor_nm)
+        if fa == fb or (math.isnan(fa) and math.isnan(fb)):
+            out[key] = 0.0
+        elif scale == 0 or math.isnan(fa) or math.isnan(fb):
+            out[key] = math.inf
+        else:
+            out[key] = abs(fa - fb) / scale
+    return out
+
+
+def _floors(files, overrides: dict, scan) -> tuple[float, float]:
+    """(% of the x scan, nm): :data:`FLOOR_STEPS` steps of the driver's position sensor channel."""
+    driver = resolve("daq_driver", AXIS_NAMESPACES["x"], files, overrides=overrides.get("daq_driver"))
+    step_um = 2.0 * float(driver["ai_range_v"]) / 2 ** ADC_BITS * abs(float(driver["sensor_gain_um_per_v"]))
+    return 100.0 * FLOOR_STEPS * step_um / scan.scan_size_um[0], 1e3 * FLOOR_STEPS * step_um
+
+
 def _line_rates(text: str) -> list[float]:
     try:
         rates = [float(v) for v in text.replace(",", " ").split()]
@@ -88,26 +145,33 @@ def _refuse(message: str) -> int:
 
 
 def cmd_raster(args) -> int:
-    if args.hardware == "daq":
-        return _refuse("--hardware daq: the DAQ driver has no height channel yet (the topography comes from "
-                       "probe_sim, which reads the simulated tubes' true position); use --hardware sim")
-    rates = list(QUICK_LINE_RATES_HZ) if args.quick else _line_rates(args.line_rates)
+    daq = args.hardware == "daq"
+    if args.compare_sim and not daq:
+        return _refuse("--compare-sim compares --hardware daq with the simulator: give --hardware daq")
+    requested = list(QUICK_LINE_RATES_HZ) if args.quick else _line_rates(args.line_rates)
     methods = {k: paper.METHODS[k] for k in (args.methods.split(",") if args.methods else paper.METHODS)
                if k in paper.METHODS}
     unknown = sorted(set((args.methods or "").split(",")) - set(paper.METHODS) - {""})
     if unknown or not methods:
         return _refuse(f"--methods: unknown {unknown}; choose from {', '.join(paper.METHODS)}")
     user_files = params_path(args.params or "paper.yaml")
-    files = raster_files(user_files)
+    files = raster_files(user_files, args.hardware)
     try:
         overrides = parse_overrides(args.param)
         check_overrides(overrides)
         sample = sample_from_params(resolve("probe_sim", PROBE_NAMESPACE, files, overrides=overrides.get("probe_sim")))
+        rates = _valid_rates(requested, files, overrides) if daq else requested
         scans = {f: raster_scan(files, _with_scan(overrides, f, args.lines)) for f in rates}
     except ValueError as exc:
         return _refuse(str(exc))
     if not isinstance(sample, Grating):
         return _refuse(f"the metrics need a grating sample (probe_sim sample: grating), got {type(sample).__name__}")
+    asked = dict(zip(rates, requested, strict=True))
+    for f, want in asked.items():
+        if f != want:
+            print(f"--hardware daq: {want:g} Hz is {scans[f].sample_rate_hz / want:.1f} samples per line at "
+                  f"{scans[f].sample_rate_hz:g} S/s: running {f:.6g} Hz ({scans[f].line_samples} samples, "
+                  "the nearest whole multiple of 4)", file=sys.stderr, flush=True)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.monotonic()
@@ -117,14 +181,26 @@ def cmd_raster(args) -> int:
             for key, (drive, feedforward) in methods.items():
                 label = run_label(key, f)
                 run, facts = run_raster_graph(session, drive, feedforward, files, _with_scan(overrides, f, args.lines),
-                                              out / "bags" / label, log_dir=out / "logs" / label)
+                                              out / "bags" / label, log_dir=out / "logs" / label,
+                                              hardware=args.hardware)
                 images[(key, f)] = raster_images(run, sample)
                 row = {"method": key, "scan": f"{f:g}Hz", "line_rate_hz": f, "drive": drive,
                        "feedforward": feedforward, **run_metrics(run, sample, images[(key, f)]), "graph": facts}
+                if daq:
+                    row = {**row, "hardware": "daq", "requested_line_rate_hz": asked[f]}
                 if args.compare_offline:
                     offline = run_metrics(run_raster(scans[f], sample, drive, feedforward, files[1:],
                                                      _chain(overrides, f, args.lines)), sample)
                     row["offline_difference"] = metric_difference({k: row[k] for k in offline}, offline)
+                if args.compare_sim:
+                    sim_run, _ = run_raster_graph(session, drive, feedforward, files,
+                                                  _with_scan(overrides, f, args.lines), out / "bags" / f"sim_{label}",
+                                                  log_dir=out / "logs" / f"sim_{label}", hardware="sim")
+                    # The simulator's path linearity from its measured path too: the same quantity as the DAQ's.
+                    sim_run = dataclasses.replace(sim_run, true_um=sim_run.measured_um, path_from="measured_position")
+                    row["sim"] = run_metrics(sim_run, sample)
+                    row["sim_relative_difference"] = relative_differences(row, row["sim"],
+                                                                          *_floors(files, overrides, scans[f]))
                 rows.append(row)
                 paths = write_run_images(out / "gwy", key, f, images[(key, f)], {"drive": drive,
                                                                                   "feedforward": feedforward})
@@ -133,20 +209,44 @@ def cmd_raster(args) -> int:
                       f"{t['linearity_x_percent']:6.2f} %, reconstructed {m['linearity_x_percent']:6.3f} %"
                       f"  (graph {facts['wall_time_s']:.1f} s, {len(paths)} .gwy"
                       + (f", offline difference {row['offline_difference']:.3g}" if args.compare_offline else "")
-                      + ")", flush=True)
+                      + (f", largest relative difference to sim {max(row['sim_relative_difference'].values()):.2%}"
+                         if args.compare_sim else "") + ")", flush=True)
     pngs = {kind: str(figure_grid(out / f"raster_{kind}.png", kind, images, {k: LABELS[k] for k in methods}, rates,
                                   sample.levels_um)) for kind in IMAGE_KINDS}
-    summary = {"line_rates_hz": rates, "methods": list(methods), "lines": next(iter(scans.values())).lines,
-               "pixels_per_line": next(iter(scans.values())).pixels_per_line, "params": [str(p) for p in files],
+    summary = {"hardware": args.hardware, "line_rates_hz": rates, "methods": list(methods),
+               "lines": next(iter(scans.values())).lines,
+               "pixels_per_line": next(iter(scans.values())).pixels_per_line,
+               "sample_rate_hz": next(iter(scans.values())).sample_rate_hz, "params": [str(p) for p in files],
                "figures": pngs, "wall_time_s": round(time.monotonic() - t0, 2), "out": str(out)}
+    if daq:
+        summary["requested_line_rates_hz"] = requested
+        summary["path_linearity_from"] = "measured_position"
     if args.compare_offline:
         summary["max_offline_difference"] = max(r["offline_difference"] for r in rows)
+    if args.compare_sim:
+        summary["max_sim_relative_difference"] = max(max(r["sim_relative_difference"].values()) for r in rows)
+        summary["sim_tolerance"] = SIM_TOLERANCE
     json_path, csv_path = write_table(out, rows, summary)
     summary.update({"metrics_json": str(json_path), "metrics_csv": str(csv_path)})
     print()
     print(markdown_table(rows, LABELS))
+    if args.compare_sim:
+        print("\nthe simulator, same files, rate and seeds:\n")
+        print(markdown_table([{**r, **r["sim"]} for r in rows], LABELS))
     print_json(summary)
-    return 1 if args.compare_offline and summary["max_offline_difference"] > 0 else 0
+    failed = (args.compare_offline and summary["max_offline_difference"] > 0) or \
+        (args.compare_sim and summary["max_sim_relative_difference"] > SIM_TOLERANCE)
+    return 1 if failed else 0
+
+
+def _valid_rates(requested: list[float], files, overrides: dict) -> list[float]:
+    """Each requested line rate as the nearest one the generators' rate makes (a whole multiple of 4 samples)."""
+    fs = float(resolve("trajectory_generator", AXIS_NAMESPACES["x"], files,
+                       overrides=overrides.get("trajectory_generator"))["sample_rate_hz"])
+    rates = [nearest_line_rate_hz(f, fs) for f in requested]
+    if len(set(rates)) != len(rates):
+        raise ValueError(f"--line-rates {requested} fall on the same rates at {fs:g} S/s: {rates}")
+    return rates
 
 
 def _with_scan(overrides: dict, line_rate_hz: float, lines: int | None) -> dict:
@@ -173,7 +273,11 @@ def register(sub) -> None:
     p.add_argument("--out", default="out/raster", help="output directory")
     p.add_argument("--domain-id", type=int, default=None, help="ROS_DOMAIN_ID for the runs' graphs")
     p.add_argument("--hardware", choices=("sim", "daq"), default="sim",
-                   help="sim: amplifier and tube_sim per axis, probe_sim; daq: not available yet (no height channel)")
+                   help="sim: amplifier and tube_sim per axis, probe_sim; daq: daq_driver (two axes, the height on "
+                        "ai2) against daq_emulator, at 62.5 kS/s, line rates moved to whole multiples of 4 samples")
+    p.add_argument("--compare-sim", action="store_true",
+                   help="with --hardware daq: also run the simulator with the same files, rate and seeds; exit 1 if "
+                        "a metric differs by more than 5 %%")
     p.add_argument("--compare-offline", action="store_true",
                    help="also run each configuration offline and report the largest metric difference")
     p.set_defaults(func=cmd_raster)

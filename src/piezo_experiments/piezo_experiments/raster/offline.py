@@ -60,6 +60,9 @@ class RasterRun:
         Height read at the true position [um].
     index : piezo_feedforward.raster.RasterIndex
         Where each sample belongs in the image.
+    path_from : str
+        The stream ``true_um`` holds: ``true_position``, or ``measured_position`` where no true
+        position exists (the DAQ); the path linearity is then the measured path's.
 
     """
 
@@ -69,6 +72,7 @@ class RasterRun:
     measured_um: np.ndarray
     topography_um: np.ndarray
     index: object
+    path_from: str = "true_position"
 
 
 def lead_samples(scan) -> int:
@@ -184,13 +188,17 @@ def path_linearity_percent(run: RasterRun, axis: int = 0, direction: str = "trac
 def run_metrics(run: RasterRun, sample, images: dict | None = None) -> dict:
     """The metrics of one run, offline or recorded through the graph.
 
-    ``{'open_loop': pair_metrics, 'measured': pair_metrics, 'path_linearity_x_percent', 'path_linearity_y_percent'}``;
+    ``{'open_loop': pair_metrics, 'measured': pair_metrics, 'path_linearity_x_percent', 'path_linearity_y_percent'}``
+    (and ``'path_from'``, the stream the path linearity used, where it is not the true position);
     ``images`` is :func:`raster_images` of the run if it was formed already.
     """
     images = raster_images(run, sample) if images is None else images
-    return {**raster_metrics(images, sample),
-            "path_linearity_x_percent": path_linearity_percent(run, 0),
-            "path_linearity_y_percent": path_linearity_percent(run, 1)}
+    out = {**raster_metrics(images, sample),
+           "path_linearity_x_percent": path_linearity_percent(run, 0),
+           "path_linearity_y_percent": path_linearity_percent(run, 1)}
+    if run.path_from != "true_position":
+        out["path_from"] = run.path_from
+    return out
 
 
 def method_grid(scans: dict, sample, methods: dict, params_files=(), overrides: dict | None = None,

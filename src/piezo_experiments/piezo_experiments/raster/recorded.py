@@ -7,6 +7,11 @@ positions. The recorder keeps, per axis, ``desired_position``, ``measured_positi
 ``true_position``, and ``/piezo_z/topography``: every stream an image needs, on the shared
 sample clock.
 
+With the DAQ (``--hardware daq``) the driver in ``/piezo_x`` drives both axes and reads the height
+(``/piezo_z/topography``, sample-aligned with both measured positions); nothing publishes a true
+position, so the recorder keeps desired and measured position only, and the frame's "true" path is
+the measured one (:data:`PATH_FROM`).
+
 :func:`raster_run_from_bag` turns one recorded frame into the :class:`~.offline.RasterRun` that
 the offline chain builds, so that both go through the same image and metric functions
 (:func:`~.offline.run_metrics`).
@@ -21,24 +26,44 @@ from piezo_feedforward.raster import RasterScan
 
 from piezo_experiments.raster.offline import RasterRun
 
-__all__ = ["AXIS_NAMESPACES", "PROBE_NAMESPACE", "STREAMS", "raster_run_from_bag", "recorded_topics",
-           "scan_from_generators"]
+__all__ = ["AXIS_NAMESPACES", "PATH_FROM", "PROBE_NAMESPACE", "STREAMS", "nearest_line_rate_hz", "raster_run_from_bag",
+           "recorded_topics", "scan_from_generators", "streams"]
 
 #: The fast (x) and the slow (y) axis' graphs.
 AXIS_NAMESPACES = {"x": "/piezo_x", "y": "/piezo_y"}
 #: probe_sim's namespace (its x_topic and y_topic default to the axes' true_position).
 PROBE_NAMESPACE = "/piezo_z"
-#: What an image needs from each axis.
+#: What an image needs from each axis (with the simulated tubes).
 STREAMS = ("desired_position", "measured_position", "true_position")
+#: Which stream gives the tip's path (``RasterRun.true_um``, the path linearity) per hardware side.
+PATH_FROM = {"sim": "true_position", "daq": "measured_position"}
 
 # RasterScan's arguments from the generator's raster_* parameters: the same on both axes (size and
 # offset are per axis).
 _SHARED = ("lines", "pixels_per_line", "line_rate_hz", "fast_shape", "slow_shape", "step_fraction", "flyback_lines")
 
 
-def recorded_topics() -> list[str]:
-    """The absolute topics the raster's recorder keeps: three per axis, then the topography."""
-    return [f"{ns}/{s}" for ns in AXIS_NAMESPACES.values() for s in STREAMS] + [f"{PROBE_NAMESPACE}/topography"]
+def streams(hardware: str = "sim") -> tuple[str, ...]:
+    """The streams recorded per axis: with ``daq`` no ``true_position`` (the driver has none)."""
+    return tuple(s for s in STREAMS if s != "true_position" or PATH_FROM[hardware] == "true_position")
+
+
+def recorded_topics(hardware: str = "sim") -> list[str]:
+    """The absolute topics the raster's recorder keeps: :func:`streams` per axis, then the topography."""
+    return [f"{ns}/{s}" for ns in AXIS_NAMESPACES.values() for s in streams(hardware)] + \
+        [f"{PROBE_NAMESPACE}/topography"]
+
+
+def nearest_line_rate_hz(line_rate_hz: float, sample_rate_hz: float, multiple: int = 4) -> float:
+    """The line rate nearest ``line_rate_hz`` whose line is a whole ``multiple`` of samples at ``sample_rate_hz``.
+
+    The raster's smoothed fast axis needs a multiple of 4 samples per line
+    (:class:`piezo_feedforward.raster.RasterScan`): 75 Hz is 833.3 samples at the DAQ's 62.5 kS/s,
+    and becomes 62500 / 832 = 75.12 Hz; a rate that already fits is returned unchanged.
+    """
+    line_samples = max(multiple, multiple * round(sample_rate_hz / line_rate_hz / multiple))
+    exact = sample_rate_hz / line_samples
+    return float(line_rate_hz) if abs(exact - line_rate_hz) <= 1e-9 * line_rate_hz else exact
 
 
 def scan_from_generators(x_params: dict, y_params: dict) -> RasterScan:
@@ -60,8 +85,11 @@ def scan_from_generators(x_params: dict, y_params: dict) -> RasterScan:
                       harmonics=x_params["harmonics"], sample_rate_hz=x_params["sample_rate_hz"])
 
 
-def raster_run_from_bag(bag_dir, scan: RasterScan, frame_first_sample: int) -> RasterRun:
+def raster_run_from_bag(bag_dir, scan: RasterScan, frame_first_sample: int, hardware: str = "sim") -> RasterRun:
     """The frame that starts at ``frame_first_sample`` (a multiple of the frame) as a :class:`RasterRun`.
+
+    ``hardware`` says what was recorded (:func:`recorded_topics`); with ``daq`` the run's true path
+    is its measured path (``RasterRun.path_from``).
 
     Raises
     ------
@@ -76,7 +104,7 @@ def raster_run_from_bag(bag_dir, scan: RasterScan, frame_first_sample: int) -> R
     if frame_first_sample % scan.frame_samples:
         raise ValueError(f"frame_first_sample {frame_first_sample} is not on a frame boundary "
                          f"(frames of {scan.frame_samples} samples)")
-    topics = recorded_topics()
+    topics = recorded_topics(hardware)
     series = load_waveforms(bag_dir, topics)
     n = scan.image_samples
     # Every topic must hold the whole frame: a lost block would leave pixels of one image empty.
@@ -89,5 +117,6 @@ def raster_run_from_bag(bag_dir, scan: RasterScan, frame_first_sample: int) -> R
     def axes(stream: str) -> np.ndarray:
         return np.vstack([arrays[f"{ns}/{stream}"] for ns in AXIS_NAMESPACES.values()])
 
-    return RasterRun(scan, axes("desired_position"), axes("true_position"), axes("measured_position"),
-                     arrays[f"{PROBE_NAMESPACE}/topography"], scan.index(frame_first_sample, n))
+    path = PATH_FROM[hardware]
+    return RasterRun(scan, axes("desired_position"), axes(path), axes("measured_position"),
+                     arrays[f"{PROBE_NAMESPACE}/topography"], scan.index(frame_first_sample, n), path_from=path)

@@ -24,6 +24,15 @@ configuration, exactly (a topic-level test checks it).
 
 Batch mode (the generators paced by the measured position, no wall clock): a run's samples do not
 depend on the machine's load, only its duration does.
+
+**With the DAQ** (``hardware='daq'``): the same two chains without amplifier and tube_sim; one
+``daq_driver`` in ``/piezo_x`` (``piezo_daq``'s ``config/raster_two_axes.yaml``: both axes, the
+height on ai2) drives both and publishes both measured positions and ``/piezo_z/topography``, against
+a ``daq_emulator`` with two tubes and the sample (:func:`piezo_experiments.hardware.hardware_side`,
+each axis' tube_sim values, the y seed + 1 too, and the run's ``probe_sim`` values). No probe_sim,
+no true position: the recorder keeps :func:`~.recorded.recorded_topics` ``('daq')``. The files are
+``params.yaml``, ``daq.yaml`` (62.5 kS/s), ``raster.yaml``, ``raster_two_axes.yaml`` (64 x 64
+pixels), then the run's (:func:`raster_files`).
 """
 
 from __future__ import annotations
@@ -35,13 +44,21 @@ import shutil
 import signal
 from pathlib import Path
 
-from piezo_bringup.graph import NodeSpec, check_overrides, default_params_file, positioning_graph
+from piezo_bringup.graph import (
+    NodeSpec,
+    check_overrides,
+    default_params_file,
+    hardware_params_files,
+    positioning_graph,
+)
 from piezo_bringup.graph_run import GraphSession, run_until
+from piezo_bringup.launcher import GraphError
 from piezo_bringup.processes import GraphProcesses
 from piezo_model.parameters import resolve
 from piezo_waveform.ros_glue import waveform_qos
 
 from piezo_experiments.common import DRIVE, FEEDFORWARD
+from piezo_experiments.hardware import hardware_side
 from piezo_experiments.raster.offline import PREVIEW_MARGIN_SAMPLES, RasterRun, frame_start_sample, lead_samples
 from piezo_experiments.raster.recorded import (
     AXIS_NAMESPACES,
@@ -53,15 +70,34 @@ from piezo_experiments.raster.recorded import (
 from piezo_msgs.msg import Waveform
 
 __all__ = ["GraphRaster", "NamespacedGraphs", "raster_files", "raster_graphs", "raster_scan", "run_raster_graph",
-           "scan_overrides"]
+           "scan_overrides", "two_axes_driver_file"]
 
 #: The readers of ``topography``: the recorder and the experiment's own probe (it says when the frame is in).
 TOPOGRAPHY_READERS = 2
 
 
-def raster_files(params_files=()) -> list[Path]:
-    """Parameter files of both chains: the shipped params.yaml and raster.yaml, then the run's."""
+def two_axes_driver_file() -> Path:
+    """piezo_daq's ``config/raster_two_axes.yaml`` (source tree or installed share directory)."""
+    import piezo_daq
+
+    candidate = Path(piezo_daq.__file__).resolve().parent.parent / "config" / "raster_two_axes.yaml"
+    if candidate.is_file():
+        return candidate
+    from ament_index_python.packages import get_package_share_directory  # only on an installed overlay
+
+    return Path(get_package_share_directory("piezo_daq")) / "config" / "raster_two_axes.yaml"
+
+
+def raster_files(params_files=(), hardware: str = "sim") -> list[Path]:
+    """Parameter files of both chains: the shipped params.yaml and raster.yaml, then the run's.
+
+    With ``hardware='daq'``: params.yaml, daq.yaml (the card's rate), raster.yaml, piezo_daq's
+    raster_two_axes.yaml (the driver's two axes and height channel, its raster), then the run's.
+    """
     shipped = default_params_file()
+    if hardware == "daq":
+        return [shipped, *hardware_params_files("daq"), shipped.parent / "raster.yaml", two_axes_driver_file(),
+                *[Path(p) for p in params_files]]
     return [shipped, shipped.parent / "raster.yaml", *[Path(p) for p in params_files]]
 
 
@@ -101,6 +137,10 @@ class GraphRaster:
         The generators' first sample, and the first sample of the imaged frame.
     duration_s : float
         The generators' signal [s].
+    axis_overrides : dict
+        ``{axis namespace: overrides}`` each axis' chain got (with the DAQ the emulator's tubes take them).
+    hardware : str
+        ``sim`` or ``daq``.
 
     """
 
@@ -109,13 +149,17 @@ class GraphRaster:
     stream_first_sample: int
     frame_first_sample: int
     duration_s: float
+    axis_overrides: dict = dataclasses.field(default_factory=dict)
+    hardware: str = "sim"
 
 
-def raster_graphs(drive: str, feedforward: str, files, overrides: dict | None, bag_dir) -> GraphRaster:
-    """The three graphs of one run of ``drive`` x ``feedforward`` (command-line names), recording to ``bag_dir``.
+def raster_graphs(drive: str, feedforward: str, files, overrides: dict | None, bag_dir,
+                  hardware: str = "sim") -> GraphRaster:
+    """The graphs of one run of ``drive`` x ``feedforward`` (command-line names), recording to ``bag_dir``.
 
     ``overrides`` is ``{node: {param: value}}``: the chain nodes' go to both axes (with the raster's
-    own, :func:`scan_overrides`), ``probe_sim``'s to probe_sim.
+    own, :func:`scan_overrides`), ``probe_sim``'s to probe_sim (with ``hardware='daq'``, to the
+    emulator's sample, :func:`run_raster_graph`), ``daq_driver``'s to the driver in ``/piezo_x``.
     """
     overrides = {k: dict(v) for k, v in (overrides or {}).items()}
     probe = overrides.pop("probe_sim", {})
@@ -127,24 +171,32 @@ def raster_graphs(drive: str, feedforward: str, files, overrides: dict | None, b
     fs, block = float(gen["sample_rate_hz"]), int(gen["block_size"])
     # As long as the offline chain runs: the lead, the frame and the feedforward's preview.
     duration_s = (lead + scan.image_samples + PREVIEW_MARGIN_SAMPLES + 4 * block) / fs
-    run = {"trajectory_generator": {"start_sample": frame_first - lead, "duration_s": duration_s, "realtime": False},
-           "tube_sim": {"publish_true_position": True}}
+    run = {"trajectory_generator": {"start_sample": frame_first - lead, "duration_s": duration_s, "realtime": False}}
+    if hardware == "sim":
+        run["tube_sim"] = {"publish_true_position": True}
+    else:
+        # The driver's height goes to the recorder and the experiment's probe, as probe_sim's does.
+        run["daq_driver"] = {"height_wait_for_subscribers": TOPOGRAPHY_READERS}
     x_over = _merge(overrides, run)
     seed = resolve("tube_sim", AXIS_NAMESPACES["x"], files, overrides=x_over.get("tube_sim"))["seed"]
     y_over = _merge(x_over, {"tube_sim": {"seed": int(seed) + 1}})   # the two sensors' noises differ, as offline
+    y_over.pop("daq_driver", None)
     drive_mode, ff_mode = DRIVE[drive], FEEDFORWARD[feedforward]
-    topics = recorded_topics()
+    topics = recorded_topics(hardware)
+    # With the DAQ the one driver, in x's graph, drives and reads both axes; y's graph has no hardware side.
     x = positioning_graph(drive_mode, ff_mode, x_over, with_monitor=False, with_recorder=True,
                           recorder_parameters={"output": str(bag_dir), "topics": topics}, params_files=files,
-                          namespace=AXIS_NAMESPACES["x"])
+                          namespace=AXIS_NAMESPACES["x"], hardware=hardware)
     # The recorder in /piezo_x reads y's desired and measured position: y's producers wait for it too.
     y = positioning_graph(drive_mode, ff_mode, y_over, with_monitor=False,
                           extra_subscribers={"desired_position": 1, "measured_position": 1}, params_files=files,
-                          namespace=AXIS_NAMESPACES["y"])
-    z = [NodeSpec("piezo_plant_sim", "probe_sim", "probe_sim",
-                  {"wait_for_subscribers": TOPOGRAPHY_READERS, **probe}, lifecycle=True)]
-    return GraphRaster({AXIS_NAMESPACES["x"]: x, AXIS_NAMESPACES["y"]: y, PROBE_NAMESPACE: z}, scan,
-                       frame_first - lead, frame_first, duration_s)
+                          namespace=AXIS_NAMESPACES["y"], hardware="sim" if hardware == "sim" else "external")
+    graphs = {AXIS_NAMESPACES["x"]: x, AXIS_NAMESPACES["y"]: y}
+    if hardware == "sim":
+        graphs[PROBE_NAMESPACE] = [NodeSpec("piezo_plant_sim", "probe_sim", "probe_sim",
+                                            {"wait_for_subscribers": TOPOGRAPHY_READERS, **probe}, lifecycle=True)]
+    axes = {AXIS_NAMESPACES["x"]: x_over, AXIS_NAMESPACES["y"]: y_over}
+    return GraphRaster(graphs, scan, frame_first - lead, frame_first, duration_s, axes, hardware)
 
 
 class NamespacedGraphs:
@@ -185,18 +237,41 @@ class NamespacedGraphs:
 
 
 def run_raster_graph(session: GraphSession, drive: str, feedforward: str, files, overrides: dict | None, bag_dir,
-                     log_dir=None, timeout_s: float | None = None) -> tuple[RasterRun, dict]:
+                     log_dir=None, timeout_s: float | None = None, hardware: str = "sim") -> tuple[RasterRun, dict]:
     """Run one method over one raster through the graph; ``(RasterRun of the recorded frame, run facts)``.
 
-    Raises GraphRunning if a graph runs in one of the namespaces, GraphError if a node dies or the
-    run times out (``timeout_s``, by default 60 s plus 20 x the signal's duration), LostSamples if
-    the bag misses samples of the frame.
+    ``hardware='daq'``: through the DAQ driver and an emulator this starts for the run and stops after
+    it (its log in ``log_dir``). Raises GraphRunning if a graph runs in one of the namespaces,
+    GraphError if a node dies or the run times out (``timeout_s``, by default 60 s plus 20 x the
+    signal's duration), LostSamples if the bag misses samples of the frame.
     """
     bag_dir = Path(bag_dir)
     if bag_dir.exists():
         shutil.rmtree(bag_dir)
     bag_dir.parent.mkdir(parents=True, exist_ok=True)
-    plan = raster_graphs(drive, feedforward, files, overrides, bag_dir)
+    plan = raster_graphs(drive, feedforward, files, overrides, bag_dir, hardware)
+    # The emulator's sample is probe_sim's: the run's probe_sim values go to it.
+    emulated = {**plan.axis_overrides[AXIS_NAMESPACES["x"]], "probe_sim": (overrides or {}).get("probe_sim", {})}
+    with hardware_side(hardware, DRIVE[drive], files[1:], emulated, AXIS_NAMESPACES["x"], log_dir,
+                       axis_overrides=plan.axis_overrides) as hw:
+        if hw:
+            plan = raster_graphs(drive, feedforward, files, _merge(overrides, hw), bag_dir, hardware)
+            if plan.scan.sample_rate_hz != raster_scan(files, overrides).sample_rate_hz:
+                raise GraphError("--hardware daq: the card makes another rate than the raster was planned at "
+                                 "(card_rate: follow); give the card's rate as sample_rate_hz")
+        wall_s, blocks = _run_plan(session, plan, files, log_dir, timeout_s)
+    run = raster_run_from_bag(bag_dir, plan.scan, plan.frame_first_sample, hardware)
+    facts = {"drive": drive, "feedforward": feedforward, "line_rate_hz": plan.scan.line_rate_hz,
+             "lines": plan.scan.lines, "pixels_per_line": plan.scan.pixels_per_line,
+             "sample_rate_hz": plan.scan.sample_rate_hz, "stream_first_sample": plan.stream_first_sample,
+             "frame_first_sample": plan.frame_first_sample, "frame_samples": plan.scan.frame_samples,
+             "signal_s": round(plan.duration_s, 4), "wall_time_s": round(wall_s, 3),
+             "topography_blocks": blocks, "hardware": hardware, "bag": str(bag_dir)}
+    return run, facts
+
+
+def _run_plan(session: GraphSession, plan: GraphRaster, files, log_dir, timeout_s: float | None) -> tuple[float, int]:
+    """Start the plan's graphs, run until the frame's topography is in; ``(wall time [s], topography blocks)``."""
     end = plan.frame_first_sample + plan.scan.image_samples
     state = {"end": 0, "blocks": 0}
 
@@ -217,11 +292,4 @@ def run_raster_graph(session: GraphSession, drive: str, feedforward: str, files,
                        subscriptions=[(Waveform, f"{PROBE_NAMESPACE}/topography", on_topography, waveform_qos())],
                        progress=lambda: f"topography up to sample {state['end']} of {end}",
                        procs_factory=procs_factory)
-    run = raster_run_from_bag(bag_dir, plan.scan, plan.frame_first_sample)
-    facts = {"drive": drive, "feedforward": feedforward, "line_rate_hz": plan.scan.line_rate_hz,
-             "lines": plan.scan.lines, "pixels_per_line": plan.scan.pixels_per_line,
-             "sample_rate_hz": plan.scan.sample_rate_hz, "stream_first_sample": plan.stream_first_sample,
-             "frame_first_sample": plan.frame_first_sample, "frame_samples": plan.scan.frame_samples,
-             "signal_s": round(plan.duration_s, 4), "wall_time_s": round(wall_s, 3),
-             "topography_blocks": state["blocks"], "bag": str(bag_dir)}
-    return run, facts
+    return wall_s, state["blocks"]
