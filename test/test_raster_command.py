@@ -113,7 +113,8 @@ def test_raster_writes_images_figures_and_a_table_whose_metrics_are_the_offline_
         assert topic in meta, topic
 
 
-def test_raster_on_the_daq_is_refused_until_it_has_a_height_channel(tmp_path):
-    proc = experiment("--hardware", "daq", "--out", str(tmp_path / "daq"))
+
+def test_compare_sim_without_the_daq_is_refused(tmp_path):
+    proc = experiment("--compare-sim", "--out", str(tmp_path / "sim"))
     assert proc.returncode == 2, (proc.returncode, proc.stdout, proc.stderr)
-    assert "height channel" in proc.stderr and not (tmp_path / "daq").exists()
+    assert "--compare-sim compares --hardware daq" in proc.stderr and not (tmp_path / "sim").exists()
