@@ -11,7 +11,7 @@ import math
 
 import numpy as np
 import pytest
-from piezo_bringup.analysis import LostSamples
+from piezo_bringup.analysis import AnalysisError, LostSamples
 from piezo_bringup.bagio import WAVEFORM_MSGTYPE, BagWriter, waveform_typestore
 from piezo_bringup.graph import default_params_file
 from piezo_bringup.offline_chain import node_parameters, simulate
@@ -136,6 +136,21 @@ def test_the_recorded_frame_is_read_back_as_a_raster_run_and_a_lost_block_is_nam
     _write_bag(tmp_path / "lossy", streams, start, 512, scan.sample_rate_hz, skip=("/piezo_y/true_position", 1024))
     with pytest.raises(LostSamples, match=rf"/piezo_y/true_position: 512 samples .* at {start + 1024}\.\."):
         raster_run_from_bag(tmp_path / "lossy", scan, first)
+
+
+def test_the_daq_bag_gives_the_measured_path_as_the_runs_path(tmp_path):
+    scan = RasterScan(lines=4, pixels_per_line=32, line_rate_hz=62500.0 / 416, sample_rate_hz=62500.0,
+                      flyback_lines=1)
+    streams = {t: np.arange(2 * scan.frame_samples) % 97 + 1000.0 * k for k, t in enumerate(recorded_topics("daq"))}
+    _write_bag(tmp_path / "bag", streams, 0, 512, scan.sample_rate_hz)
+    run = raster_run_from_bag(tmp_path / "bag", scan, scan.frame_samples, "daq")
+    assert isinstance(run, RasterRun) and run.path_from == "measured_position"
+    at = slice(scan.frame_samples, scan.frame_samples + scan.image_samples)
+    assert np.array_equal(run.true_um, run.measured_um)
+    assert np.array_equal(run.measured_um[1], streams["/piezo_y/measured_position"][at])
+    assert np.array_equal(run.topography_um, streams["/piezo_z/topography"][at])
+    with pytest.raises(AnalysisError, match="no messages on /piezo_x/true_position, /piezo_y/true_position"):
+        raster_run_from_bag(tmp_path / "bag", scan, scan.frame_samples)
 
 
 def test_metric_difference_is_the_largest_difference_and_infinite_where_the_metrics_do_not_correspond():
