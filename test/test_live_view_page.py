@@ -125,10 +125,11 @@ def test_the_page_shows_the_measured_trace_within_10_s_and_its_values_are_the_to
         http_port = free_port()
     measured = test_node.collect(Waveform, "measured_position")
     diags = test_node.collect(DiagnosticArray, "/diagnostics", 1000)
-    # Batch, as the other graph tests (a real-time graph on a loaded machine underruns, and then measured
-    # may not come for seconds); PIEZO_VIEW_PAGE_REALTIME=1 runs it in real time, as a person watches it
-    # (in batch desired and drive run seconds ahead of measured: the screenshot was taken in real time).
-    realtime = os.environ.get("PIEZO_VIEW_PAGE_REALTIME") == "1"
+    # Real time, as a person watches it and as the view is made for (2,000 points per second of signal):
+    # a batch graph runs several times faster than the view's sender, which then drops blocks between any
+    # two it sends (counted), so no two of its messages would be contiguous to compare.
+    # PIEZO_VIEW_PAGE_REALTIME=0 runs it in batch.
+    realtime = os.environ.get("PIEZO_VIEW_PAGE_REALTIME", "1") == "1"
     # 16 s of desired and drive kept in the view: in batch they run up to 8 s ahead of measured, and the
     # error and the loop are made where measured meets them.
     view = {"view_http_port": http_port, "history_samples": 1 << 20}
