@@ -33,6 +33,7 @@ import numpy as np
 from piezo_bringup.analysis import AnalysisError, complete_windows, load_run
 from piezo_bringup.graph import default_params_file, positioning_graph
 from piezo_bringup.graph_run import GraphSession, run_until
+from piezo_bringup.launcher import merge_overrides
 from piezo_feedforward.learning import period_statistics
 from piezo_feedforward.trajectories import MAX_CYCLES_PER_PERIOD, whole_sample_repeat
 from piezo_waveform.ros_glue import waveform_qos
@@ -49,7 +50,6 @@ from piezo_experiments.common import (
 )
 from piezo_experiments.hardware import hardware_side
 from piezo_experiments.records import config_fingerprint
-from piezo_experiments.runner import merge
 from piezo_msgs.msg import LearningState, Waveform
 
 matplotlib.use("Agg")
@@ -231,7 +231,7 @@ def run_ilc(drive: str, frequency_hz: float, iterations: int = 15, params_files=
                 (LearningState, f"{namespace}/learning_state", on_learning, 10)]
         with hardware_side(hardware, DRIVE[drive], params_files, overrides, namespace, out / "logs" / label) as hw:
             files = [default_params_file(), *params_files]
-            specs = positioning_graph(DRIVE[drive], "iterative", merge(overrides, hw), with_recorder=True,
+            specs = positioning_graph(DRIVE[drive], "iterative", merge_overrides(overrides, hw), with_recorder=True,
                                       hardware=hardware, recorder_parameters={"output": str(bag_dir), "topics": topics},
                                       extra_subscribers={"measured_position": 1}, params_files=files,
                                       namespace=namespace)

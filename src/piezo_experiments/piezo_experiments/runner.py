@@ -24,6 +24,7 @@ from pathlib import Path
 from piezo_bringup.analysis import analyse_bag
 from piezo_bringup.graph import default_params_file, positioning_graph
 from piezo_bringup.graph_run import GraphSession, run_until
+from piezo_bringup.launcher import merge_overrides
 from piezo_waveform.ros_glue import waveform_qos
 
 from piezo_experiments.common import DRIVE, FEEDFORWARD, RECORDED, node_params
@@ -66,14 +67,6 @@ class RunConfig:
         return max(3, int(self.measure_s * self.frequency_hz))
 
 
-def merge(*dicts) -> dict:
-    """``{node: params}`` dicts merged node by node, later ones winning."""
-    out: dict = {}
-    for d in dicts:
-        for node, params in (d or {}).items():
-            out.setdefault(node, {}).update(params)
-    return out
-
 
 def graph_overrides(cfg: RunConfig, fs: float, block: int) -> dict:
     """``{node: params}`` the run gives the graph on top of the params files."""
@@ -82,7 +75,7 @@ def graph_overrides(cfg: RunConfig, fs: float, block: int) -> dict:
     duration_s = measured_s + 0.25 + 2 * block / fs
     traj = {"frequency_hz": cfg.frequency_hz, "duration_s": duration_s, "start_sample": 0}
     traj.update(cfg.trajectory)
-    return merge({"trajectory_generator": traj,
+    return merge_overrides({"trajectory_generator": traj,
                   "tracking_monitor": {"range_um": cfg.range_um, "discard_periods": cfg.discard_periods}},
                  cfg.overrides)
 
@@ -123,7 +116,7 @@ def run_experiment(cfg: RunConfig, session: GraphSession, namespace: str = "/pie
             period = int(round(fs / cfg.frequency_hz)) if cfg.frequency_hz > 0 else None
             expected_blocks = math.ceil(round(duration_s * fs) / block)
             needed_end = (cfg.discard_periods + cfg.measured_periods) * period
-        specs = positioning_graph(drive, ff, merge(overrides, hw), with_recorder=True, hardware=cfg.hardware,
+        specs = positioning_graph(drive, ff, merge_overrides(overrides, hw), with_recorder=True, hardware=cfg.hardware,
                                   recorder_parameters={"output": str(bag_dir), "topics": topics},
                                   extra_subscribers={"measured_position": 1}, params_files=params_files,
                                   namespace=namespace)

@@ -52,7 +52,7 @@ from piezo_bringup.graph import (
     positioning_graph,
 )
 from piezo_bringup.graph_run import GraphSession, run_until
-from piezo_bringup.launcher import GraphError
+from piezo_bringup.launcher import GraphError, merge_overrides
 from piezo_bringup.processes import GraphProcesses
 from piezo_model.parameters import resolve
 from piezo_waveform.ros_glue import waveform_qos
@@ -107,14 +107,6 @@ def scan_overrides(line_rate_hz: float, lines: int | None = None) -> dict:
     if lines:
         raster["raster_lines"] = int(lines)
     return {"trajectory_generator": raster}
-
-
-def _merge(*dicts) -> dict:
-    out: dict = {}
-    for d in dicts:
-        for node, params in (d or {}).items():
-            out.setdefault(node, {}).update(params)
-    return out
 
 
 def raster_scan(files, overrides: dict | None = None):
@@ -177,9 +169,10 @@ def raster_graphs(drive: str, feedforward: str, files, overrides: dict | None, b
     else:
         # The driver's height goes to the recorder and the experiment's probe, as probe_sim's does.
         run["daq_driver"] = {"height_wait_for_subscribers": TOPOGRAPHY_READERS}
-    x_over = _merge(overrides, run)
+    x_over = merge_overrides(overrides, run)
     seed = resolve("tube_sim", AXIS_NAMESPACES["x"], files, overrides=x_over.get("tube_sim"))["seed"]
-    y_over = _merge(x_over, {"tube_sim": {"seed": int(seed) + 1}})   # the two sensors' noises differ, as offline
+    # The two sensors' noises differ, as offline.
+    y_over = merge_overrides(x_over, {"tube_sim": {"seed": int(seed) + 1}})
     y_over.pop("daq_driver", None)
     drive_mode, ff_mode = DRIVE[drive], FEEDFORWARD[feedforward]
     topics = recorded_topics(hardware)
@@ -255,7 +248,7 @@ def run_raster_graph(session: GraphSession, drive: str, feedforward: str, files,
     with hardware_side(hardware, DRIVE[drive], files[1:], emulated, AXIS_NAMESPACES["x"], log_dir,
                        axis_overrides=plan.axis_overrides) as hw:
         if hw:
-            plan = raster_graphs(drive, feedforward, files, _merge(overrides, hw), bag_dir, hardware)
+            plan = raster_graphs(drive, feedforward, files, merge_overrides(overrides, hw), bag_dir, hardware)
             if plan.scan.sample_rate_hz != raster_scan(files, overrides).sample_rate_hz:
                 raise GraphError("--hardware daq: the card makes another rate than the raster was planned at "
                                  "(card_rate: follow); give the card's rate as sample_rate_hz")
