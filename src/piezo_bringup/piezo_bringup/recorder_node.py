@@ -42,10 +42,12 @@ from diagnostic_msgs.msg import DiagnosticArray
 from piezo_model.parameters import RECORDER
 from piezo_waveform import ERROR
 from piezo_waveform.ros_glue import (
+    PROGRESS_LOG_DEPTH,
     WAVEFORM_QOS_DEPTH,
     DiagnosticsReporter,
     declare_parameters,
     latched_qos,
+    progress_log_qos,
     subscribe_waveform,
 )
 from piezo_waveform.sequencer import MAX_SAMPLE_INDEX, BlockSequencer
@@ -73,13 +75,15 @@ CLASSES = {"piezo_msgs/msg/Waveform": Waveform, "piezo_msgs/msg/TrackingReport":
            "piezo_msgs/msg/TrajectoryInfo": TrajectoryInfo, "piezo_msgs/msg/DriveLimits": DriveLimits,
            "piezo_msgs/msg/LearningState": LearningState, "diagnostic_msgs/msg/DiagnosticArray": DiagnosticArray}
 LATCHED = {"piezo_msgs/msg/TrajectoryInfo", "piezo_msgs/msg/DriveLimits"}
+#: Logs kept for late joiners (a recorder matched late still records every iteration).
+PROGRESS_LOGS = {"piezo_msgs/msg/LearningState"}
 #: The QoS the graph's publishers offer, recorded per topic as `ros2 bag record` does: `ros2 bag play`
 #: offers it again, and a latched topic replayed as volatile would not reach a transient-local reader.
 OFFERED_QOS = {"piezo_msgs/msg/Waveform": f"reliable,keep_last:{WAVEFORM_QOS_DEPTH}",
                "piezo_msgs/msg/TrajectoryInfo": "reliable,keep_last:1,transient_local",
                "piezo_msgs/msg/DriveLimits": "reliable,keep_last:1,transient_local",
                "piezo_msgs/msg/TrackingReport": "reliable,keep_last:100",
-               "piezo_msgs/msg/LearningState": "reliable,keep_last:10",
+               "piezo_msgs/msg/LearningState": f"reliable,keep_last:{PROGRESS_LOG_DEPTH},transient_local",
                "diagnostic_msgs/msg/DiagnosticArray": "reliable,keep_last:100"}
 
 
@@ -134,7 +138,7 @@ class Recorder(Node):
                 self.subs.append(subscribe_waveform(self, name, callback, self.diag, msg_type=cls, raw=True))
                 self.sequencers[name] = BlockSequencer(max_block_samples=MAX_SAMPLE_INDEX)
             else:
-                qos = latched_qos() if msgtype in LATCHED else 100
+                qos = latched_qos() if msgtype in LATCHED else progress_log_qos() if msgtype in PROGRESS_LOGS else 100
                 self.subs.append(self.create_subscription(cls, name, callback, qos, raw=True))
         self._guarded(self.writer.flush)   # sqlite3: the topics are committed before the first message
         self.flush_timer = self.create_timer(self.params["chunk_s"], lambda: self._guarded(self.writer.flush))

@@ -36,7 +36,7 @@ from piezo_bringup.graph_run import GraphSession, run_until
 from piezo_bringup.launcher import merge_overrides
 from piezo_feedforward.learning import period_statistics
 from piezo_feedforward.trajectories import MAX_CYCLES_PER_PERIOD, whole_sample_repeat
-from piezo_waveform.ros_glue import waveform_qos
+from piezo_waveform.ros_glue import progress_log_qos, waveform_qos
 
 from piezo_experiments.common import (
     DRIVE,
@@ -228,7 +228,7 @@ def run_ilc(drive: str, frequency_hz: float, iterations: int = 15, params_files=
         per_iter_s = (blocks_ahead * block + settle_samples + 4 * p) / fs
         timeout_s = timeout_s or 120.0 + 40.0 * (iterations + 2) * per_iter_s + 20.0 * final_periods * p / fs
         subs = [(Waveform, f"{namespace}/measured_position", on_measured, waveform_qos()),
-                (LearningState, f"{namespace}/learning_state", on_learning, 10)]
+                (LearningState, f"{namespace}/learning_state", on_learning, progress_log_qos())]
         with hardware_side(hardware, DRIVE[drive], params_files, overrides, namespace, out / "logs" / label) as hw:
             files = [default_params_file(), *params_files]
             specs = positioning_graph(DRIVE[drive], "iterative", merge_overrides(overrides, hw), with_recorder=True,

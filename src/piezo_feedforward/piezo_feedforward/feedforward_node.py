@@ -36,6 +36,7 @@ from piezo_waveform.ros_glue import (
     ParameterHandler,
     latched_qos,
     matched_publisher,
+    progress_log_qos,
     run_node,
     samples_of,
     subscribe_waveform,
@@ -81,7 +82,7 @@ class Feedforward(Node):
         self.create_subscription(TrajectoryInfo, "trajectory", self._on_trajectory, latched_qos())
         self.learning_pub = None
         if self.core.iterative:
-            self.learning_pub = self.create_publisher(LearningState, "learning_state", 10)
+            self.learning_pub = self.create_publisher(LearningState, "learning_state", progress_log_qos())
             subscribe_waveform(self, "measured_position", self._on_measured, self.diag)
         self.blocks_out = 0
         self._peak_shown_v: float | None = None

@@ -4,7 +4,7 @@ These six are the only modules of ``piezo_waveform`` that import rclpy; the rest
 
 - :mod:`~piezo_waveform.ros_topics`: waveform messages and QoS (:func:`waveform_qos`,
   :func:`waveform_msg`, :func:`samples_of`, :func:`subscribe_waveform`, :func:`latched_qos`,
-  :func:`drive_limits_msg`);
+  :func:`progress_log_qos`, :func:`drive_limits_msg`);
 - :mod:`~piezo_waveform.ros_parameters`: :func:`declare_parameters` and :class:`ParameterHandler`;
 - :mod:`~piezo_waveform.ros_diagnostics`: :class:`DiagnosticsReporter`;
 - :mod:`~piezo_waveform.ros_lifecycle`: :class:`ManagedWaveformNode`;
@@ -23,10 +23,12 @@ from piezo_waveform.ros_lifecycle import ManagedWaveformNode
 from piezo_waveform.ros_main import NAMESPACE_CHECKED_ENV, DuplicateNodeError, find_running, run_node
 from piezo_waveform.ros_parameters import ParameterHandler, declare_parameters, parameter_descriptor
 from piezo_waveform.ros_topics import (
+    PROGRESS_LOG_DEPTH,
     WAVEFORM_QOS_DEPTH,
     drive_limits_msg,
     latched_qos,
     matched_publisher,
+    progress_log_qos,
     samples_of,
     subscribe_waveform,
     waveform_msg,
@@ -34,8 +36,8 @@ from piezo_waveform.ros_topics import (
 )
 
 __all__ = [
-    "NAMESPACE_CHECKED_ENV", "WAVEFORM_QOS_DEPTH", "DiagnosticsReporter", "DuplicateNodeError", "ManagedWaveformNode",
-    "MatchedPublisher", "ParameterHandler", "declare_parameters", "drive_limits_msg", "find_running", "latched_qos",
-    "matched_publisher", "parameter_descriptor", "run_node", "samples_of", "subscribe_waveform", "waveform_msg",
-    "waveform_qos",
+    "NAMESPACE_CHECKED_ENV", "PROGRESS_LOG_DEPTH", "WAVEFORM_QOS_DEPTH", "DiagnosticsReporter", "DuplicateNodeError",
+    "ManagedWaveformNode", "MatchedPublisher", "ParameterHandler", "declare_parameters", "drive_limits_msg",
+    "find_running", "latched_qos", "matched_publisher", "parameter_descriptor", "progress_log_qos", "run_node",
+    "samples_of", "subscribe_waveform", "waveform_msg", "waveform_qos",
 ]

@@ -18,8 +18,8 @@ from piezo_msgs.msg import DriveLimits, Waveform
 from piezo_waveform.intake import ERROR, WARN
 from piezo_waveform.matched import MatchedPublisher
 
-__all__ = ["WAVEFORM_QOS_DEPTH", "drive_limits_msg", "latched_qos", "matched_publisher", "samples_of",
-           "subscribe_waveform", "waveform_msg", "waveform_qos"]
+__all__ = ["PROGRESS_LOG_DEPTH", "WAVEFORM_QOS_DEPTH", "drive_limits_msg", "latched_qos", "matched_publisher",
+           "progress_log_qos", "samples_of", "subscribe_waveform", "waveform_msg", "waveform_qos"]
 
 # Reliable, volatile, deep history: a subscriber that falls behind for a few seconds
 # (start-up, a GC pause, a busy core) still receives every block, and a node that
@@ -60,6 +60,20 @@ def latched_qos() -> QoSProfile:
     """QoS of a description a late joiner must still get (trajectory, drive_limits): the last one, kept."""
     return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
                       durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+
+#: Messages of a progress log (``learning_state``) its publisher keeps for late joiners.
+PROGRESS_LOG_DEPTH = 256
+
+
+def progress_log_qos() -> QoSProfile:
+    """QoS of a progress log a late joiner must still get whole (``learning_state``: one message an iteration).
+
+    Transient local: a reader whose match with the publisher comes late (discovery on a loaded
+    host can take seconds) still gets every state since the start, up to :data:`PROGRESS_LOG_DEPTH`.
+    """
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=PROGRESS_LOG_DEPTH,
+                      reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 
 def waveform_msg(first_sample: int, samples: np.ndarray, sample_rate: float, quantity: str, unit: str,
