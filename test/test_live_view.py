@@ -166,8 +166,10 @@ def test_a_protocol_client_gets_every_channel_decoded_against_its_schema_and_the
             assert any("Unknown channel ID: 7" in t for t in errors), client.statuses
             assert any("does not support parameters" in t for t in errors), client.statuses
             assert [(st["serviceId"], st["callId"]) for st in failed_calls] == [(1, 1)], client.statuses
+            # The diagnostics summary gathers every node's latest status: wait until tube_sim's is in it
+            # (its first status may come after the view's first summaries).
             assert test_node.spin_until(lambda: all(client.count(c) >= 2 for c in CHANNELS)
-                                        and client.count("measured") >= 60, 120, procs), \
+                                        and client.count("measured") >= 60 and _names_tube_sim(client), 120, procs), \
                 {c: client.count(c) for c in CHANNELS}
         finally:
             client.close()
@@ -204,7 +206,13 @@ def test_a_protocol_client_gets_every_channel_decoded_against_its_schema_and_the
         assert len(idx) <= 2000 * seconds + 2, (name, len(idx), seconds)
     limits = client.messages["drive_limits"][-1][1]
     assert limits["drive_quantity"] == "voltage" and limits["load_capacitance_f"] > 0
-    assert any(s["name"].endswith("tube_sim") for s in client.messages["diagnostics"][-1][1]["statuses"])
+    assert _names_tube_sim(client)
+
+
+def _names_tube_sim(client) -> bool:
+    """The client's latest diagnostics summary has a status of tube_sim."""
+    summaries = client.messages["diagnostics"]
+    return bool(summaries) and any(s["name"].endswith("tube_sim") for s in summaries[-1][1]["statuses"])
 
 
 def _view_serving(diags, port: int) -> bool:

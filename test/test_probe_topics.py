@@ -195,6 +195,34 @@ def test_a_block_the_y_axis_never_sends_is_reported_with_its_range(test_node, tm
         procs.stop()
 
 
+def test_cross_coupling_reads_the_height_where_the_coupled_tip_is_at_every_index(test_node, tmp_path):
+    t = test_node
+    procs = Processes()
+    try:
+        procs.start("piezo_plant_sim", "probe_sim", "/probe_coupled",
+                    ["x_topic:=/probe_coupled/x", "y_topic:=/probe_coupled/y", "wait_for_subscribers:=1",
+                     "coupling_x_to_y:=0.3", "coupling_y_to_x:=-0.1"], tmp_path / "probe.log")
+        topo = t.collect(Waveform, "/probe_coupled/topography")
+        pubs = {a: t.node.create_publisher(Waveform, f"/probe_coupled/{a}", waveform_qos()) for a in ("x", "y")}
+        t.lifecycle().activate("/probe_coupled/probe_sim", TIMEOUT_S)
+        assert t.spin_until(lambda: all(p.get_subscription_count() >= 1 for p in pubs.values())
+                            and t.node.count_publishers("/probe_coupled/topography") >= 1, TIMEOUT_S)
+        n, b = 6000, 1000
+        k = np.arange(n)
+        x = 1.8 * np.sin(2 * np.pi * k / 2000.0)       # three lines across the pits ...
+        y = 1.5 * k / n                                # ... while y climbs into the next row
+        for lo in range(0, n, b):
+            pubs["x"].publish(waveform(lo, x[lo:lo + b]))
+            pubs["y"].publish(waveform(lo, y[lo:lo + b]))
+        assert t.spin_until(lambda: covered(topo) >= n, TIMEOUT_S), covered(topo)
+        z = by_index(topo)
+        zs = np.array([z[i] for i in range(n)])
+        assert np.array_equal(zs, Grating().height_um(x - 0.1 * y, y + 0.3 * x))
+        assert np.count_nonzero(zs != Grating().height_um(x, y)) > 100   # the coupling moved edges
+    finally:
+        procs.stop()
+
+
 def _set(test_node, fqn: str, **values):
     """SetParametersAtomically on ``fqn``: the whole set is taken or refused, with the reason."""
     params = [Parameter(name=k, value=RclpyParameter(k, value=v).get_parameter_value()) for k, v in values.items()]

@@ -118,3 +118,29 @@ def test_compare_sim_without_the_daq_is_refused(tmp_path):
     proc = experiment("--compare-sim", "--out", str(tmp_path / "sim"))
     assert proc.returncode == 2, (proc.returncode, proc.stdout, proc.stderr)
     assert "--compare-sim compares --hardware daq" in proc.stderr and not (tmp_path / "sim").exists()
+
+
+def test_a_cross_coupled_scan_on_two_graphs_in_flight_is_offlines_and_an_absurd_coupling_is_refused(tmp_path, offline):
+    _, _, plain = offline
+    out = tmp_path / "coupled"
+    # Two methods, two graphs in flight (the second on a leased domain, booting while the first runs):
+    # every metric still the offline chain's.
+    proc = experiment("--methods", f"{METHOD},voltage_dc", "--line-rates", f"{RATE_HZ:g}", "--lines", str(LINES),
+                      "--out", str(out), "--jobs", "2", "--compare-offline", "-p", "probe_sim.coupling_x_to_y:=0.2")
+    assert proc.returncode == 0, (proc.stdout + proc.stderr)[-4000:]
+    summary = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert summary["graphs_in_flight"] == 2
+    assert summary["max_offline_difference"] == 0.0          # the offline chain's probe has the same coupling
+    rows = json.loads((out / "metrics.json").read_text())["rows"]
+    assert [r["method"] for r in rows] == [METHOD, "voltage_dc"]
+    assert all(r["offline_difference"] == 0.0 for r in rows)
+    row = rows[0]
+    # The tip 0.2 um off in y per um of x (rows sheared by up to 0.4 um, 40 % of the pitch): against
+    # the uncoupled grating, the height error grows; the tubes' own motion (and so the path
+    # linearity) is the uncoupled run's.
+    for kind in ("open_loop", "measured"):
+        assert row[kind]["trace"]["rms_height_error_nm"] > 1.5 * plain[kind]["trace"]["rms_height_error_nm"], kind
+    assert row["path_linearity_x_percent"] == plain["path_linearity_x_percent"]
+    refused = experiment("--methods", METHOD, "--out", str(tmp_path / "absurd"), "-p", "probe_sim.coupling_x_to_y:=0.9")
+    assert refused.returncode == 2 and "coupling_x_to_y" in refused.stderr, (refused.returncode, refused.stderr)
+    assert not (tmp_path / "absurd").exists()

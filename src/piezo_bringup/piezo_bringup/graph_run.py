@@ -49,7 +49,7 @@ class GraphSession:
     probe's own participant gets the same settings as the nodes (range, peers, Fast DDS profile).
     """
 
-    def __init__(self, domain_id: int | None = None, namespace: str = "/piezo"):
+    def __init__(self, domain_id: int | None = None, namespace: str = "/piezo", node_name: str = "piezo_experiment"):
         self.domain_id = experiment_domain_id() if domain_id is None else domain_id
         self.env = localhost_environment(self.domain_id)
         if os.environ.get("ROS_AUTOMATIC_DISCOVERY_RANGE") and os.environ.get("PIEZO_KEEP_DISCOVERY"):
@@ -65,7 +65,8 @@ class GraphSession:
         self.namespace = namespace
         self.context = rclpy.context.Context()
         rclpy.init(context=self.context, domain_id=self.domain_id, signal_handler_options=SignalHandlerOptions.NO)
-        self.node = rclpy.create_node("piezo_experiment", context=self.context)
+        # One name per session of a process: rosout keeps one publisher per logger name.
+        self.node = rclpy.create_node(node_name, context=self.context)
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
         self._checked = False

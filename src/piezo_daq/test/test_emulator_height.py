@@ -75,6 +75,20 @@ def test_x_is_the_first_tube_and_y_the_second():
     assert len(np.unique(only_x[4])) > 5
 
 
+def test_the_cross_coupling_of_the_probe_sim_parameters_reaches_the_height_as_in_probe_sim():
+    amp, tube = plant_params(sensor_noise_rms=0.0)
+    coupled = probe_params(coupling_x_to_y=0.05, coupling_y_to_x=-0.02)
+    u = drive(3000)
+    ai = PlantBackend(2, 16, [(amp, tube), (amp, tube)], rate_hz=FS,
+                      height=HeightWiring(ai=2, probe_params=coupled)).process(u)
+    plain = PlantBackend(2, 16, [(amp, tube), (amp, tube)], rate_hz=FS,
+                         height=HeightWiring(ai=2, probe_params=probe_params())).process(u)
+    # The sensors do not see it (they measure each tube along its own axis); the height does.
+    np.testing.assert_array_equal(ai[:2], plain[:2])
+    np.testing.assert_array_equal(ai[2], Grating().height_um(ai[0] - 0.02 * ai[1], ai[1] + 0.05 * ai[0]))
+    assert np.count_nonzero(ai[2] != plain[2]) > 10
+
+
 def test_the_z_loop_is_discretised_at_the_rate_the_card_runs():
     amp, tube = plant_params()
     wiring = HeightWiring(ai=2, probe_params=probe_params(sample="steps", pitch_um=1.0, depth_nm=100.0,

@@ -10,6 +10,12 @@ the topography in a bag, and images one frame from the bag with the offline code
 - ``raster_open_loop.png``, ``raster_measured.png``: the images, methods x line rates;
 - ``metrics.json``, ``metrics.csv``: the metrics of every run (and ``logs/``).
 
+``--jobs N`` (default 2): N graphs in flight, at most :data:`MAX_BOOTS` booting at once
+(:func:`~piezo_experiments.overlap.overlapped`): while a run streams, stops and is imaged, the next
+one's processes start. The first runs in
+``--domain-id``, the others each on a free leased domain id, so they never see each other; the
+numbers are those of the runs one after another (batch mode).
+
 ``--quick``: 75 Hz only. ``--compare-offline`` also runs each configuration through the offline
 chain (:func:`~piezo_experiments.raster.offline.method_grid`'s core) and reports the largest
 difference of any metric (0 expected: the same cores on the same samples).
@@ -30,6 +36,7 @@ path too; values below :data:`FLOOR_STEPS` converter steps compared to those); e
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import math
 import sys
@@ -37,13 +44,16 @@ import time
 from pathlib import Path
 
 from piezo_bringup.graph import check_overrides
-from piezo_bringup.graph_run import GraphSession
+from piezo_bringup.graph_run import GraphSession, experiment_domain_id
+from piezo_bringup.launcher import GraphError
 from piezo_model.builders.probe import sample_from_params
 from piezo_model.parameters import parse_overrides, resolve
 from piezo_model.sample import Grating
+from piezo_waveform.claim import lease_domain_id
 
 from piezo_experiments import paper
 from piezo_experiments.common import params_path, print_json
+from piezo_experiments.overlap import overlapped
 from piezo_experiments.raster.offline import raster_images, run_metrics, run_raster
 from piezo_experiments.raster.outputs import (
     IMAGE_KINDS,
@@ -65,6 +75,9 @@ QUICK_LINE_RATES_HZ = (75.0,)
 LABELS = {"voltage_dc": "voltage, DC gain", "voltage_ff": "voltage, optimal", "charge_dc": "charge, DC gain",
           "charge_ff": "charge, optimal"}
 EXIT_BAD_ARGUMENTS = 2
+#: Graphs booting at once (one per core here): more only slows each boot down (measured: 3 at once
+#: made --quick 70 s, against 53-56 s with 2).
+MAX_BOOTS = 2
 #: ``--compare-sim``: the largest relative difference of a metric, DAQ against simulator.
 SIM_TOLERANCE = 0.05
 #: The metrics ``--compare-sim`` compares, ``(kind, direction, name)``: docs/results.md's table (trace
@@ -144,10 +157,64 @@ def _refuse(message: str) -> int:
     return EXIT_BAD_ARGUMENTS
 
 
+@dataclasses.dataclass(frozen=True)
+class RasterJob:
+    """One configuration of the command: a line rate and a method, with what is shared by all."""
+
+    rate_hz: float
+    method: str
+    drive: str
+    feedforward: str
+    files: tuple
+    overrides: dict
+    lines: int | None
+    out: Path
+    hardware: str
+    compare_sim: bool
+
+    @property
+    def label(self) -> str:
+        return run_label(self.method, self.rate_hz)
+
+    def graph(self, session, gate, cancel, hardware: str | None = None, prefix: str = ""):
+        """One run of the job through the graph, booted inside ``gate``: ``(RasterRun, facts)``."""
+        if cancel.is_set():
+            raise GraphError(f"{self.label}: cancelled before it started")
+        with gate.booting() as started:
+            return run_raster_graph(session, self.drive, self.feedforward, list(self.files),
+                                    _with_scan(self.overrides, self.rate_hz, self.lines),
+                                    self.out / "bags" / f"{prefix}{self.label}",
+                                    log_dir=self.out / "logs" / f"{prefix}{self.label}",
+                                    hardware=hardware or self.hardware, after_start=started, cancelled=cancel.is_set)
+
+
+def _graph_runs(job: RasterJob, session, gate, cancel) -> tuple:
+    """The job's runs through the graph (with --compare-sim, also the simulator's): ``(run, facts, sim_run)``."""
+    run, facts = job.graph(session, gate, cancel)
+    sim_run = job.graph(session, gate, cancel, hardware="sim", prefix="sim_")[0] if job.compare_sim else None
+    return run, facts, sim_run
+
+
+def _sessions(domain_id: int | None, jobs: int) -> tuple[list, list]:
+    """``(sessions, leases)``: the user's domain first, then a leased free one per further job in flight."""
+    user = experiment_domain_id() if domain_id is None else domain_id
+    leases, skipped = [], []
+    while len(leases) < jobs - 1:
+        lease = lease_domain_id(1, 100)
+        (skipped if lease.domain_id == user else leases).append(lease)   # never the user's own domain
+    for lease in skipped:
+        lease.release()
+    extra = [GraphSession(lease.domain_id, node_name=f"piezo_experiment_{k + 2}") for k, lease in enumerate(leases)]
+    # The user's session last: ROS_DOMAIN_ID in this process's environment is then the user's.
+    return [GraphSession(user), *extra], leases
+
+
 def cmd_raster(args) -> int:
     daq = args.hardware == "daq"
     if args.compare_sim and not daq:
         return _refuse("--compare-sim compares --hardware daq with the simulator: give --hardware daq")
+    if args.jobs < 1:
+        return _refuse(f"--jobs {args.jobs}: need at least 1")
     requested = list(QUICK_LINE_RATES_HZ) if args.quick else _line_rates(args.line_rates)
     methods = {k: paper.METHODS[k] for k in (args.methods.split(",") if args.methods else paper.METHODS)
                if k in paper.METHODS}
@@ -159,7 +226,8 @@ def cmd_raster(args) -> int:
     try:
         overrides = parse_overrides(args.param)
         check_overrides(overrides)
-        sample = sample_from_params(resolve("probe_sim", PROBE_NAMESPACE, files, overrides=overrides.get("probe_sim")))
+        probe = resolve("probe_sim", PROBE_NAMESPACE, files, overrides=overrides.get("probe_sim"))
+        sample = sample_from_params(probe)
         rates = _valid_rates(requested, files, overrides) if daq else requested
         scans = {f: raster_scan(files, _with_scan(overrides, f, args.lines)) for f in rates}
     except ValueError as exc:
@@ -174,50 +242,35 @@ def cmd_raster(args) -> int:
                   "the nearest whole multiple of 4)", file=sys.stderr, flush=True)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
+    jobs = [RasterJob(f, key, drive, feedforward, tuple(files), overrides, args.lines, out, args.hardware,
+                      args.compare_sim) for f in rates for key, (drive, feedforward) in methods.items()]
+    # One emulator (one gRPC port) per DAQ run: those run one after another.
+    in_flight = 1 if daq else min(args.jobs, len(jobs))
     t0 = time.monotonic()
     rows, images = [], {}
-    with GraphSession(args.domain_id) as session:
-        for f in rates:
-            for key, (drive, feedforward) in methods.items():
-                label = run_label(key, f)
-                run, facts = run_raster_graph(session, drive, feedforward, files, _with_scan(overrides, f, args.lines),
-                                              out / "bags" / label, log_dir=out / "logs" / label,
-                                              hardware=args.hardware)
+    sessions, leases = _sessions(args.domain_id, in_flight)
+    try:
+        # Closed before the sessions are: a Ctrl-C here first stops the graphs still running.
+        with contextlib.closing(overlapped(jobs, sessions, _graph_runs,
+                                           boot_slots=min(in_flight, MAX_BOOTS))) as results:
+            for job, (run, facts, sim_run) in zip(jobs, results, strict=True):
+                f, key = job.rate_hz, job.method
                 images[(key, f)] = raster_images(run, sample)
-                row = {"method": key, "scan": f"{f:g}Hz", "line_rate_hz": f, "drive": drive,
-                       "feedforward": feedforward, **run_metrics(run, sample, images[(key, f)]), "graph": facts}
-                if daq:
-                    row = {**row, "hardware": "daq", "requested_line_rate_hz": asked[f]}
-                if args.compare_offline:
-                    offline = run_metrics(run_raster(scans[f], sample, drive, feedforward, files[1:],
-                                                     _chain(overrides, f, args.lines)), sample)
-                    row["offline_difference"] = metric_difference({k: row[k] for k in offline}, offline)
-                if args.compare_sim:
-                    sim_run, _ = run_raster_graph(session, drive, feedforward, files,
-                                                  _with_scan(overrides, f, args.lines), out / "bags" / f"sim_{label}",
-                                                  log_dir=out / "logs" / f"sim_{label}", hardware="sim")
-                    # The simulator's path linearity from its measured path too: the same quantity as the DAQ's.
-                    sim_run = dataclasses.replace(sim_run, true_um=sim_run.measured_um, path_from="measured_position")
-                    row["sim"] = run_metrics(sim_run, sample)
-                    row["sim_relative_difference"] = relative_differences(row, row["sim"],
-                                                                          *_floors(files, overrides, scans[f]))
-                rows.append(row)
-                paths = write_run_images(out / "gwy", key, f, images[(key, f)], {"drive": drive,
-                                                                                  "feedforward": feedforward})
-                t, m = row["open_loop"]["trace"], row["measured"]["trace"]
-                print(f"  {f:6g} Hz  {paper.METHOD_LABELS[key]:<28} open-loop linearity x "
-                      f"{t['linearity_x_percent']:6.2f} %, reconstructed {m['linearity_x_percent']:6.3f} %"
-                      f"  (graph {facts['wall_time_s']:.1f} s, {len(paths)} .gwy"
-                      + (f", offline difference {row['offline_difference']:.3g}" if args.compare_offline else "")
-                      + (f", largest relative difference to sim {max(row['sim_relative_difference'].values()):.2%}"
-                         if args.compare_sim else "") + ")", flush=True)
+                rows.append(_row(job, run, facts, sim_run, sample, images[(key, f)], scans[f], probe, asked, args))
+                _report(job, rows[-1], facts, images[(key, f)], args)
+    finally:
+        for s in sessions:
+            s.close()
+        for lease in leases:
+            lease.release()
     pngs = {kind: str(figure_grid(out / f"raster_{kind}.png", kind, images, {k: LABELS[k] for k in methods}, rates,
                                   sample.levels_um)) for kind in IMAGE_KINDS}
     summary = {"hardware": args.hardware, "line_rates_hz": rates, "methods": list(methods),
                "lines": next(iter(scans.values())).lines,
                "pixels_per_line": next(iter(scans.values())).pixels_per_line,
                "sample_rate_hz": next(iter(scans.values())).sample_rate_hz, "params": [str(p) for p in files],
-               "figures": pngs, "wall_time_s": round(time.monotonic() - t0, 2), "out": str(out)}
+               "figures": pngs, "graphs_in_flight": in_flight, "wall_time_s": round(time.monotonic() - t0, 2),
+               "out": str(out)}
     if daq:
         summary["requested_line_rates_hz"] = requested
         summary["path_linearity_from"] = "measured_position"
@@ -237,6 +290,40 @@ def cmd_raster(args) -> int:
     failed = (args.compare_offline and summary["max_offline_difference"] > 0) or \
         (args.compare_sim and summary["max_sim_relative_difference"] > SIM_TOLERANCE)
     return 1 if failed else 0
+
+
+def _row(job: RasterJob, run, facts: dict, sim_run, sample, images: dict, scan, probe: dict, asked: dict,
+         args) -> dict:
+    """The metrics row of one job (with the offline chain's and the simulator's differences, if asked)."""
+    f = job.rate_hz
+    row = {"method": job.method, "scan": f"{f:g}Hz", "line_rate_hz": f, "drive": job.drive,
+           "feedforward": job.feedforward, **run_metrics(run, sample, images), "graph": facts}
+    if job.hardware == "daq":
+        row = {**row, "hardware": "daq", "requested_line_rate_hz": asked[f]}
+    if args.compare_offline:
+        offline = run_metrics(run_raster(scan, sample, job.drive, job.feedforward, list(job.files[1:]),
+                                         _chain(job.overrides, f, job.lines), **_coupling(probe)), sample)
+        row["offline_difference"] = metric_difference({k: row[k] for k in offline}, offline)
+    if sim_run is not None:
+        # The simulator's path linearity from its measured path too: the same quantity as the DAQ's.
+        sim_run = dataclasses.replace(sim_run, true_um=sim_run.measured_um, path_from="measured_position")
+        row["sim"] = run_metrics(sim_run, sample)
+        row["sim_relative_difference"] = relative_differences(row, row["sim"],
+                                                              *_floors(list(job.files), job.overrides, scan))
+    return row
+
+
+def _report(job: RasterJob, row: dict, facts: dict, images: dict, args) -> None:
+    """Write the job's .gwy files and print its line."""
+    paths = write_run_images(job.out / "gwy", job.method, job.rate_hz, images,
+                             {"drive": job.drive, "feedforward": job.feedforward})
+    t, m = row["open_loop"]["trace"], row["measured"]["trace"]
+    print(f"  {job.rate_hz:6g} Hz  {paper.METHOD_LABELS[job.method]:<28} open-loop linearity x "
+          f"{t['linearity_x_percent']:6.2f} %, reconstructed {m['linearity_x_percent']:6.3f} %"
+          f"  (graph {facts['wall_time_s']:.1f} s, {len(paths)} .gwy"
+          + (f", offline difference {row['offline_difference']:.3g}" if args.compare_offline else "")
+          + (f", largest relative difference to sim {max(row['sim_relative_difference'].values()):.2%}"
+             if args.compare_sim else "") + ")", flush=True)
 
 
 def _valid_rates(requested: list[float], files, overrides: dict) -> list[float]:
@@ -260,6 +347,11 @@ def _chain(overrides: dict, line_rate_hz: float, lines: int | None) -> dict:
     return {k: v for k, v in _with_scan(overrides, line_rate_hz, lines).items() if k != "probe_sim"}
 
 
+def _coupling(probe: dict) -> dict:
+    """probe_sim's cross-coupling, for the offline chain's probe (its z noise and loop are not compared)."""
+    return {k: probe[k] for k in ("coupling_x_to_y", "coupling_y_to_x")}
+
+
 def register(sub) -> None:
     p = sub.add_parser("raster", help="raster images of a grating through the graph: four methods x line rates")
     p.add_argument("--line-rates", default=",".join(f"{f:g}" for f in LINE_RATES_HZ),
@@ -271,7 +363,11 @@ def register(sub) -> None:
     p.add_argument("-p", "--param", action="append", metavar="NODE.PARAM:=VALUE",
                    help="a node's parameter, on both axes' chains (probe_sim.*: probe_sim's)")
     p.add_argument("--out", default="out/raster", help="output directory")
-    p.add_argument("--domain-id", type=int, default=None, help="ROS_DOMAIN_ID for the runs' graphs")
+    p.add_argument("--domain-id", type=int, default=None, help="ROS_DOMAIN_ID for the runs' graphs (the first "
+                   "of those in flight; the others on free leased ids)")
+    p.add_argument("--jobs", type=int, default=2,
+                   help="graphs in flight: while one streams, stops and is imaged, the next boots (default 2; "
+                        "1 = one after another, all in --domain-id; --hardware daq: always 1)")
     p.add_argument("--hardware", choices=("sim", "daq"), default="sim",
                    help="sim: amplifier and tube_sim per axis, probe_sim; daq: daq_driver (two axes, the height on "
                         "ai2) against daq_emulator, at 62.5 kS/s, line rates moved to whole multiples of 4 samples")

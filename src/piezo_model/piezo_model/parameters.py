@@ -286,6 +286,10 @@ PROBE_SIM = (
     _p("z_loop_bandwidth_hz", 0.0, "-3 dB bandwidth of the first-order z loop [Hz]; 0 = ideal (off); below "
        "Nyquist", (0.0, 5.0e6)),
     _p("seed", 2, "Seed of the z noise (runs are reproducible)", (0, 2**31 - 1)),
+    _p("coupling_x_to_y", 0.0, "Cross-coupling: the tip's y displacement per unit of x displacement (the sample "
+       "plane's, which the axes' sensors do not see); 0 = none", (-0.5, 0.5)),
+    _p("coupling_y_to_x", 0.0, "Cross-coupling: the tip's x displacement per unit of y displacement; 0 = none",
+       (-0.5, 0.5)),
     _p("max_unpaired_samples", 1 << 20, "Samples one axis may hold while it waits for the other; beyond this "
        "the oldest are dropped and reported (their partner never came)", (1, 1 << 26)),
     _p("max_block_samples", 1 << 20, "Larger true_position blocks are refused", (1, 1 << 26)),

@@ -21,13 +21,12 @@ import math
 from pathlib import Path
 
 import numpy as np
-from piezo_waveform.filters import BlockFilter
 
-from piezo_model.lti import zoh_sos
-
-__all__ = ["Grating", "HeightMap", "Sample", "Steps", "TopographyProbe", "make_sample"]
+__all__ = ["MAX_COUPLING", "Grating", "HeightMap", "Sample", "Steps", "TopographyProbe", "make_sample"]
 
 M_TO_UM = 1e6
+#: Largest cross-coupling taken: a tube scanner's is a few % (electrodes a degree or two off square).
+MAX_COUPLING = 0.5
 
 
 def _finite(name: str, value) -> float:
@@ -41,6 +40,14 @@ def _positive(name: str, value) -> float:
     value = _finite(name, value)
     if value <= 0:
         raise ValueError(f"{name} must be > 0, got {value!r}")
+    return value
+
+
+def _coupling(name: str, value) -> float:
+    value = _finite(name, value)
+    if abs(value) > MAX_COUPLING:
+        raise ValueError(f"{name} must be within +-{MAX_COUPLING} (a fraction of the other axis' motion), "
+                         f"got {value!r}")
     return value
 
 
@@ -292,6 +299,12 @@ class TopographyProbe:
     streaks behind edges at high line rates. The z noise (white, ``z_noise_rms_um``) is added after
     the loop: it is the noise of the z sensor that reads the actuator, which the loop does not see.
 
+    Cross-coupling between the axes moves the tip in the sample plane to
+    (x + c_yx y, y + c_xy x): a tube's quadrant electrodes are never exactly square to the
+    sample's axes, and its bending carries the tip a little along the other axis. Each axis's
+    sensor measures its own axis only, so neither ``measured_position`` nor ``true_position``
+    shows it; the image does (a grating's rows sheared, its pitch stretched). Default 0.
+
     The loop starts in the steady state of the first height it is given (it was engaged before
     the scan), so a stream without a jump at its start has no start-up transient. Both the loop's
     state and the noise generator carry across blocks: a stream of blocks equals one long array
@@ -309,11 +322,16 @@ class TopographyProbe:
         fs of the stream [Hz] (needed for the loop).
     seed : int or None
         Seed of the noise generator.
+    coupling_x_to_y : float
+        c_xy: the tip's y displacement per unit of x displacement, |c_xy| <= MAX_COUPLING.
+    coupling_y_to_x : float
+        c_yx: the tip's x displacement per unit of y displacement, |c_yx| <= MAX_COUPLING.
 
     """
 
     def __init__(self, sample: Sample, z_noise_rms_um: float = 0.0, z_bandwidth_hz: float = 0.0,
-                 sample_rate_hz: float | None = None, seed: int | None = 0):
+                 sample_rate_hz: float | None = None, seed: int | None = 0, coupling_x_to_y: float = 0.0,
+                 coupling_y_to_x: float = 0.0):
         if not isinstance(sample, Sample):
             raise ValueError(f"sample must be a Sample, got {type(sample).__name__}")
         self.sample = sample
@@ -323,6 +341,8 @@ class TopographyProbe:
         self.z_bandwidth_hz = _finite("z_bandwidth_hz", z_bandwidth_hz)
         if self.z_bandwidth_hz < 0:
             raise ValueError(f"z_bandwidth_hz must be >= 0 (0 disables the z loop), got {z_bandwidth_hz!r}")
+        self.coupling_x_to_y = _coupling("coupling_x_to_y", coupling_x_to_y)
+        self.coupling_y_to_x = _coupling("coupling_y_to_x", coupling_y_to_x)
         self._loop = None
         if self.z_bandwidth_hz > 0:
             if sample_rate_hz is None:
@@ -330,6 +350,11 @@ class TopographyProbe:
             fs = _positive("sample_rate_hz", sample_rate_hz)
             if self.z_bandwidth_hz >= fs / 2:
                 raise ValueError(f"z_bandwidth_hz ({self.z_bandwidth_hz}) must be below Nyquist ({fs / 2})")
+            # Imported here: scipy.signal costs probe_sim a second of start-up, and only the z loop needs it.
+            from piezo_waveform.filters import BlockFilter
+
+            from piezo_model.lti import zoh_sos
+
             w_c = 2 * math.pi * self.z_bandwidth_hz
             self._loop = BlockFilter(zoh_sos([], [-w_c], w_c, fs))   # unity DC gain
         self.seed = seed
@@ -345,6 +370,8 @@ class TopographyProbe:
         x, y = np.asarray(x_um, dtype=float), np.asarray(y_um, dtype=float)
         if x.ndim != 1 or x.shape != y.shape:
             raise ValueError(f"x_um and y_um must be 1-D blocks of one length, got shapes {x.shape}, {y.shape}")
+        if self.coupling_x_to_y or self.coupling_y_to_x:
+            x, y = x + self.coupling_y_to_x * y, y + self.coupling_x_to_y * x
         z = self.sample.height_um(x, y)
         if self._loop is not None and len(z):
             if not self._engaged:

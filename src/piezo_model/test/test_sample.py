@@ -152,3 +152,23 @@ def test_z_noise_rms_and_refusals():
         TopographyProbe(Grating(), z_noise_rms_um=-1.0)
     with pytest.raises(ValueError):
         TopographyProbe(Grating()).process(np.zeros(3), np.zeros(4))
+
+
+def test_cross_coupling_reads_the_sample_where_the_coupled_tip_is_and_zero_is_none():
+    g = Grating()                                   # 1 um pitch, 50 %, pits of 100 nm centred on whole um
+    # On the x axis at the pit (1, 0): uncoupled the tip is in it; with c_xy = 0.3 it is at y = 0.3, on the surface.
+    assert TopographyProbe(g).process(np.array([1.0]), np.array([0.0]))[0] == pytest.approx(-0.1)
+    assert TopographyProbe(g, coupling_x_to_y=0.3).process(np.array([1.0]), np.array([0.0]))[0] == 0.0
+    # y = 1 moves the tip by c_yx = -0.3 to x = 0.7, out of the pit (0.75..1.25) at x = 1 ... and back in at 1.3.
+    assert TopographyProbe(g, coupling_y_to_x=-0.3).process(np.array([1.0, 1.3]), np.array([1.0, 1.0])).tolist() \
+        == [0.0, pytest.approx(-0.1)]
+    n = 5000
+    x = 2.0 * np.sin(np.arange(n) * 2 * np.pi * 75 / FS)
+    y = np.linspace(-2, 2, n)
+    z = TopographyProbe(g, coupling_x_to_y=0.02, coupling_y_to_x=-0.01).process(x, y)
+    assert np.array_equal(z, g.height_um(x - 0.01 * y, y + 0.02 * x))
+    assert np.count_nonzero(z != g.height_um(x, y)) > 20
+    assert np.array_equal(TopographyProbe(g, coupling_x_to_y=0.0).process(x, y), g.height_um(x, y))
+    for bad in (0.6, -0.51, math.nan, math.inf):
+        with pytest.raises(ValueError, match="coupling_x_to_y"):
+            TopographyProbe(g, coupling_x_to_y=bad)

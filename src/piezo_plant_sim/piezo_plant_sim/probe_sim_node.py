@@ -67,7 +67,9 @@ class ProbeSim(ManagedWaveformNode):
         self.get_logger().info(
             f"configured: sample {v['sample']}, z loop "
             f"{str(v['z_loop_bandwidth_hz']) + ' Hz' if v['z_loop_bandwidth_hz'] > 0 else 'off'}, z noise "
-            f"{v['z_noise_rms_nm']} nm rms; x from {v['x_topic']}, y from {v['y_topic']}")
+            f"{v['z_noise_rms_nm']} nm rms; x from {v['x_topic']}, y from {v['y_topic']}"
+            + (f"; cross-coupling x->y {v['coupling_x_to_y']:g}, y->x {v['coupling_y_to_x']:g}"
+               if v["coupling_x_to_y"] or v["coupling_y_to_x"] else ""))
         return super().on_configure(state)
 
     def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:

@@ -118,7 +118,8 @@ def run_axis(params: dict, trajectory, lead: int, n: int, work_dir: Path) -> tup
 
 
 def run_raster(scan, sample, drive: str, feedforward: str, params_files=(), overrides: dict | None = None,
-               z_noise_rms_um: float = 0.0, z_bandwidth_hz: float = 0.0, z_seed: int = 0) -> RasterRun:
+               z_noise_rms_um: float = 0.0, z_bandwidth_hz: float = 0.0, z_seed: int = 0,
+               coupling_x_to_y: float = 0.0, coupling_y_to_x: float = 0.0) -> RasterRun:
     """One frame of ``scan`` over ``sample`` with one method on both axes.
 
     Parameters
@@ -135,8 +136,8 @@ def run_raster(scan, sample, drive: str, feedforward: str, params_files=(), over
         Parameter files after the shipped params.yaml (e.g. paper.yaml).
     overrides : dict, optional
         ``{node: {param: value}}`` applied to both axes.
-    z_noise_rms_um, z_bandwidth_hz, z_seed
-        The z signal (:class:`piezo_model.sample.TopographyProbe`).
+    z_noise_rms_um, z_bandwidth_hz, z_seed, coupling_x_to_y, coupling_y_to_x
+        The z signal and the axes' cross-coupling (:class:`piezo_model.sample.TopographyProbe`).
 
     """
     params = node_parameters([default_params_file(), *params_files], DRIVE[drive], FEEDFORWARD[feedforward],
@@ -150,7 +151,7 @@ def run_raster(scan, sample, drive: str, feedforward: str, params_files=(), over
     with tempfile.TemporaryDirectory(prefix="raster_") as work:
         x_true, x_meas = run_axis(params, scan.fast, lead, n, Path(work))
         y_true, y_meas = run_axis(y_params, scan.slow, lead, n, Path(work))
-    probe = TopographyProbe(sample, z_noise_rms_um, z_bandwidth_hz, fs, z_seed)
+    probe = TopographyProbe(sample, z_noise_rms_um, z_bandwidth_hz, fs, z_seed, coupling_x_to_y, coupling_y_to_x)
     return RasterRun(scan, np.vstack(scan.samples(0, n)), np.vstack([x_true, y_true]), np.vstack([x_meas, y_meas]),
                      probe.process(x_true, y_true), scan.index(0, n))
 

@@ -42,6 +42,7 @@ import dataclasses
 import os
 import shutil
 import signal
+from collections.abc import Callable
 from pathlib import Path
 
 from piezo_bringup.graph import (
@@ -230,13 +231,17 @@ class NamespacedGraphs:
 
 
 def run_raster_graph(session: GraphSession, drive: str, feedforward: str, files, overrides: dict | None, bag_dir,
-                     log_dir=None, timeout_s: float | None = None, hardware: str = "sim") -> tuple[RasterRun, dict]:
+                     log_dir=None, timeout_s: float | None = None, hardware: str = "sim",
+                     after_start: Callable[[object], None] | None = None,
+                     cancelled: Callable[[], bool] | None = None) -> tuple[RasterRun, dict]:
     """Run one method over one raster through the graph; ``(RasterRun of the recorded frame, run facts)``.
 
     ``hardware='daq'``: through the DAQ driver and an emulator this starts for the run and stops after
-    it (its log in ``log_dir``). Raises GraphRunning if a graph runs in one of the namespaces,
-    GraphError if a node dies or the run times out (``timeout_s``, by default 60 s plus 20 x the
-    signal's duration), LostSamples if the bag misses samples of the frame.
+    it (its log in ``log_dir``). ``after_start`` is called once every node is active (the next run
+    may boot then); ``cancelled()`` true ends the run early, the graph stopped safely (GraphError).
+    Raises GraphRunning if a graph runs in one of the namespaces, GraphError if a node dies or the
+    run times out (``timeout_s``, by default 60 s plus 20 x the signal's duration), LostSamples if
+    the bag misses samples of the frame.
     """
     bag_dir = Path(bag_dir)
     if bag_dir.exists():
@@ -252,7 +257,7 @@ def run_raster_graph(session: GraphSession, drive: str, feedforward: str, files,
             if plan.scan.sample_rate_hz != raster_scan(files, overrides).sample_rate_hz:
                 raise GraphError("--hardware daq: the card makes another rate than the raster was planned at "
                                  "(card_rate: follow); give the card's rate as sample_rate_hz")
-        wall_s, blocks = _run_plan(session, plan, files, log_dir, timeout_s)
+        wall_s, blocks = _run_plan(session, plan, files, log_dir, timeout_s, after_start, cancelled)
     run = raster_run_from_bag(bag_dir, plan.scan, plan.frame_first_sample, hardware)
     facts = {"drive": drive, "feedforward": feedforward, "line_rate_hz": plan.scan.line_rate_hz,
              "lines": plan.scan.lines, "pixels_per_line": plan.scan.pixels_per_line,
@@ -263,10 +268,16 @@ def run_raster_graph(session: GraphSession, drive: str, feedforward: str, files,
     return run, facts
 
 
-def _run_plan(session: GraphSession, plan: GraphRaster, files, log_dir, timeout_s: float | None) -> tuple[float, int]:
+def _run_plan(session: GraphSession, plan: GraphRaster, files, log_dir, timeout_s: float | None,
+              after_start=None, cancelled=None) -> tuple[float, int]:
     """Start the plan's graphs, run until the frame's topography is in; ``(wall time [s], topography blocks)``."""
     end = plan.frame_first_sample + plan.scan.image_samples
     state = {"end": 0, "blocks": 0}
+
+    def done() -> bool:
+        if cancelled is not None and cancelled():
+            raise GraphError(f"cancelled at topography sample {state['end']} of {end}")
+        return state["end"] >= end
 
     def on_topography(msg):
         state["blocks"] += 1
@@ -280,9 +291,9 @@ def _run_plan(session: GraphSession, plan: GraphRaster, files, log_dir, timeout_
         return NamespacedGraphs(plan.graphs, params_files, env=env, log_dir=log_dir)
 
     timeout = timeout_s if timeout_s is not None else 60.0 + 20.0 * plan.duration_s
-    wall_s = run_until(session, plan.graphs[namespaces[0]], files, lambda: state["end"] >= end, timeout,
+    wall_s = run_until(session, plan.graphs[namespaces[0]], files, done, timeout,
                        namespace=namespaces[0], log_dir=log_dir,
                        subscriptions=[(Waveform, f"{PROBE_NAMESPACE}/topography", on_topography, waveform_qos())],
                        progress=lambda: f"topography up to sample {state['end']} of {end}",
-                       procs_factory=procs_factory)
+                       procs_factory=procs_factory, after_start=after_start)
     return wall_s, state["blocks"]

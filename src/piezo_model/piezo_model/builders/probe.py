@@ -67,4 +67,5 @@ def probe_from_params(values: dict, sample: Sample | None = None) -> TopographyP
     return TopographyProbe(sample if sample is not None else sample_from_params(values),
                            z_noise_rms_um=values["z_noise_rms_nm"] * NM_TO_UM,
                            z_bandwidth_hz=values["z_loop_bandwidth_hz"],
-                           sample_rate_hz=float(values["sample_rate_hz"]), seed=values["seed"])
+                           sample_rate_hz=float(values["sample_rate_hz"]), seed=values["seed"],
+                           coupling_x_to_y=values["coupling_x_to_y"], coupling_y_to_x=values["coupling_y_to_x"])
