@@ -356,14 +356,28 @@ class LiveViewCore:
 
 
 class DropOldestQueue:
-    """A bounded FIFO shared by threads: ``put`` never blocks; when full, the oldest entry is dropped and counted."""
+    """A bounded FIFO shared by threads: ``put`` never blocks; when full, the oldest entry is dropped and counted.
+
+    Beside it, one slot per key for a state whose latest value is all that matters (drive limits,
+    the diagnostics summary, the tracking report): :meth:`put_latest` replaces the slot's value, and
+    :meth:`get` serves the slots first. A flood of blocks then cannot push them out; a slot replaced
+    before it was sent is no loss (its newer value is the one to show).
+    """
 
     def __init__(self, capacity: int):
         self.capacity = int(capacity)
         self._items: collections.deque = collections.deque()
+        self._latest: dict = {}
         self._cond = threading.Condition()
         self.dropped = 0
         self.put_count = 0
+
+    def put_latest(self, key, item) -> None:
+        """Keep ``item`` as the slot ``key``'s value (replacing one not yet taken)."""
+        with self._cond:
+            self._latest.pop(key, None)      # re-inserted last: slots are served oldest change first
+            self._latest[key] = item
+            self._cond.notify()
 
     def put(self, item) -> int:
         """Append ``item``; return how many entries were dropped to make room (0 or 1)."""
@@ -379,12 +393,15 @@ class DropOldestQueue:
             return dropped
 
     def get(self, timeout_s: float | None = None):
-        """The oldest entry, or None after ``timeout_s`` with nothing queued."""
+        """A slot's value if one is set (oldest change first), else the oldest entry; None after ``timeout_s``."""
         with self._cond:
-            if not self._items:
+            if not self._items and not self._latest:
                 self._cond.wait(timeout_s)
+            if self._latest:
+                return self._latest.pop(next(iter(self._latest)))
             return self._items.popleft() if self._items else None
 
     def __len__(self) -> int:
+        """Entries queued in the FIFO (the slots not counted)."""
         with self._cond:
             return len(self._items)

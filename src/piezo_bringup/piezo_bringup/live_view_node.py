@@ -25,7 +25,9 @@ protocol to the same server as any other client.
 
 It never slows the graph: the subscriptions (waveform QoS) only copy each block into a bounded
 queue, and one thread of its own decodes, decimates, encodes and sends. A full queue drops its
-oldest block (``dropped_blocks`` on ``/diagnostics``); each client has a bounded outbox in the
+oldest block (``dropped_blocks`` on ``/diagnostics``); the drive limits, the diagnostics summary and
+the tracking report each keep their latest value in a slot of their own, sent first, which no
+flood of blocks pushes out; each client has a bounded outbox in the
 server (``client_backlog_messages``) that loses its oldest messages when the client does not read
 (``client_outbox_full`` counts the server's reports of it). Clients can neither publish nor call
 services (no such capability is advertised); ``view_allow_control: true`` is refused at start-up.
@@ -284,7 +286,10 @@ class LiveView(Node):
 
     # ------------------------------------------------------------------ ROS side: copy and queue only
     def _put(self, item) -> None:
-        self.queue.put(item)
+        if item[0] == "block":
+            self.queue.put(item)
+        else:                     # a state: its latest value, never pushed out by a flood of blocks
+            self.queue.put_latest(item[0], item)
 
     def _on_block(self, stream: str, msg: Waveform) -> None:
         self._put(("block", stream, int(msg.first_sample), np.array(samples_of(msg)), float(msg.sample_rate),

@@ -132,6 +132,21 @@ def test_the_bounded_queue_drops_the_oldest_and_counts_it():
     assert [q.get(0.0) for _ in range(4)] == [2, 3, 4, None]
 
 
+def test_a_flood_of_blocks_never_pushes_out_the_latest_states_and_a_state_replaced_is_not_a_drop():
+    q = DropOldestQueue(4)
+    q.put_latest("limits", ("limits", 1))
+    for k in range(10_000):                  # the sender far behind: 9,996 blocks dropped
+        q.put(("block", k))
+        if k == 5000:
+            q.put_latest("diagnostics", ("diagnostics", "old"))
+        if k == 9000:
+            q.put_latest("diagnostics", ("diagnostics", "new"))
+    assert q.dropped == 9996 and len(q) == 4
+    # The states first (oldest change first), the newest value of each, then the last blocks.
+    assert [q.get(0.0) for _ in range(7)] == [("limits", 1), ("diagnostics", "new"), ("block", 9996),
+                                             ("block", 9997), ("block", 9998), ("block", 9999), None]
+
+
 def test_only_loopback_addresses_count_as_loopback():
     assert all(is_loopback(h) for h in ("127.0.0.1", "127.3.4.5", "::1", "localhost"))
     assert not any(is_loopback(h) for h in ("0.0.0.0", "::", "192.168.1.20", "10.0.0.1", "myhost.example"))
