@@ -89,8 +89,12 @@ def test_every_stop_ramps_the_drive_to_zero(test_node, tmp_path, how):
     with open(log_path, "wb") as log:
         launcher = start_launcher(log)
         try:
-            ok = test_node.spin_until(lambda: len(measured) >= 60 or launcher.poll() is not None, START_S)
-            assert ok and launcher.poll() is None, log_path.read_text(errors="replace")[-3000:]
+            # The launcher does not wait for this node: each subscription matches its writer in its own
+            # time (discovery per process), so wait until both streams arrive, not just one.
+            ok = test_node.spin_until(lambda: (len(measured) >= 60 and len(drive) >= 20)
+                                      or launcher.poll() is not None, START_S)
+            assert ok and launcher.poll() is None, (len(measured), len(drive),
+                                                     log_path.read_text(errors="replace")[-3000:])
             nodes = node_pids(launcher)
             assert len(nodes) == 5, nodes
             everything = descendants(launcher.pid)
