@@ -32,7 +32,9 @@ from piezo_msgs.msg import Waveform
 
 SUBPROTOCOLS = ["foxglove.websocket.v1", "foxglove.sdk.v1"]
 CHANNELS = {"desired", "measured", "error", "drive", "current", "hysteresis", "drive_limits", "tracking",
-            "diagnostics"}
+            "diagnostics", "image_trace", "image_retrace"}
+#: Sent only while a raster scans (test_live_view_image.py): silent in a graph of one axis.
+IMAGE_CHANNELS = {"image_trace", "image_retrace"}
 BLOCK = 1024
 FS = 63000.0
 JSON_TYPES = {"string": str, "integer": int, "number": (int, float), "array": list, "object": dict, "boolean": bool,
@@ -168,7 +170,7 @@ def test_a_protocol_client_gets_every_channel_decoded_against_its_schema_and_the
             assert [(st["serviceId"], st["callId"]) for st in failed_calls] == [(1, 1)], client.statuses
             # The diagnostics summary gathers every node's latest status: wait until tube_sim's is in it
             # (its first status may come after the view's first summaries).
-            assert test_node.spin_until(lambda: all(client.count(c) >= 2 for c in CHANNELS)
+            assert test_node.spin_until(lambda: all(client.count(c) >= 2 for c in CHANNELS - IMAGE_CHANNELS)
                                         and client.count("measured") >= 60 and _names_tube_sim(client), 120, procs), \
                 {c: client.count(c) for c in CHANNELS}
         finally:

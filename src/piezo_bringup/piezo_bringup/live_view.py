@@ -217,6 +217,14 @@ class SampleHistory:
         while self.samples - len(self.blocks[0][1]) >= self.capacity:
             self.samples -= len(self.blocks.popleft()[1])
 
+    @property
+    def end(self) -> int | None:
+        """The sample after the newest block (None before any)."""
+        if not self.blocks:
+            return None
+        f, s = self.blocks[-1]
+        return f + len(s)
+
     def take(self, first_sample: int, n: int) -> np.ndarray:
         """Samples first_sample .. first_sample + n - 1 (NaN where this history has none)."""
         out = np.full(int(n), np.nan)
@@ -284,6 +292,10 @@ class LiveViewCore:
         self.load_capacitance_f: float | None = None
         self._last_drive: tuple[int, float] | None = None    # (index, value) of the previous drive sample
         self.blocks = {s: 0 for s in ("desired", "drive", "measured")}
+        #: Samples each stream skipped (a block that starts beyond the previous one's end): what the
+        #: view lost on the way (the middleware's history, or its own queue dropping the oldest).
+        self.gap_samples = {s: 0 for s in self.blocks}
+        self._next = {s: None for s in self.blocks}
 
     def _decimate(self, series: str, first: int, samples, fs: float):
         dec = self.decimators.get(series)
@@ -302,7 +314,12 @@ class LiveViewCore:
         """One block of ``desired``, ``drive`` or ``measured`` -> ``[(series, message), ...]``."""
         samples = np.asarray(samples, dtype=np.float64)
         first, fs = int(first_sample), float(sample_rate_hz)
+        if stream not in self.blocks:
+            raise ValueError(f"unknown stream {stream!r}")
         self.blocks[stream] += 1
+        if self._next[stream] is not None and first > self._next[stream]:
+            self.gap_samples[stream] += first - self._next[stream]
+        self._next[stream] = first + len(samples)
         out = []
 
         def message(series, quantity_, unit_, dec, i, v):
@@ -400,6 +417,11 @@ class DropOldestQueue:
             if self._latest:
                 return self._latest.pop(next(iter(self._latest)))
             return self._items.popleft() if self._items else None
+
+    def pending(self) -> int:
+        """Entries queued in the FIFO and slots set."""
+        with self._cond:
+            return len(self._items) + len(self._latest)
 
     def __len__(self) -> int:
         """Entries queued in the FIFO (the slots not counted)."""

@@ -15,7 +15,13 @@ node's namespace (``/piezo/view/...``):
   ``view/tracking`` (each ``tracking`` report), ``view/diagnostics`` (the latest status of every
   node on ``/diagnostics``, twice a second).
 
-The raster image (``topography``) is not carried yet.
+- ``view/image_trace``, ``view/image_retrace``: the raster image as it builds, twice a second
+  while it changes, as Foxglove's own ``foxglove.RawImage`` (JSON, ``32FC1``: the heights scaled
+  to 0..1 over the image's range, which the message carries) for the Foxglove app's Image panel
+  and for the page: the height of ``image_topic`` (``/piezo_z/topography``) in the pixel the
+  namespace's desired x and the sample's time give, the offline open-loop image's pixels
+  (:mod:`piezo_bringup.live_image`). Only when the namespace's ``trajectory`` is ``raster_fast``:
+  run the view in the fast axis' namespace (``piezo-experiment raster --view`` does).
 
 A page of our own (``web/`` of this package, bundled at build time from pinned npm packages, installed
 to ``share/piezo_bringup/web``) is served on ``http://view_host:view_http_port`` (127.0.0.1:8080; 0:
@@ -41,6 +47,7 @@ import json
 import logging
 import math
 import os
+import queue
 import socket
 import threading
 import time
@@ -61,6 +68,7 @@ from piezo_waveform.ros_glue import (
 )
 from rclpy.node import Node
 
+from piezo_bringup.live_image import DIRECTIONS, LiveRasterImage, raster_geometry
 from piezo_bringup.live_view import (
     PAGE_CONFIG,
     DropOldestQueue,
@@ -69,7 +77,7 @@ from piezo_bringup.live_view import (
     is_loopback,
     page_file_for,
 )
-from piezo_msgs.msg import DriveLimits, TrackingReport, Waveform
+from piezo_msgs.msg import DriveLimits, TrackingReport, TrajectoryInfo, Waveform
 
 _NUMBERS = {"type": "array", "items": {"type": ["number", "null"]}}
 _INTEGERS = {"type": "array", "items": {"type": "integer"}}
@@ -104,10 +112,21 @@ DIAGNOSTICS_SCHEMA = _schema("piezo.view.Diagnostics", {
         "name": {"type": "string"}, "level": {"type": "integer"}, "message": {"type": "string"},
         "values": {"type": "object"}})}})
 
+#: Foxglove's ``foxglove.RawImage`` in its JSON form (bytes as base64), and the image's own fields.
+RAW_IMAGE_SCHEMA = _schema("foxglove.RawImage", {
+    "timestamp": _schema("time", {"sec": {"type": "integer"}, "nsec": {"type": "integer"}}),
+    "frame_id": {"type": "string"}, "width": {"type": "integer"}, "height": {"type": "integer"},
+    "encoding": {"type": "string"}, "step": {"type": "integer"},
+    "data": {"type": "string", "contentEncoding": "base64"},
+    "direction": {"type": "string"}, "height_min_um": {"type": "number"}, "height_max_um": {"type": "number"},
+    "x_low_um": {"type": "number"}, "x_high_um": {"type": "number"}, "last_sample": {"type": "integer"},
+    "pixels_filled": {"type": "integer"}, "placed_samples": {"type": "integer"},
+    "unplaced_samples": {"type": "integer"}})
+
 #: Channel (under ``<namespace>/view/``) -> its JSON schema.
 CHANNELS = {**{s: SERIES_SCHEMA for s in ("desired", "measured", "error", "drive", "current")},
             "hysteresis": HYSTERESIS_SCHEMA, "drive_limits": DRIVE_LIMITS_SCHEMA, "tracking": TRACKING_SCHEMA,
-            "diagnostics": DIAGNOSTICS_SCHEMA}
+            "diagnostics": DIAGNOSTICS_SCHEMA, **{f"image_{d}": RAW_IMAGE_SCHEMA for d in DIRECTIONS}}
 
 
 def _finite_or_none(value):
@@ -229,6 +248,7 @@ class LiveView(Node):
             self.diag.condition(WARN, f"view_host {p['view_host']!r} is not loopback: anyone who reaches it sees the "
                                       "graph (the Foxglove WebSocket protocol has no authentication)")
         self.core = LiveViewCore(p["max_points_per_s"], p["history_samples"])
+        self.image = LiveRasterImage()    # the sender thread's, as the core
         self.queue = DropOldestQueue(p["queue_blocks"])
         self.outbox_full = _OutboxFullCounter()
         sdk_log = logging.getLogger("foxglove")
@@ -269,10 +289,18 @@ class LiveView(Node):
         self.statuses: dict[str, dict] = {}
         self.drive_limits: dict | None = None
         self._reported = {"dropped_blocks": 0, "client_outbox_full": 0}
+        self.image_reason = ""
+        self.image_warnings: queue.SimpleQueue = queue.SimpleQueue()    # sender thread -> /diagnostics
         self.diag.provide(lambda: {"view_port": self.port, "view_http_port": self.page.port if self.page else 0,
                                    "page_requests": self.page.requests if self.page else 0,
-                                   "queued_blocks": len(self.queue), "sent_messages": self.sent,
-                                   "subscriptions": self.listener.active})
+                                   "queued_blocks": len(self.queue), "dropped_blocks": self.queue.dropped,
+                                   "sent_messages": self.sent,
+                                   "subscriptions": self.listener.active,
+                                   "image_placed_samples": self.image.placed,
+                                   "image_unplaced_samples": self.image.unplaced,
+                                   "gap_samples": " ".join(f"{k} {v}" for k, v in self.core.gap_samples.items())
+                                   + f" height {self.image.gap_samples}",
+                                   "image": self.image_reason or "imaging"})
         self.stopping = threading.Event()
         self.worker = threading.Thread(target=self._work, name="live_view_sender", daemon=True)
         self.worker.start()
@@ -280,13 +308,16 @@ class LiveView(Node):
                               ("measured_position", "measured")):
             subscribe_waveform(self, topic, lambda m, s=stream: self._on_block(s, m), self.diag)
         self.create_subscription(DriveLimits, "drive_limits", self._on_limits, latched_qos())
+        self.create_subscription(TrajectoryInfo, "trajectory", self._on_trajectory, latched_qos())
+        if p["image_topic"]:
+            subscribe_waveform(self, p["image_topic"], self._on_height, self.diag)
         self.create_subscription(TrackingReport, "tracking", self._on_tracking, 100)
         self.create_subscription(DiagnosticArray, "/diagnostics", self._on_diagnostics, 100)
         self.create_timer(0.5, self._tick)
 
     # ------------------------------------------------------------------ ROS side: copy and queue only
     def _put(self, item) -> None:
-        if item[0] == "block":
+        if item[0] in ("block", "height"):     # a stream: every block counts, in order
             self.queue.put(item)
         else:                     # a state: its latest value, never pushed out by a flood of blocks
             self.queue.put_latest(item[0], item)
@@ -294,6 +325,13 @@ class LiveView(Node):
     def _on_block(self, stream: str, msg: Waveform) -> None:
         self._put(("block", stream, int(msg.first_sample), np.array(samples_of(msg)), float(msg.sample_rate),
                    msg.quantity, msg.unit))
+
+    def _on_height(self, msg: Waveform) -> None:
+        self._put(("height", int(msg.first_sample), np.array(samples_of(msg)), float(msg.sample_rate)))
+
+    def _on_trajectory(self, msg: TrajectoryInfo) -> None:
+        self._put(("trajectory", {f: getattr(msg, f) for f in ("kind", "sample_rate", "frequency_hz",
+                                                               "period_samples", "amplitude_um", "offset_um")}))
 
     def _on_limits(self, msg: DriveLimits) -> None:
         self.drive_limits = {f: getattr(msg, f) for f in DRIVE_LIMITS_SCHEMA["properties"]}
@@ -314,6 +352,9 @@ class LiveView(Node):
         self._put(("diagnostics", {"worst_level": max([s["level"] for s in statuses] or [0]), "statuses": statuses}))
         if self.drive_limits is not None:     # again for clients that came later (the protocol keeps nothing)
             self._put(("limits", dict(self.drive_limits)))
+        self._put(("image",))
+        while not self.image_warnings.empty():
+            self.diag.event("image_geometry", self.image_warnings.get(), WARN)
         for kind, now, text in (("dropped_blocks", self.queue.dropped, "oldest blocks dropped from the view's "
                                  "queue (the sender fell behind)"),
                                 ("client_outbox_full", self.outbox_full.count, "a client does not read: the server "
@@ -346,6 +387,30 @@ class LiveView(Node):
             stamp = int(round(first / fs * 1e9))
             for name, message in self.core.add(stream, first, samples, fs, quantity, unit):
                 self._log(name, message, stamp)
+            if stream == "desired" and self.image.pending:
+                self.image.place_ready(self.core.desired.take, self.core.desired.end)
+        elif kind == "height":
+            _, first, samples, fs = item
+            self.image.add_height(first, samples, fs, self.core.desired.take, self.core.desired.end or first)
+        elif kind == "trajectory":
+            t = item[1]
+            try:
+                geometry = raster_geometry(t["kind"], t["sample_rate"], t["frequency_hz"], t["period_samples"],
+                                           t["amplitude_um"], t["offset_um"], self.params["image_lines"],
+                                           self.params["image_pixels_per_line"])
+                self.image_reason = ""
+            except ValueError as exc:
+                geometry, self.image_reason = None, str(exc)
+                if t["kind"] == "raster_fast":      # a raster the view's image parameters do not fit: say so
+                    self.image_warnings.put(f"no raster image: {exc}")
+            self.image.set_geometry(geometry)
+            self.image.place_ready(self.core.desired.take, self.core.desired.end or 0)
+        elif kind == "image":
+            if self.image.geometry is not None and self.image.changed:
+                for direction in DIRECTIONS:
+                    message = self.image.message(direction)
+                    stamp = message["timestamp"]["sec"] * 1_000_000_000 + message["timestamp"]["nsec"]
+                    self._log(f"image_{direction}", message, stamp)
         elif kind == "limits":
             limits = item[1]
             self.core.set_drive_limits(limits["drive_quantity"], limits["drive_unit"], limits["load_capacitance_f"])
@@ -356,6 +421,19 @@ class LiveView(Node):
             self._log("tracking", report, stamp)
         elif kind == "diagnostics":
             self._log("diagnostics", item[1])
+
+    def prepare_stop(self, drain_s: float = 3.0) -> None:
+        """On SIGINT: send what is queued first (bounded), so a client sees the run's end.
+
+        In a batch run every process runs flat out and the view, which nothing waits for, may be
+        behind when the graph stops; the CPU is free then.
+        """
+        deadline = time.monotonic() + drain_s
+        while len(self.queue) and time.monotonic() < deadline:
+            time.sleep(0.02)
+        self._put(("image",))      # the image as it ends
+        while self.queue.pending() and time.monotonic() < deadline:
+            time.sleep(0.02)
 
     def destroy_node(self) -> None:
         self.stopping.set()

@@ -152,23 +152,27 @@ def test_only_loopback_addresses_count_as_loopback():
     assert not any(is_loopback(h) for h in ("0.0.0.0", "::", "192.168.1.20", "10.0.0.1", "myhost.example"))
 
 
-def test_the_shipped_layout_names_only_channels_the_view_advertises():
+@pytest.mark.parametrize(("file", "namespace", "images"), [("foxglove_layout.json", "/piezo", False),
+                                                         ("foxglove_raster_layout.json", "/piezo_x", True)])
+def test_the_shipped_layouts_name_only_channels_the_view_advertises(file, namespace, images):
     import json
     from pathlib import Path
 
     from piezo_bringup.live_view_node import CHANNELS
 
-    layout = json.loads((Path(__file__).resolve().parents[1] / "config" / "foxglove_layout.json").read_text())
-    advertised = {f"/piezo/view/{name}" for name in CHANNELS}
+    layout = json.loads((Path(__file__).resolve().parents[1] / "config" / file).read_text())
+    advertised = {f"{namespace}/view/{name}" for name in CHANNELS}
     named = set()
     for panel in layout["configById"].values():
         paths = [p["value"] for p in panel.get("paths", [])] + [panel.get("xAxisPath", {}).get("value", "")]
-        paths.append(panel.get("topicPath", ""))
+        paths += [panel.get("topicPath", ""), panel.get("imageMode", {}).get("imageTopic", "")]
         for path in filter(None, paths):
             named.add(path.split(".", 1)[0])
     assert named and named <= advertised, named - advertised
-    # each series the node sends is on some panel
-    assert {f"/piezo/view/{s}" for s in ("desired", "measured", "error", "drive", "current", "hysteresis")} <= named
+    # each series the node sends is on some panel (and the raster's layout shows both images)
+    series = ("desired", "measured", "error", "drive", "current", "hysteresis") + \
+        (("image_trace", "image_retrace") if images else ())
+    assert {f"{namespace}/view/{s}" for s in series} <= named
     # and every panel the mosaic shows has a config
     def leaves(node):
         return [node] if isinstance(node, str) else leaves(node["first"]) + leaves(node["second"])
@@ -206,3 +210,12 @@ def test_content_type_for_the_bundles_kinds_of_file():
                                                     "shot.PNG", "README", "x.wasm")] == [
         "text/html; charset=utf-8", "text/javascript; charset=utf-8", "text/css; charset=utf-8",
         "application/json", "image/png", "application/octet-stream", "application/octet-stream"]
+
+
+def test_a_block_lost_on_the_way_is_counted_per_stream_in_samples():
+    core = LiveViewCore(2000.0)
+    for first in (0, 1024, 4096, 5120):                # 2048 samples missing between the second and third
+        core.add("measured", first, np.zeros(1024), FS)
+    core.add("desired", 0, np.zeros(1024), FS)
+    core.add("desired", 512, np.zeros(1024), FS)       # an overlap (a restarted stream) is no loss
+    assert core.gap_samples == {"desired": 0, "drive": 0, "measured": 2048}

@@ -171,6 +171,7 @@ class RasterJob:
     out: Path
     hardware: str
     compare_sim: bool
+    view: bool = False
 
     @property
     def label(self) -> str:
@@ -185,7 +186,8 @@ class RasterJob:
                                     _with_scan(self.overrides, self.rate_hz, self.lines),
                                     self.out / "bags" / f"{prefix}{self.label}",
                                     log_dir=self.out / "logs" / f"{prefix}{self.label}",
-                                    hardware=hardware or self.hardware, after_start=started, cancelled=cancel.is_set)
+                                    hardware=hardware or self.hardware, after_start=started, cancelled=cancel.is_set,
+                                    with_view=self.view and not prefix)
 
 
 def _graph_runs(job: RasterJob, session, gate, cancel) -> tuple:
@@ -243,9 +245,9 @@ def cmd_raster(args) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     jobs = [RasterJob(f, key, drive, feedforward, tuple(files), overrides, args.lines, out, args.hardware,
-                      args.compare_sim) for f in rates for key, (drive, feedforward) in methods.items()]
-    # One emulator (one gRPC port) per DAQ run: those run one after another.
-    in_flight = 1 if daq else min(args.jobs, len(jobs))
+                      args.compare_sim, args.view) for f in rates for key, (drive, feedforward) in methods.items()]
+    # One emulator (one gRPC port) per DAQ run, one view (its ports) per --view run: those run one after another.
+    in_flight = 1 if daq or args.view else min(args.jobs, len(jobs))
     t0 = time.monotonic()
     rows, images = [], {}
     sessions, leases = _sessions(args.domain_id, in_flight)
@@ -374,6 +376,9 @@ def register(sub) -> None:
     p.add_argument("--compare-sim", action="store_true",
                    help="with --hardware daq: also run the simulator with the same files, rate and seeds; exit 1 if "
                         "a metric differs by more than 5 %%")
+    p.add_argument("--view", action="store_true",
+                   help="watch each run live: the x axis, and the image as it builds, on http://127.0.0.1:8080 (or "
+                        "ws://127.0.0.1:8765 in Foxglove); the runs then go one after another")
     p.add_argument("--compare-offline", action="store_true",
                    help="also run each configuration offline and report the largest metric difference")
     p.set_defaults(func=cmd_raster)

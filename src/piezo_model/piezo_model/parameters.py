@@ -341,7 +341,15 @@ LIVE_VIEW = (
        "its oldest (the server says when a client's outbox is full: client_outbox_full on /diagnostics)",
        (1, 100000)),
     _p("history_samples", 1 << 18, "Samples of desired_position and drive kept to meet measured_position "
-       "(error, hysteresis loop) [samples]", (1024, 1 << 26)),
+       "(error, hysteresis loop) and the raster's height (image) [samples]", (1024, 1 << 26)),
+    _p("image_topic", "/piezo_z/topography", "Height waveform of a raster scan (probe_sim's, or the DAQ driver's) "
+       "that the view images, with this namespace's desired_position as the fast axis (run the view in the "
+       "fast axis' namespace, /piezo_x); empty: no image. The image appears once the namespace's trajectory "
+       "is a raster_fast one"),
+    _p("image_lines", 128, "Lines of the raster image: the fast axis generator's raster_lines (the trajectory "
+       "message does not carry it; its frame holds these and the flyback lines) [lines]", (2, 4096)),
+    _p("image_pixels_per_line", 128, "Pixels per line of the raster image: the generator's "
+       "raster_pixels_per_line [pixels]", (2, 4096)),
 )
 
 TERMINAL_CONFIGS = ("DEFAULT", "RSE", "NRSE", "DIFF", "PSEUDO_DIFF")

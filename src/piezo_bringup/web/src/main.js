@@ -160,6 +160,36 @@ function drawHysteresis(tEnd) {
   ctx.stroke();
 }
 
+/** A raster image in grey levels (white: highest), pixel for pixel scaled up, its height range beneath. */
+function drawImage(direction) {
+  const img = state.images[direction];
+  if (!img) return;
+  $("images").hidden = false;
+  const canvas = $(`image_${direction}`);
+  const picture = new ImageData(img.width, img.height);
+  for (let k = 0; k < img.values.length; k++) {
+    const v = img.values[k];
+    if (Number.isNaN(v)) { picture.data.set([40, 60, 120, 255], 4 * k); continue; }   // no sample yet: blue
+    const g = Math.round(255 * Math.min(1, Math.max(0, v)));
+    picture.data.set([g, g, g, 255], 4 * k);
+  }
+  const pixels = document.createElement("canvas");
+  pixels.width = img.width;
+  pixels.height = img.height;
+  pixels.getContext("2d").putImageData(picture, 0, 0);
+  const side = Math.max(128, Math.min(canvas.clientWidth, 512));
+  canvas.width = side;
+  canvas.height = Math.round(side * img.height / img.width);
+  const ctx = canvas.getContext("2d");
+  ctx.imageSmoothingEnabled = false;
+  ctx.drawImage(pixels, 0, 0, canvas.width, canvas.height);
+  const nm = (v) => (1000 * v).toFixed(1);
+  $(`image_${direction}_caption`).textContent = `${direction}: ${img.width} x ${img.height} pixels, x ` +
+    `${img.xLowUm.toFixed(2)} .. ${img.xHighUm.toFixed(2)} um, height ${nm(img.heightMinUm)} .. ` +
+    `${nm(img.heightMaxUm)} nm; ${img.pixelsFilled} pixels filled, up to sample ${img.lastSample}`;
+  state.drawn[`image_${direction}`] = img.pixelsFilled;
+}
+
 function cell(row, text, cls) {
   const td = row.insertCell();
   td.textContent = text;
@@ -215,6 +245,8 @@ function redraw() {
     drawDrive(tEnd);
     drawHysteresis(tEnd);
   }
+  drawImage("trace");
+  drawImage("retrace");
   drawTracking();
   drawDiagnostics();
   drawStatus();

@@ -27,6 +27,7 @@ export function createState() {
     series,
     hysteresis: { drive_unit: "", sample_index: [], drive: [], measured_um: [] },
     driveLimits: null, tracking: null, trackingReports: 0, diagnostics: null,
+    images: { trace: null, retrace: null },
     drawn: {}, redraws: 0, firstTime: null,
   };
 }
@@ -82,6 +83,17 @@ export function addHysteresis(state, msg) {
   if (h.sample_index.length > MAX_POINTS * SLACK) trimFront([h.sample_index, h.drive, h.measured_um], excess);
 }
 
+/** The pixels of a raster image message (foxglove.RawImage, 32FC1 in base64): brightness 0..1, row 0 the top line. */
+export function decodeImage(msg) {
+  const bytes = Uint8Array.from(atob(msg.data), (c) => c.charCodeAt(0));
+  const values = new Float32Array(bytes.buffer, 0, msg.width * msg.height);
+  return {
+    width: msg.width, height: msg.height, values: Array.from(values),
+    heightMinUm: msg.height_min_um, heightMaxUm: msg.height_max_um, lastSample: msg.last_sample,
+    pixelsFilled: msg.pixels_filled, xLowUm: msg.x_low_um, xHighUm: msg.x_high_um,
+  };
+}
+
 /** A message of any view channel, decoded from its JSON bytes, into the state. */
 export function addMessage(state, name, text) {
   const msg = JSON.parse(text);
@@ -91,6 +103,7 @@ export function addMessage(state, name, text) {
   else if (name === "drive_limits") state.driveLimits = msg;
   else if (name === "tracking") { state.tracking = msg; state.trackingReports += 1; }
   else if (name === "diagnostics") state.diagnostics = msg;
+  else if (name.startsWith("image_")) state.images[name.slice("image_".length)] = decodeImage(msg);
   return msg;
 }
 

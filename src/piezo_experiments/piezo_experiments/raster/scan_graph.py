@@ -71,7 +71,7 @@ from piezo_experiments.raster.recorded import (
 from piezo_msgs.msg import Waveform
 
 __all__ = ["GraphRaster", "NamespacedGraphs", "raster_files", "raster_graphs", "raster_scan", "run_raster_graph",
-           "scan_overrides", "two_axes_driver_file"]
+           "scan_overrides", "two_axes_driver_file", "view_overrides"]
 
 #: The readers of ``topography``: the recorder and the experiment's own probe (it says when the frame is in).
 TOPOGRAPHY_READERS = 2
@@ -147,12 +147,13 @@ class GraphRaster:
 
 
 def raster_graphs(drive: str, feedforward: str, files, overrides: dict | None, bag_dir,
-                  hardware: str = "sim") -> GraphRaster:
+                  hardware: str = "sim", with_view: bool = False) -> GraphRaster:
     """The graphs of one run of ``drive`` x ``feedforward`` (command-line names), recording to ``bag_dir``.
 
     ``overrides`` is ``{node: {param: value}}``: the chain nodes' go to both axes (with the raster's
     own, :func:`scan_overrides`), ``probe_sim``'s to probe_sim (with ``hardware='daq'``, to the
     emulator's sample, :func:`run_raster_graph`), ``daq_driver``'s to the driver in ``/piezo_x``.
+    ``with_view``: a ``live_view`` in ``/piezo_x`` too, imaging the scan (:func:`view_overrides`).
     """
     overrides = {k: dict(v) for k, v in (overrides or {}).items()}
     probe = overrides.pop("probe_sim", {})
@@ -175,12 +176,14 @@ def raster_graphs(drive: str, feedforward: str, files, overrides: dict | None, b
     # The two sensors' noises differ, as offline.
     y_over = merge_overrides(x_over, {"tube_sim": {"seed": int(seed) + 1}})
     y_over.pop("daq_driver", None)
+    if with_view:
+        x_over = merge_overrides(x_over, view_overrides(scan))
     drive_mode, ff_mode = DRIVE[drive], FEEDFORWARD[feedforward]
     topics = recorded_topics(hardware)
     # With the DAQ the one driver, in x's graph, drives and reads both axes; y's graph has no hardware side.
     x = positioning_graph(drive_mode, ff_mode, x_over, with_monitor=False, with_recorder=True,
                           recorder_parameters={"output": str(bag_dir), "topics": topics}, params_files=files,
-                          namespace=AXIS_NAMESPACES["x"], hardware=hardware)
+                          namespace=AXIS_NAMESPACES["x"], hardware=hardware, with_view=with_view)
     # The recorder in /piezo_x reads y's desired and measured position: y's producers wait for it too.
     y = positioning_graph(drive_mode, ff_mode, y_over, with_monitor=False,
                           extra_subscribers={"desired_position": 1, "measured_position": 1}, params_files=files,
@@ -191,6 +194,16 @@ def raster_graphs(drive: str, feedforward: str, files, overrides: dict | None, b
                                             {"wait_for_subscribers": TOPOGRAPHY_READERS, **probe}, lifecycle=True)]
     axes = {AXIS_NAMESPACES["x"]: x_over, AXIS_NAMESPACES["y"]: y_over}
     return GraphRaster(graphs, scan, frame_first - lead, frame_first, duration_s, axes, hardware)
+
+
+def view_overrides(scan) -> dict:
+    """The live view's image of ``scan``: its lines and pixels, and history enough for the batch run.
+
+    In batch the generators run ahead of the height by up to 512 blocks (half a million samples):
+    the view keeps 2^20 samples of desired x, so every height sample still finds its own.
+    """
+    return {"live_view": {"image_lines": scan.lines, "image_pixels_per_line": scan.pixels_per_line,
+                          "image_topic": f"{PROBE_NAMESPACE}/topography", "history_samples": 1 << 20}}
 
 
 class NamespacedGraphs:
@@ -233,12 +246,13 @@ class NamespacedGraphs:
 def run_raster_graph(session: GraphSession, drive: str, feedforward: str, files, overrides: dict | None, bag_dir,
                      log_dir=None, timeout_s: float | None = None, hardware: str = "sim",
                      after_start: Callable[[object], None] | None = None,
-                     cancelled: Callable[[], bool] | None = None) -> tuple[RasterRun, dict]:
+                     cancelled: Callable[[], bool] | None = None, with_view: bool = False) -> tuple[RasterRun, dict]:
     """Run one method over one raster through the graph; ``(RasterRun of the recorded frame, run facts)``.
 
     ``hardware='daq'``: through the DAQ driver and an emulator this starts for the run and stops after
     it (its log in ``log_dir``). ``after_start`` is called once every node is active (the next run
     may boot then); ``cancelled()`` true ends the run early, the graph stopped safely (GraphError).
+    ``with_view``: the run also serves the live view, image included (:func:`raster_graphs`).
     Raises GraphRunning if a graph runs in one of the namespaces, GraphError if a node dies or the
     run times out (``timeout_s``, by default 60 s plus 20 x the signal's duration), LostSamples if
     the bag misses samples of the frame.
@@ -247,13 +261,14 @@ def run_raster_graph(session: GraphSession, drive: str, feedforward: str, files,
     if bag_dir.exists():
         shutil.rmtree(bag_dir)
     bag_dir.parent.mkdir(parents=True, exist_ok=True)
-    plan = raster_graphs(drive, feedforward, files, overrides, bag_dir, hardware)
+    plan = raster_graphs(drive, feedforward, files, overrides, bag_dir, hardware, with_view)
     # The emulator's sample is probe_sim's: the run's probe_sim values go to it.
     emulated = {**plan.axis_overrides[AXIS_NAMESPACES["x"]], "probe_sim": (overrides or {}).get("probe_sim", {})}
     with hardware_side(hardware, DRIVE[drive], files[1:], emulated, AXIS_NAMESPACES["x"], log_dir,
                        axis_overrides=plan.axis_overrides) as hw:
         if hw:
-            plan = raster_graphs(drive, feedforward, files, merge_overrides(overrides, hw), bag_dir, hardware)
+            plan = raster_graphs(drive, feedforward, files, merge_overrides(overrides, hw), bag_dir, hardware,
+                                 with_view)
             if plan.scan.sample_rate_hz != raster_scan(files, overrides).sample_rate_hz:
                 raise GraphError("--hardware daq: the card makes another rate than the raster was planned at "
                                  "(card_rate: follow); give the card's rate as sample_rate_hz")
