@@ -24,8 +24,12 @@ import time
 import numpy as np
 import pytest
 from diagnostic_msgs.msg import DiagnosticArray
-from graph_helpers import graph, run_executable
+from graph_helpers import graph
 from piezo_bringup.live_view import MinMaxDecimator
+from piezo_bringup.view_parameters import ViewParameters
+from piezo_model.parameters import NODE_PARAMETERS
+from rcl_interfaces.srv import GetParameters
+from rclpy.parameter import parameter_value_to_python
 from websockets.sync.client import connect
 
 from piezo_msgs.msg import Waveform
@@ -77,6 +81,8 @@ class ViewClient:
         self.errors: list[str] = []
         self.bytes = 0   # message data received: what an outbox that kept everything would hold for a stalled peer
         self.statuses: list[dict] = []     # the server's status messages (its answers to what it refuses)
+        self.parameter_values: dict[str, list] = {}    # request id -> the parameters of its parameterValues reply
+        self._requests = 0
         deadline = time.monotonic() + 10
         while len(self.channels) < len(CHANNELS) and time.monotonic() < deadline:
             frame = self.ws.recv(timeout=10)
@@ -103,6 +109,8 @@ class ViewClient:
                     op = json.loads(frame)
                     if op["op"] in ("status", "serviceCallFailure"):
                         self.statuses.append(op)
+                    elif op["op"] == "parameterValues" and "id" in op:
+                        self.parameter_values[op["id"]] = op["parameters"]
                 elif frame[0] == 0x01:      # Message Data
                     self.bytes += len(frame)
                     sub, log_time = struct.unpack_from("<IQ", frame, 1)
@@ -122,6 +130,13 @@ class ViewClient:
 
     def count(self, name: str) -> int:
         return len(self.messages.get(name, []))
+
+    def send_parameters_op(self, op: str, **fields) -> str:
+        """Send getParameters / setParameters (JSON text) with a fresh request id; return the id."""
+        self._requests += 1
+        request_id = f"req-{self._requests}"
+        self.ws.send(json.dumps({"op": op, **fields, "id": request_id}))
+        return request_id
 
     def close(self) -> None:
         self.ws.close()
@@ -146,8 +161,9 @@ def test_a_protocol_client_gets_every_channel_decoded_against_its_schema_and_the
         try:
             info = client.server_info
             assert info["op"] == "serverInfo" and client.ws.subprotocol == "foxglove.sdk.v1"
-            # Read-only: no capability to publish, call services or set parameters is offered.
-            assert not {"clientPublish", "services", "parameters", "parametersSubscribe"} & set(info["capabilities"])
+            # Read-only (view_allow_control false): no capability at all, so none to publish, call services or
+            # get and set parameters.
+            assert info["capabilities"] == []
             names = {ch["topic"] for ch in client.channels.values()}
             assert names == {f"/piezo/view/{c}" for c in CHANNELS}
             assert all(ch["encoding"] == "json" and ch["schemaEncoding"] == "jsonschema"
@@ -157,8 +173,8 @@ def test_a_protocol_client_gets_every_channel_decoded_against_its_schema_and_the
                 {"id": 7, "topic": "/piezo/amplifier_input", "encoding": "json", "schemaName": "Waveform"}]}))
             client.ws.send(b"\x01" + struct.pack("<I", 7) + b'{"samples": [300.0]}')
             client.ws.send(b"\x02" + struct.pack("<III", 1, 1, 4) + b"json" + b"{}")
-            client.ws.send(json.dumps({"op": "setParameters", "parameters": [
-                {"name": "/piezo/amplifier.output_voltage_limit_v", "value": 1000.0}]}))
+            client.ws.send(json.dumps({"op": "setParameters", "parameters": [{"name": AMPLITUDE, "value": 1.0}],
+                                       "id": "set-1"}))
             assert test_node.spin_until(lambda: len(client.statuses) >= 4, 30, procs), client.statuses
             errors = [st["message"] for st in client.statuses if st["op"] == "status" and st["level"] == 2]
             failed_calls = [st for st in client.statuses if st["op"] == "serviceCallFailure"]
@@ -166,6 +182,9 @@ def test_a_protocol_client_gets_every_channel_decoded_against_its_schema_and_the
             assert any("Unknown channel ID: 7" in t for t in errors), client.statuses
             assert any("does not support parameters" in t for t in errors), client.statuses
             assert [(st["serviceId"], st["callId"]) for st in failed_calls] == [(1, 1)], client.statuses
+            # The generator's amplitude is dynamic (a control view would change it): it is as it was.
+            assert node_parameter(test_node, "/piezo/trajectory_generator", "amplitude_um") == 2.0
+            assert client.parameter_values == {}
             # The diagnostics summary gathers every node's latest status: wait until tube_sim's is in it
             # (its first status may come after the view's first summaries).
             assert test_node.spin_until(lambda: all(client.count(c) >= 2 for c in CHANNELS)
@@ -291,8 +310,108 @@ def _no_proxy(monkeypatch):
         monkeypatch.delenv(key, raising=False)
 
 
-def test_view_allow_control_true_is_refused_at_start_up_with_the_reason():
-    code, out = run_executable("piezo_bringup", "live_view", "-p", "view_allow_control:=true", "-p",
-                               f"view_port:={free_port()}")
-    assert code == 2, out
-    assert "view_allow_control: true is not supported yet" in out and "set it to false" in out, out
+AMPLITUDE = "/piezo/trajectory_generator.amplitude_um"
+VOLTAGE_LIMIT = "/piezo/amplifier.output_voltage_limit_v"
+
+
+def node_parameter(test_node, fqn: str, name: str):
+    """A node's parameter as its own get_parameters service gives it (the test node's rclpy client)."""
+    res = test_node.lifecycle()._call(GetParameters, f"{fqn}/get_parameters", GetParameters.Request(names=[name]),
+                                      30.0)
+    return parameter_value_to_python(res.values[0])
+
+
+def _reply(test_node, client, request_id: str, procs) -> dict:
+    """The parameterValues answer to a request, as {name: value}."""
+    assert test_node.spin_until(lambda: request_id in client.parameter_values, 30, procs), \
+        (request_id, client.statuses)
+    return {p["name"]: p["value"] for p in client.parameter_values[request_id]}
+
+
+def _view_statuses(diags) -> list[dict]:
+    """live_view's statuses on /diagnostics, as {key: value} (message included), in order."""
+    return [{"message": st.message, **{kv.key: kv.value for kv in st.values}} for arr in diags for st in arr.status
+            if st.name.startswith("/piezo/live_view")]
+
+
+def _peak_about_offset(blocks, offset_um: float) -> float:
+    return float(max(np.max(np.abs(np.asarray(m.samples) - offset_um)) for m in blocks))
+
+
+def test_with_control_a_client_changes_a_dynamic_parameter_and_every_other_change_is_refused_with_the_reason(
+        test_node, tmp_path):
+    port = free_port()
+    desired = test_node.collect(Waveform, "desired_position")
+    diags = test_node.collect(DiagnosticArray, "/diagnostics", 1000)
+    with view_graph(test_node, port, {"view_allow_control": True}, log_dir=tmp_path) as procs:
+        assert test_node.spin_until(lambda: _view_serving(diags, port), 60, procs), "live_view never said it serves"
+        client = ViewClient(port, decode=False)
+        try:
+            # The parameters, and nothing else: no publishing, services, connection graph or assets.
+            # (The SDK advertises parametersSubscribe with parameters: updates of the same values.)
+            assert sorted(client.server_info["capabilities"]) == ["parameters", "parametersSubscribe"]
+            old = node_parameter(test_node, "/piezo/trajectory_generator", "amplitude_um")
+            offset = node_parameter(test_node, "/piezo/trajectory_generator", "offset_um")
+            assert old == 2.0
+            # Read until the view's first request went through (a request right after discovery can be lost).
+            got: dict = {}
+
+            def read_amplitude() -> bool:
+                got.update(_reply(test_node, client, client.send_parameters_op(
+                    "getParameters", parameterNames=[AMPLITUDE, VOLTAGE_LIMIT]), procs))
+                return AMPLITUDE in got
+            assert test_node.spin_until(read_amplitude, 60, procs), client.statuses
+            # The value the node holds; the amplifier's limit is not reachable, so it is absent.
+            assert got == {AMPLITUDE: old}
+            # All names: exactly the dynamic parameters of the generator, the feedforward and the monitor.
+            everything = _reply(test_node, client, client.send_parameters_op("getParameters", parameterNames=[]),
+                                procs)
+            assert set(everything) == set(ViewParameters("/piezo", NODE_PARAMETERS).reachable)
+            assert everything["/piezo/feedforward.mode"] == "dc_gain"
+            assert everything["/piezo/tracking_monitor.range_um"] == 4.0
+
+            # A valid change: the reply, the node and its stream all show it.
+            assert test_node.spin_until(lambda: len(desired) >= 30, 60, procs)
+            reply = _reply(test_node, client, client.send_parameters_op(
+                "setParameters", parameters=[{"name": AMPLITUDE, "value": 1}]), procs)   # an integer for a double
+            assert reply == {AMPLITUDE: 1.0}
+            assert node_parameter(test_node, "/piezo/trajectory_generator", "amplitude_um") == 1.0
+            # The generator runs up to max_blocks_ahead (512) blocks ahead of the measured stream: the change is
+            # in its blocks after those. Before it, the 2 um triangle; 700 blocks on, the 1 um one.
+            after = len(desired)
+            assert test_node.spin_until(lambda: len(desired) >= after + 700, 120, procs)
+            blocks = sorted(desired, key=lambda m: m.first_sample)
+            assert _peak_about_offset(blocks[7:28], offset) == pytest.approx(2.0, rel=0.02)
+            assert _peak_about_offset(blocks[-100:], offset) == pytest.approx(1.0, rel=0.02)
+
+            # Out of range (finite but absurd): the node refuses; the reply shows the value it keeps.
+            reply = _reply(test_node, client, client.send_parameters_op(
+                "setParameters", parameters=[{"name": AMPLITUDE, "value": 5000.0}]), procs)
+            assert reply == {AMPLITUDE: 1.0}
+            assert node_parameter(test_node, "/piezo/trajectory_generator", "amplitude_um") == 1.0
+            assert test_node.spin_until(lambda: any(
+                "amplitude_um = 5000.0" in st.get("last_parameter_refused", "") for st in _view_statuses(diags)), 30,
+                procs), _view_statuses(diags)[-1:]
+            refusal = next(st for st in _view_statuses(diags)
+                           if "amplitude_um = 5000.0" in st.get("last_parameter_refused", ""))
+            assert "1000" in refusal["last_parameter_refused"], refusal    # the node's reason names its range
+            assert int(refusal["parameter_refused"]) == 1 and int(refusal["parameter_changes"]) == 1, refusal
+
+            # Not dynamic (the amplifier reads its limit at start-up), and a string for a double: refused
+            # by the view without a call; nothing changes.
+            reply = _reply(test_node, client, client.send_parameters_op("setParameters", parameters=[
+                {"name": VOLTAGE_LIMIT, "value": 1000.0}, {"name": AMPLITUDE, "value": "3"}]), procs)
+            assert reply == {AMPLITUDE: 1.0}
+            assert node_parameter(test_node, "/piezo/amplifier", "output_voltage_limit_v") == 300.0
+            assert node_parameter(test_node, "/piezo/trajectory_generator", "amplitude_um") == 1.0
+            assert test_node.spin_until(lambda: int(_view_statuses(diags)[-1].get("parameter_refused", 0)) == 3, 30,
+                                        procs), _view_statuses(diags)[-1:]
+            last = _view_statuses(diags)[-1]["last_parameter_refused"]
+            assert "output_voltage_limit_v' is not dynamic" in last and "amplitude_um must be a number" in last, last
+            assert int(_view_statuses(diags)[-1]["parameter_changes"]) == 1
+            # The clients are told too (a warning status with the reason).
+            assert test_node.spin_until(lambda: sum("parameter change refused" in st.get("message", "")
+                                                    for st in client.statuses) == 2, 30, procs), client.statuses
+        finally:
+            client.close()
+    assert client.errors == []

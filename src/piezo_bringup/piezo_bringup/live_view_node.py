@@ -29,13 +29,42 @@ oldest block (``dropped_blocks`` on ``/diagnostics``); the drive limits, the dia
 the tracking report each keep their latest value in a slot of their own, sent first, which no
 flood of blocks pushes out; each client has a bounded outbox in the
 server (``client_backlog_messages``) that loses its oldest messages when the client does not read
-(``client_outbox_full`` counts the server's reports of it). Clients can neither publish nor call
-services (no such capability is advertised); ``view_allow_control: true`` is refused at start-up.
-Binding anything but loopback prints a warning: the protocol has no authentication.
+(``client_outbox_full`` counts the server's reports of it).
+
+Clients can neither publish nor call services: with ``view_allow_control: false`` (the default) no
+capability at all is advertised, and the server refuses a client's parameter requests itself.
+With ``view_allow_control: true`` it advertises the protocol's parameters (the SDK adds
+``parametersSubscribe`` to ``parameters``), and nothing else. A client then reaches only the
+``dynamic`` parameters of the nodes of the view's namespace (those the nodes accept while they
+run; never the view's own), named ``<namespace>/<node>.<parameter>``
+(``/piezo/trajectory_generator.amplitude_um``; :mod:`piezo_bringup.view_parameters`):
+
+- getParameters reads them from the nodes (``<ns>/<node>/get_parameters``); a node that is not
+  running is absent from the answer; an empty list of names asks for all;
+- setParameters forwards each change, as the parameter's ROS type, to the node's own
+  ``set_parameters``, which checks it as for any client (ranges, choices, its own rules); the
+  answer is what the node holds afterwards (read again), so a refused change shows the old value.
+  A name that is not reachable, or a value of the wrong type or not finite, is refused without a
+  call. Every refusal (the node's reason, or the view's) is counted on ``/diagnostics``
+  (``parameter_refused``, the latest reasons in ``last_parameter_refused``), logged (one line per
+  request, at most one a second) and sent to the clients as a warning status; accepted changes
+  are logged and counted (``parameter_changes``).
+
+The SDK calls the view on a thread of its own: the view sends the requests from there and waits for
+the answers, at most ``CONTROL_TIMEOUT_S`` (2 s) per request and as long for the re-read, while the
+node's executor takes them (it never spins from the SDK's thread); a node that does not answer in
+time leaves the values as they were (the last ones read), and that is reported too. Clients that
+subscribe to parameter updates hear of changes made through the view, not of others
+(``ros2 param set``).
+
+Binding anything but loopback prints a warning: the protocol has no authentication; with
+``view_allow_control: true`` it is an error-level warning, as anyone who reaches the port can then
+change the graph's parameters.
 """
 
 from __future__ import annotations
 
+import collections
 import http.server
 import json
 import logging
@@ -49,7 +78,8 @@ from pathlib import Path
 import foxglove
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
-from piezo_model.parameters import LIVE_VIEW
+from foxglove.websocket import Capability, StatusLevel
+from piezo_model.parameters import LIVE_VIEW, NODE_PARAMETERS
 from piezo_waveform import WARN
 from piezo_waveform.ros_glue import (
     DiagnosticsReporter,
@@ -59,7 +89,10 @@ from piezo_waveform.ros_glue import (
     samples_of,
     subscribe_waveform,
 )
+from rcl_interfaces.srv import GetParameters, SetParameters
 from rclpy.node import Node
+from rclpy.parameter import Parameter as RosParameter
+from rclpy.parameter import parameter_value_to_python
 
 from piezo_bringup.live_view import (
     PAGE_CONFIG,
@@ -69,6 +102,7 @@ from piezo_bringup.live_view import (
     is_loopback,
     page_file_for,
 )
+from piezo_bringup.view_parameters import ControlRefused, ViewParameters, protocol_parameter, ros_value
 from piezo_msgs.msg import DriveLimits, TrackingReport, Waveform
 
 _NUMBERS = {"type": "array", "items": {"type": ["number", "null"]}}
@@ -141,6 +175,147 @@ class _Subscriptions:
 
     def on_unsubscribe(self, client, channel) -> None:
         self.active = max(0, self.active - 1)
+
+
+#: How long the view waits for a node's parameter service to answer a client's request [s].
+CONTROL_TIMEOUT_S = 2.0
+_ROS_TYPES = {"bool": RosParameter.Type.BOOL, "integer": RosParameter.Type.INTEGER,
+              "double": RosParameter.Type.DOUBLE, "string": RosParameter.Type.STRING,
+              "string array": RosParameter.Type.STRING_ARRAY}
+
+
+class ParameterBridge:
+    """The clients' parameter requests, forwarded to the nodes' parameter services (module notes).
+
+    Called on the SDK's thread: it sends requests (``call_async``) and waits on their futures,
+    never spinning, while the node's executor takes the answers. What it changed and refused is
+    queued in ``outcomes`` for the node's thread to count and report.
+    """
+
+    def __init__(self, node: Node, control: ViewParameters, timeout_s: float = CONTROL_TIMEOUT_S):
+        self.control = control
+        self.timeout_s = float(timeout_s)
+        prefix = control.prefix
+        self.getters = {n: node.create_client(GetParameters, f"{prefix}/{n}/get_parameters") for n in control.nodes}
+        self.setters = {n: node.create_client(SetParameters, f"{prefix}/{n}/set_parameters") for n in control.nodes}
+        self.last_read: dict[str, object] = {}     # protocol name -> last value a node gave (a timeout answers it)
+        self.outcomes: collections.deque = collections.deque()   # ("changed" | "refused" | "unread", text, count)
+        self._lock = threading.Lock()      # one request at a time, whichever client sent it
+
+    def _await(self, calls: dict) -> dict:
+        """``{key: (client, future)}`` -> ``{key: response or None}`` (None: no answer within the timeout)."""
+        deadline = time.monotonic() + self.timeout_s
+        out = {}
+        for key, (client, future) in calls.items():
+            answered = threading.Event()
+            future.add_done_callback(lambda _f, e=answered: e.set())
+            if answered.wait(max(0.0, deadline - time.monotonic())) and future.result() is not None:
+                out[key] = future.result()
+            else:
+                client.remove_pending_request(future)
+                future.cancel()
+                out[key] = None
+        return out
+
+    def _read(self, selection: dict) -> dict:
+        """``{node: [reachable, ...]}`` -> ``{protocol name: value}`` of the nodes that answered."""
+        calls = {node: (self.getters[node], self.getters[node].call_async(
+                     GetParameters.Request(names=[r.spec.name for r in targets])))
+                 for node, targets in selection.items() if self.getters[node].service_is_ready()}
+        values = {}
+        for node, response in self._await(calls).items():
+            if response is None:
+                self.outcomes.append(("unread", f"{self.control.prefix}/{node} did not answer get_parameters within "
+                                                f"{self.timeout_s:g} s", 1))
+                continue
+            for r, value in zip(selection[node], response.values):
+                value = parameter_value_to_python(value)
+                if value is not None:
+                    values[r.name] = self.last_read[r.name] = value
+        return values
+
+    def _answer(self, selection: dict, values: dict) -> list:
+        return [p for node, targets in selection.items() for r in targets
+                if r.name in values and (p := protocol_parameter(r.name, r.spec, values[r.name])) is not None]
+
+    def get(self, names: list[str]) -> list:
+        """The protocol's getParameters: the current values of the reachable ones among ``names``."""
+        with self._lock:
+            selection = self.control.select(names)
+            return self._answer(selection, self._read(selection))
+
+    def set(self, parameters: list, client_id: int) -> list:
+        """The protocol's setParameters: forward, then answer with what the nodes hold afterwards."""
+        with self._lock:
+            refused: list[str] = []
+            plan: dict[str, list] = {}      # node -> [(reachable, ROS value)]: the changes to send
+            shown: dict[str, list] = {}     # node -> [reachable]: every reachable one named, to answer with
+            for p in parameters:
+                try:
+                    target = self.control.resolve(p.name)
+                except ControlRefused as exc:
+                    refused.append(str(exc))
+                    continue
+                if target not in shown.setdefault(target.node, []):
+                    shown[target.node].append(target)
+                try:
+                    plan.setdefault(target.node, []).append((target, ros_value(target.spec, p.get_value())))
+                except ControlRefused as exc:
+                    refused.append(str(exc))
+                except Exception as exc:  # noqa: BLE001 - a value the SDK cannot decode (bad base64)
+                    refused.append(f"{p.name!r}: {exc}")
+            calls = {}
+            for node, changes in plan.items():
+                if not self.setters[node].service_is_ready():
+                    refused += [f"{r.name}: {self.control.prefix}/{node} is not running" for r, _ in changes]
+                    continue
+                msgs = [RosParameter(r.spec.name, _ROS_TYPES[r.spec.type_name], v).to_parameter_msg()
+                        for r, v in changes]
+                calls[node] = (self.setters[node], self.setters[node].call_async(SetParameters.Request(
+                    parameters=msgs)))
+            silent = set()
+            for node, response in self._await(calls).items():
+                if response is None:
+                    silent.add(node)
+                    refused += [f"{r.name} = {v!r}: {self.control.prefix}/{node} did not answer within "
+                                f"{self.timeout_s:g} s" for r, v in plan[node]]
+                    continue
+                for (r, v), result in zip(plan[node], response.results):
+                    if result.successful:
+                        self.last_read[r.name] = v      # what the node holds now, should the re-read not answer
+                        self.outcomes.append(("changed", f"{r.name} = {v!r} (client {client_id})", 1))
+                    else:
+                        refused.append(f"{r.name} = {v!r}: {result.reason or 'refused by the node'}")
+            if refused:
+                self.outcomes.append(("refused", f"client {client_id}: " + "; ".join(refused), len(refused)))
+            # What the nodes hold now (read again); of a node that did not answer, the values last read.
+            values = {r.name: self.last_read[r.name] for targets in shown.values() for r in targets
+                      if r.name in self.last_read}
+            values.update(self._read({node: targets for node, targets in shown.items() if node not in silent}))
+            return self._answer(shown, values)
+
+
+class _ControlListener(_Subscriptions):
+    """Server listener with the protocol's parameters (``view_allow_control: true``)."""
+
+    def __init__(self, bridge: ParameterBridge, log):
+        super().__init__()
+        self.bridge = bridge
+        self.log = log
+
+    def on_get_parameters(self, client, param_names, request_id=None) -> list:
+        try:
+            return self.bridge.get(list(param_names))
+        except Exception as exc:  # noqa: BLE001 - the SDK's thread must not die on one request
+            self.log.error(f"getParameters failed: {type(exc).__name__}: {exc}")
+            return []
+
+    def on_set_parameters(self, client, parameters, request_id=None) -> list:
+        try:
+            return self.bridge.set(list(parameters), client.id)
+        except Exception as exc:  # noqa: BLE001
+            self.log.error(f"setParameters failed: {type(exc).__name__}: {exc}")
+            return []
 
 
 #: What the build puts in the bundle's folder (web/dist): the page asks for these.
@@ -221,13 +396,18 @@ class LiveView(Node):
     def __init__(self):
         super().__init__("live_view")
         self.params = p = declare_parameters(self, LIVE_VIEW)
-        if p["view_allow_control"]:
-            raise ValueError("view_allow_control: true is not supported yet (parameter changes from the browser "
-                             "are for later); the view serves read-only: set it to false")
         self.diag = DiagnosticsReporter(self, "live_view")
+        control = bool(p["view_allow_control"])
         if not is_loopback(p["view_host"]):
-            self.diag.condition(WARN, f"view_host {p['view_host']!r} is not loopback: anyone who reaches it sees the "
-                                      "graph (the Foxglove WebSocket protocol has no authentication)")
+            if control:
+                text = (f"view_host {p['view_host']!r} is not loopback and view_allow_control is true: anyone who "
+                        f"reaches port {p['view_port']} can change the graph's run-time parameters (trajectory, "
+                        "feedforward, monitor) without authentication; bind 127.0.0.1 or turn control off")
+                self.get_logger().error(text)
+            else:
+                text = (f"view_host {p['view_host']!r} is not loopback: anyone who reaches it sees the graph (the "
+                        "Foxglove WebSocket protocol has no authentication)")
+            self.diag.condition(WARN, text)
         self.core = LiveViewCore(p["max_points_per_s"], p["history_samples"])
         self.queue = DropOldestQueue(p["queue_blocks"])
         self.outbox_full = _OutboxFullCounter()
@@ -239,12 +419,20 @@ class LiveView(Node):
         ns = self.get_namespace().rstrip("/")
         self.channels = {name: foxglove.Channel(f"{ns}/view/{name}", schema=schema, context=self.fox_context)
                          for name, schema in CHANNELS.items()}
-        self.listener = _Subscriptions()
-        # No capabilities: clients may subscribe, nothing else (no publishing, services or parameters).
+        # Never publishing or services: subscriptions only, and with control the parameters alone.
+        self.bridge = None
+        self.parameter_changes = 0
+        if control:
+            self.bridge = ParameterBridge(self, ViewParameters(ns or "/", NODE_PARAMETERS, self.get_name()))
+            self.listener = _ControlListener(self.bridge, self.get_logger())
+            capabilities = [Capability.Parameters]
+        else:
+            self.listener = _Subscriptions()
+            capabilities = []
         try:
             self.server = foxglove.start_server(
-                name=f"piezo {ns or '/'} live_view", host=p["view_host"], port=p["view_port"], capabilities=[],
-                server_listener=self.listener, context=self.fox_context,
+                name=f"piezo {ns or '/'} live_view", host=p["view_host"], port=p["view_port"],
+                capabilities=capabilities, server_listener=self.listener, context=self.fox_context,
                 message_backlog_size=p["client_backlog_messages"])
         except Exception as exc:  # noqa: BLE001 - the SDK's error types are its own: say where it failed
             raise OSError(f"cannot serve on {p['view_host']}:{p['view_port']}: {exc}") from exc
@@ -272,7 +460,13 @@ class LiveView(Node):
         self.diag.provide(lambda: {"view_port": self.port, "view_http_port": self.page.port if self.page else 0,
                                    "page_requests": self.page.requests if self.page else 0,
                                    "queued_blocks": len(self.queue), "sent_messages": self.sent,
-                                   "subscriptions": self.listener.active})
+                                   "subscriptions": self.listener.active,
+                                   **({"parameter_changes": self.parameter_changes} if control else {})})
+        if control:
+            reach = self.bridge.control
+            self.get_logger().info(f"clients may change the run-time parameters of {', '.join(reach.nodes)} in "
+                                   f"{ns or '/'} (named {reach.name_of('<node>', '<parameter>')})")
+            self.create_timer(0.1, self._report_control)
         self.stopping = threading.Event()
         self.worker = threading.Thread(target=self._work, name="live_view_sender", daemon=True)
         self.worker.start()
@@ -322,6 +516,20 @@ class LiveView(Node):
             if new > 0:
                 self._reported[kind] = now
                 self.diag.event(kind, f"{text} ({now} so far)", WARN, count=new)
+
+    def _report_control(self) -> None:
+        """What the clients' parameter requests changed and what was refused: logged, counted, reported."""
+        while self.bridge.outcomes:
+            kind, text, count = self.bridge.outcomes.popleft()
+            if kind == "changed":
+                self.parameter_changes += 1
+                self.get_logger().info(f"parameter changed by a view client: {text}")
+            elif kind == "unread":
+                self.get_logger().warning(f"a view client's parameters: {text}", throttle_duration_sec=1.0)
+            else:
+                # One event per request, whatever it refused: the log line is throttled, the count is not.
+                self.diag.event("parameter_refused", text, WARN, count=count)
+                self.server.publish_status(f"parameter change refused: {text}", StatusLevel.Warning)
 
     # ------------------------------------------------------------------ sender thread
     def _work(self) -> None:

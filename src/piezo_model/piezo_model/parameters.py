@@ -331,8 +331,11 @@ LIVE_VIEW = (
        (0, 65535)),
     _p("view_http_port", 8080, "TCP port of the HTTP server of the view's own page on view_host "
        "(http://127.0.0.1:8080: live plots of the view's channels, no app needed); 0: no page", (0, 65535)),
-    _p("view_allow_control", False, "Let clients change parameters of the graph's nodes; not implemented yet: "
-       "true is refused at start-up. Clients can never publish or call services"),
+    _p("view_allow_control", False, "Let clients get and set the run-time (dynamic) parameters of the nodes of "
+       "the view's namespace, named <namespace>/<node>.<parameter> (/piezo/trajectory_generator.amplitude_um), "
+       "over the protocol's parameters; each change goes to the node's own set_parameters, which checks it; "
+       "refusals are counted on /diagnostics. false: no capability at all. Clients can never publish or call "
+       "services"),
     _p("max_points_per_s", 2000.0, "Points per second of signal per series at most (min and max of each bin "
        "of ceil(2 fs / this) samples) [1/s]", (10.0, 1.0e6)),
     _p("queue_blocks", 1024, "Blocks waiting to be encoded and sent at most; when full the oldest is dropped and "
