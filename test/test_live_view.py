@@ -343,7 +343,10 @@ def test_with_control_a_client_changes_a_dynamic_parameter_and_every_other_chang
     port = free_port()
     desired = test_node.collect(Waveform, "desired_position")
     diags = test_node.collect(DiagnosticArray, "/diagnostics", 1000)
-    with view_graph(test_node, port, {"view_allow_control": True}, log_dir=tmp_path) as procs:
+    # A batch graph keeps this machine's cores busy: the nodes' answers get all the time they need (this test
+    # is about values; the 5 s default bounds the wait of a client).
+    with view_graph(test_node, port, {"view_allow_control": True, "view_control_timeout_s": 30.0},
+                    log_dir=tmp_path) as procs:
         assert test_node.spin_until(lambda: _view_serving(diags, port), 60, procs), "live_view never said it serves"
         client = ViewClient(port, decode=False)
         try:

@@ -51,7 +51,7 @@ run; never the view's own), named ``<namespace>/<node>.<parameter>``
   are logged and counted (``parameter_changes``).
 
 The SDK calls the view on a thread of its own: the view sends the requests from there and waits for
-the answers, at most ``CONTROL_TIMEOUT_S`` (2 s) per request and as long for the re-read, while the
+the answers, at most ``view_control_timeout_s`` (5 s) per request and as long for the re-read, while the
 node's executor takes them (it never spins from the SDK's thread); a node that does not answer in
 time leaves the values as they were (the last ones read), and that is reported too. Clients that
 subscribe to parameter updates hear of changes made through the view, not of others
@@ -177,8 +177,6 @@ class _Subscriptions:
         self.active = max(0, self.active - 1)
 
 
-#: How long the view waits for a node's parameter service to answer a client's request [s].
-CONTROL_TIMEOUT_S = 2.0
 _ROS_TYPES = {"bool": RosParameter.Type.BOOL, "integer": RosParameter.Type.INTEGER,
               "double": RosParameter.Type.DOUBLE, "string": RosParameter.Type.STRING,
               "string array": RosParameter.Type.STRING_ARRAY}
@@ -192,7 +190,7 @@ class ParameterBridge:
     queued in ``outcomes`` for the node's thread to count and report.
     """
 
-    def __init__(self, node: Node, control: ViewParameters, timeout_s: float = CONTROL_TIMEOUT_S):
+    def __init__(self, node: Node, control: ViewParameters, timeout_s: float):
         self.control = control
         self.timeout_s = float(timeout_s)
         prefix = control.prefix
@@ -423,7 +421,8 @@ class LiveView(Node):
         self.bridge = None
         self.parameter_changes = 0
         if control:
-            self.bridge = ParameterBridge(self, ViewParameters(ns or "/", NODE_PARAMETERS, self.get_name()))
+            self.bridge = ParameterBridge(self, ViewParameters(ns or "/", NODE_PARAMETERS, self.get_name()),
+                                          p["view_control_timeout_s"])
             self.listener = _ControlListener(self.bridge, self.get_logger())
             capabilities = [Capability.Parameters]
         else:

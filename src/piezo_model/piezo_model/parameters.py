@@ -336,6 +336,9 @@ LIVE_VIEW = (
        "over the protocol's parameters; each change goes to the node's own set_parameters, which checks it; "
        "refusals are counted on /diagnostics. false: no capability at all. Clients can never publish or call "
        "services"),
+    _p("view_control_timeout_s", 5.0, "view_allow_control: how long a client's parameter request waits for a "
+       "node's answer (and as long for the values read back); a node silent that long leaves the values as they "
+       "were, reported on /diagnostics [s]", (0.1, 60.0)),
     _p("max_points_per_s", 2000.0, "Points per second of signal per series at most (min and max of each bin "
        "of ceil(2 fs / this) samples) [1/s]", (10.0, 1.0e6)),
     _p("queue_blocks", 1024, "Blocks waiting to be encoded and sent at most; when full the oldest is dropped and "
