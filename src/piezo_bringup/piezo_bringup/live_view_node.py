@@ -99,10 +99,15 @@ from piezo_bringup.live_view import (
     DropOldestQueue,
     LiveViewCore,
     content_type_for,
-    is_loopback,
     page_file_for,
 )
-from piezo_bringup.view_parameters import ControlRefused, ViewParameters, protocol_parameter, ros_value
+from piezo_bringup.view_parameters import (
+    ControlRefused,
+    ViewParameters,
+    exposure_warning,
+    protocol_parameter,
+    ros_value,
+)
 from piezo_msgs.msg import DriveLimits, TrackingReport, Waveform
 
 _NUMBERS = {"type": "array", "items": {"type": ["number", "null"]}}
@@ -396,16 +401,11 @@ class LiveView(Node):
         self.params = p = declare_parameters(self, LIVE_VIEW)
         self.diag = DiagnosticsReporter(self, "live_view")
         control = bool(p["view_allow_control"])
-        if not is_loopback(p["view_host"]):
-            if control:
-                text = (f"view_host {p['view_host']!r} is not loopback and view_allow_control is true: anyone who "
-                        f"reaches port {p['view_port']} can change the graph's run-time parameters (trajectory, "
-                        "feedforward, monitor) without authentication; bind 127.0.0.1 or turn control off")
-                self.get_logger().error(text)
-            else:
-                text = (f"view_host {p['view_host']!r} is not loopback: anyone who reaches it sees the graph (the "
-                        "Foxglove WebSocket protocol has no authentication)")
-            self.diag.condition(WARN, text)
+        exposed = exposure_warning(p["view_host"], p["view_port"], control)
+        if exposed:
+            if control:       # more than a warning: anyone on the network may drive the graph
+                self.get_logger().error(exposed)
+            self.diag.condition(WARN, exposed)
         self.core = LiveViewCore(p["max_points_per_s"], p["history_samples"])
         self.queue = DropOldestQueue(p["queue_blocks"])
         self.outbox_full = _OutboxFullCounter()

@@ -26,10 +26,29 @@ from collections.abc import Iterable, Mapping, Sequence
 
 from foxglove.websocket import Parameter, ParameterValue
 
-__all__ = ["ControlRefused", "Reachable", "ViewParameters", "protocol_parameter", "ros_value"]
+from piezo_bringup.live_view import is_loopback
+
+__all__ = ["ControlRefused", "Reachable", "ViewParameters", "exposure_warning", "protocol_parameter", "ros_value"]
 
 #: The largest integer a ROS integer parameter (int64) holds.
 INT64_MAX = 2**63 - 1
+
+
+def exposure_warning(host: str, port: int, control: bool) -> str | None:
+    """What to warn of when the view binds ``host`` (None on loopback): who can see, and with control, change.
+
+    The protocol has no authentication: off loopback, anyone who reaches the port sees the graph;
+    with ``view_allow_control`` they can also change the nodes' run-time parameters, which the
+    warning says in so many words (the node logs it as an error).
+    """
+    if is_loopback(host):
+        return None
+    if control:
+        return (f"view_host {host!r} is not loopback and view_allow_control is true: anyone who reaches port {port} "
+                "can change the graph's run-time parameters (trajectory, feedforward, monitor) without "
+                "authentication; bind 127.0.0.1 or set view_allow_control false")
+    return (f"view_host {host!r} is not loopback: anyone who reaches it sees the graph (the Foxglove WebSocket "
+            "protocol has no authentication)")
 
 
 class ControlRefused(ValueError):

@@ -6,7 +6,13 @@ import json
 import math
 
 import pytest
-from piezo_bringup.view_parameters import ControlRefused, ViewParameters, protocol_parameter, ros_value
+from piezo_bringup.view_parameters import (
+    ControlRefused,
+    ViewParameters,
+    exposure_warning,
+    protocol_parameter,
+    ros_value,
+)
 from piezo_model.parameters import NODE_PARAMETERS, ParameterSpec, spec
 
 VIEW = ViewParameters("/piezo", NODE_PARAMETERS)
@@ -143,3 +149,14 @@ def test_ros_values_go_back_with_the_type_the_protocol_needs():
         s = spec("trajectory_generator", name)
         back = protocol_parameter("p", s, value).get_value()
         assert ros_value(s, json.loads(json.dumps(back))) == value
+
+
+def test_off_loopback_the_warning_says_who_can_see_and_with_control_who_can_change_the_parameters():
+    for host in ("127.0.0.1", "127.0.0.5", "::1", "localhost"):
+        assert exposure_warning(host, 8765, control=True) is None
+    seen = exposure_warning("0.0.0.0", 8765, control=False)
+    assert "'0.0.0.0' is not loopback" in seen and "sees the graph" in seen and "change" not in seen
+    changed = exposure_warning("192.168.1.20", 9000, control=True)
+    assert "'192.168.1.20' is not loopback and view_allow_control is true" in changed
+    assert "anyone who reaches port 9000 can change the graph's run-time parameters" in changed
+    assert "without authentication" in changed
