@@ -82,6 +82,7 @@ class ViewClient:
         self.bytes = 0   # message data received: what an outbox that kept everything would hold for a stalled peer
         self.statuses: list[dict] = []     # the server's status messages (its answers to what it refuses)
         self.parameter_values: dict[str, list] = {}    # request id -> the parameters of its parameterValues reply
+        self.parameter_updates: list[list] = []        # parameterValues without an id: updates subscribed to
         self._requests = 0
         deadline = time.monotonic() + 10
         while len(self.channels) < len(CHANNELS) and time.monotonic() < deadline:
@@ -111,6 +112,8 @@ class ViewClient:
                         self.statuses.append(op)
                     elif op["op"] == "parameterValues" and "id" in op:
                         self.parameter_values[op["id"]] = op["parameters"]
+                    elif op["op"] == "parameterValues":
+                        self.parameter_updates.append(op["parameters"])
                 elif frame[0] == 0x01:      # Message Data
                     self.bytes += len(frame)
                     sub, log_time = struct.unpack_from("<IQ", frame, 1)
@@ -373,12 +376,15 @@ def test_with_control_a_client_changes_a_dynamic_parameter_and_every_other_chang
             assert everything["/piezo/feedforward.mode"] == "dc_gain"
             assert everything["/piezo/tracking_monitor.range_um"] == 4.0
 
-            # A valid change: the reply, the node and its stream all show it.
+            # A valid change: the reply, the node and its stream all show it (and a subscriber of its updates).
+            client.ws.send(json.dumps({"op": "subscribeParameterUpdates", "parameterNames": [AMPLITUDE]}))
             assert test_node.spin_until(lambda: len(desired) >= 30, 60, procs)
             reply = _reply(test_node, client, client.send_parameters_op(
                 "setParameters", parameters=[{"name": AMPLITUDE, "value": 1}]), procs)   # an integer for a double
             assert reply == {AMPLITUDE: 1.0}
             assert node_parameter(test_node, "/piezo/trajectory_generator", "amplitude_um") == 1.0
+            assert test_node.spin_until(lambda: [{"name": AMPLITUDE, "type": "float64", "value": 1.0}]
+                                        in client.parameter_updates, 30, procs), client.parameter_updates
             # The generator runs up to max_blocks_ahead (512) blocks ahead of the measured stream: the change is
             # in its blocks after those. Before it, the 2 um triangle; 700 blocks on, the 1 um one.
             after = len(desired)
@@ -418,3 +424,5 @@ def test_with_control_a_client_changes_a_dynamic_parameter_and_every_other_chang
         finally:
             client.close()
     assert client.errors == []
+    # Every callback of the SDK's was there (a missing one is logged as "Callback failed").
+    assert "Callback failed" not in (tmp_path / "live_view.log").read_text()

@@ -313,6 +313,14 @@ class _ControlListener(_Subscriptions):
             self.log.error(f"getParameters failed: {type(exc).__name__}: {exc}")
             return []
 
+    def on_parameters_subscribe(self, param_names) -> None:
+        # Nothing to start: the SDK sends its subscribers the values each setParameters answers with
+        # (without this method it logs an AttributeError for every subscription).
+        pass
+
+    def on_parameters_unsubscribe(self, param_names) -> None:
+        pass
+
     def on_set_parameters(self, client, parameters, request_id=None) -> list:
         try:
             return self.bridge.set(list(parameters), client.id)
