@@ -7,6 +7,11 @@ channel advertises. The measured series must be what the same decimation makes o
 measured_position blocks a probe of ours receives. A client that never reads must cost the graph
 nothing: no block lost, no underrun, the view's memory bounded, its losses counted on /diagnostics.
 
+Parameters: read-only by default (no capability; a client's setParameters changes nothing, as the
+node's own get_parameters shows); with ``view_allow_control: true`` the client gets and sets the
+dynamic parameters of the namespace's nodes (``/piezo/<node>.<parameter>``), each change checked
+by the node itself, and every refusal is answered with the value kept and reported.
+
 The SDK (foxglove-sdk 0.30) speaks the protocol under the subprotocol name ``foxglove.sdk.v1``
 (the same protocol as ``foxglove.websocket.v1``, renamed; it refuses a client that offers only the
 old name): our client offers both, as current Foxglove and Lichtblick clients do.
