@@ -35,28 +35,51 @@ oldest block (``dropped_blocks`` on ``/diagnostics``); the drive limits, the dia
 the tracking report each keep their latest value in a slot of their own, sent first, which no
 flood of blocks pushes out; each client has a bounded outbox in the
 server (``client_backlog_messages``) that loses its oldest messages when the client does not read
-(``client_outbox_full`` counts the server's reports of it). Clients can neither publish nor call
-services (no such capability is advertised); ``view_allow_control: true`` is refused at start-up.
-Binding anything but loopback prints a warning: the protocol has no authentication.
+(``client_outbox_full`` counts the server's reports of it).
+
+Clients can neither publish nor call services: with ``view_allow_control: false`` (the default) no
+capability at all is advertised, and the server refuses a client's parameter requests itself.
+With ``view_allow_control: true`` it advertises the protocol's parameters (the SDK adds
+``parametersSubscribe`` to ``parameters``), and nothing else. A client then reaches only the
+``dynamic`` parameters of the nodes of the view's namespace (those the nodes accept while they
+run; never the view's own), named ``<namespace>/<node>.<parameter>``
+(``/piezo/trajectory_generator.amplitude_um``; :mod:`piezo_bringup.view_parameters`):
+
+- getParameters reads them from the nodes (``<ns>/<node>/get_parameters``); a node that is not
+  running is absent from the answer; an empty list of names asks for all;
+- setParameters forwards each change, as the parameter's ROS type, to the node's own
+  ``set_parameters``, which checks it as for any client (ranges, choices, its own rules); the
+  answer is what the node holds afterwards (read again), so a refused change shows the old value.
+  A name that is not reachable, or a value of the wrong type or not finite, is refused without a
+  call. Every refusal (the node's reason, or the view's) is counted on ``/diagnostics``
+  (``parameter_refused``, the latest reasons in ``last_parameter_refused``), logged (one line per
+  request, at most one a second) and sent to the clients as a warning status; accepted changes
+  are logged and counted (``parameter_changes``).
+
+The SDK calls the view on a thread of its own: the view sends the requests from there and waits for
+the answers, at most ``view_control_timeout_s`` (5 s) per request and as long for the re-read, while the
+node's executor takes them (it never spins from the SDK's thread); a node that does not answer in
+time leaves the values as they were (the last ones read), and that is reported too. Clients that
+subscribe to parameter updates hear of changes made through the view, not of others
+(``ros2 param set``).
+
+Binding anything but loopback prints a warning: the protocol has no authentication; with
+``view_allow_control: true`` it is an error-level warning, as anyone who reaches the port can then
+change the graph's parameters.
 """
 
 from __future__ import annotations
 
-import http.server
-import json
 import logging
-import math
-import os
 import queue
-import socket
 import threading
 import time
-from pathlib import Path
 
 import foxglove
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
-from piezo_model.parameters import LIVE_VIEW
+from foxglove.websocket import Capability, StatusLevel
+from piezo_model.parameters import LIVE_VIEW, NODE_PARAMETERS
 from piezo_waveform import WARN
 from piezo_waveform.ros_glue import (
     DiagnosticsReporter,
@@ -69,69 +92,14 @@ from piezo_waveform.ros_glue import (
 from rclpy.node import Node
 
 from piezo_bringup.live_image import DIRECTIONS, LiveRasterImage, raster_geometry
-from piezo_bringup.live_view import (
-    PAGE_CONFIG,
-    DropOldestQueue,
-    LiveViewCore,
-    content_type_for,
-    is_loopback,
-    page_file_for,
-)
+from piezo_bringup.live_view import DropOldestQueue, LiveViewCore
+from piezo_bringup.live_view_control import ControlListener, ParameterBridge, SubscriptionCounter
+from piezo_bringup.live_view_page import PAGE_FILES, PageServer, page_folder
+from piezo_bringup.live_view_schemas import CHANNELS, DRIVE_LIMITS_SCHEMA, TRACKING_FIELDS, finite_or_none
+from piezo_bringup.view_parameters import ViewParameters, exposure_warning
 from piezo_msgs.msg import DriveLimits, TrackingReport, TrajectoryInfo, Waveform
 
-_NUMBERS = {"type": "array", "items": {"type": ["number", "null"]}}
-_INTEGERS = {"type": "array", "items": {"type": "integer"}}
-
-
-def _schema(title: str, properties: dict) -> dict:
-    return {"title": title, "type": "object", "properties": properties, "required": sorted(properties)}
-
-
-SERIES_SCHEMA = _schema("piezo.view.Series", {
-    "series": {"type": "string"}, "quantity": {"type": "string"}, "unit": {"type": "string"},
-    "sample_rate_hz": {"type": "number"}, "bin_samples": {"type": "integer"}, "first_sample": {"type": "integer"},
-    "block_samples": {"type": "integer"},
-    "sample_index": _INTEGERS, "t_s": _NUMBERS, "value": _NUMBERS})
-HYSTERESIS_SCHEMA = _schema("piezo.view.Hysteresis", {
-    "sample_index": _INTEGERS, "t_s": _NUMBERS, "drive": _NUMBERS, "drive_unit": {"type": "string"},
-    "measured_um": _NUMBERS})
-DRIVE_LIMITS_SCHEMA = _schema("piezo.view.DriveLimits", {
-    "drive_quantity": {"type": "string"}, "drive_unit": {"type": "string"}, "gain": {"type": "number"},
-    "output_voltage_limit_v": {"type": "number"}, "output_current_limit_a": {"type": "number"},
-    "load_capacitance_f": {"type": "number"}, "input_range_v": {"type": "number"}})
-TRACKING_FIELDS = ("first_sample", "samples_compared", "samples_missing", "periods", "sample_rate", "range_um",
-                   "rms_error_percent", "max_error_percent", "rms_error_um", "max_error_um",
-                   "hysteresis_width_percent", "hysteresis_width_um")
-TRACKING_SCHEMA = _schema("piezo.view.TrackingReport", {
-    f: {"type": "integer" if f in ("first_sample", "samples_compared", "samples_missing", "periods")
-        else ["number", "null"]}     # null: not finite (a window with no sample compared gives NaN)
-    for f in TRACKING_FIELDS})
-DIAGNOSTICS_SCHEMA = _schema("piezo.view.Diagnostics", {
-    "worst_level": {"type": "integer"},
-    "statuses": {"type": "array", "items": _schema("piezo.view.DiagnosticStatus", {
-        "name": {"type": "string"}, "level": {"type": "integer"}, "message": {"type": "string"},
-        "values": {"type": "object"}})}})
-
-#: Foxglove's ``foxglove.RawImage`` in its JSON form (bytes as base64), and the image's own fields.
-RAW_IMAGE_SCHEMA = _schema("foxglove.RawImage", {
-    "timestamp": _schema("time", {"sec": {"type": "integer"}, "nsec": {"type": "integer"}}),
-    "frame_id": {"type": "string"}, "width": {"type": "integer"}, "height": {"type": "integer"},
-    "encoding": {"type": "string"}, "step": {"type": "integer"},
-    "data": {"type": "string", "contentEncoding": "base64"},
-    "direction": {"type": "string"}, "height_min_um": {"type": "number"}, "height_max_um": {"type": "number"},
-    "x_low_um": {"type": "number"}, "x_high_um": {"type": "number"}, "last_sample": {"type": "integer"},
-    "pixels_filled": {"type": "integer"}, "placed_samples": {"type": "integer"},
-    "unplaced_samples": {"type": "integer"}})
-
-#: Channel (under ``<namespace>/view/``) -> its JSON schema.
-CHANNELS = {**{s: SERIES_SCHEMA for s in ("desired", "measured", "error", "drive", "current")},
-            "hysteresis": HYSTERESIS_SCHEMA, "drive_limits": DRIVE_LIMITS_SCHEMA, "tracking": TRACKING_SCHEMA,
-            "diagnostics": DIAGNOSTICS_SCHEMA, **{f"image_{d}": RAW_IMAGE_SCHEMA for d in DIRECTIONS}}
-
-
-def _finite_or_none(value):
-    """``value``, or None where it is a float that is not finite."""
-    return None if isinstance(value, float) and not math.isfinite(value) else value
+__all__ = ["CHANNELS", "LiveView", "main"]
 
 
 class _OutboxFullCounter(logging.Handler):
@@ -147,106 +115,19 @@ class _OutboxFullCounter(logging.Handler):
             self.count += 1
 
 
-class _Subscriptions:
-    """Server listener: how many channel subscriptions the clients hold (for /diagnostics)."""
-
-    def __init__(self):
-        self.active = 0
-        self.total = 0
-
-    def on_subscribe(self, client, channel) -> None:
-        self.active += 1
-        self.total += 1
-
-    def on_unsubscribe(self, client, channel) -> None:
-        self.active = max(0, self.active - 1)
-
-
-#: What the build puts in the bundle's folder (web/dist): the page asks for these.
-_PAGE_FILES = ("index.html", "bundle.js", "bundle.css", "style.css")
-
-
-def page_folder() -> Path:
-    """The installed bundle of the page (``PIEZO_VIEW_PAGE_DIR`` overrides it, e.g. for a page being edited)."""
-    if os.environ.get("PIEZO_VIEW_PAGE_DIR"):
-        return Path(os.environ["PIEZO_VIEW_PAGE_DIR"])
-    from ament_index_python.packages import get_package_share_directory
-    return Path(get_package_share_directory("piezo_bringup")) / "web"
-
-
-class PageServer:
-    """The page's HTTP server in a thread: the bundle's files (read at start) and ``config.json``, nothing else."""
-
-    def __init__(self, host: str, port: int, folder: Path, config: dict):
-        files = {}
-        if folder.is_dir():
-            files = {f.name: f.read_bytes() for f in folder.iterdir() if f.is_file()}
-        self.files = files
-        self.built = all(name in files for name in _PAGE_FILES)
-        files[PAGE_CONFIG] = json.dumps(config).encode()
-        missing = (b"The live view's page was not built: run `make build` with node and npm installed "
-                   b"(the Foxglove WebSocket server runs all the same).\n")
-        served = self
-
-        class Handler(http.server.BaseHTTPRequestHandler):
-            server_version = "piezo-live-view"
-
-            def do_GET(self):  # noqa: N802 - the name http.server calls
-                self._answer(body=True)
-
-            def do_HEAD(self):  # noqa: N802
-                self._answer(body=False)
-
-            def _answer(self, body: bool) -> None:
-                # Not built: the page's own names answer 503 with the reason, anything else 404.
-                name = page_file_for(self.path, served.files if served.built else [*served.files, *_PAGE_FILES])
-                if name is None:
-                    code, data, kind = 404, b"not found\n", "text/plain; charset=utf-8"
-                elif not served.built and name != PAGE_CONFIG:
-                    code, data, kind = 503, missing, "text/plain; charset=utf-8"
-                else:
-                    code, data, kind = 200, served.files[name], content_type_for(name)
-                served.requests += 1
-                self.send_response(code)
-                self.send_header("Content-Type", kind)
-                self.send_header("Content-Length", str(len(data)))
-                self.send_header("Cache-Control", "no-store")
-                self.end_headers()
-                if body:
-                    self.wfile.write(data)
-
-            def log_message(self, format, *args):  # noqa: A002 - quiet: no line per request
-                pass
-
-        self.requests = 0
-        server_class = http.server.ThreadingHTTPServer
-        if ":" in host:          # an IPv6 address (::1)
-            server_class = type("ThreadingHTTPServer6", (server_class,), {"address_family": socket.AF_INET6})
-        self.httpd = server_class((host, port), Handler)
-        self.httpd.daemon_threads = True
-        self.port = self.httpd.server_address[1]
-        self.thread = threading.Thread(target=self.httpd.serve_forever, name="live_view_page", daemon=True)
-        self.thread.start()
-
-    def stop(self) -> None:
-        self.httpd.shutdown()
-        self.httpd.server_close()
-        self.thread.join(timeout=2.0)
-
-
 class LiveView(Node):
     """Decimates the graph's streams and serves them over the Foxglove WebSocket protocol."""
 
     def __init__(self):
         super().__init__("live_view")
         self.params = p = declare_parameters(self, LIVE_VIEW)
-        if p["view_allow_control"]:
-            raise ValueError("view_allow_control: true is not supported yet (parameter changes from the browser "
-                             "are for later); the view serves read-only: set it to false")
         self.diag = DiagnosticsReporter(self, "live_view")
-        if not is_loopback(p["view_host"]):
-            self.diag.condition(WARN, f"view_host {p['view_host']!r} is not loopback: anyone who reaches it sees the "
-                                      "graph (the Foxglove WebSocket protocol has no authentication)")
+        control = bool(p["view_allow_control"])
+        exposed = exposure_warning(p["view_host"], p["view_port"], control)
+        if exposed:
+            if control:       # more than a warning: anyone on the network may drive the graph
+                self.get_logger().error(exposed)
+            self.diag.condition(WARN, exposed)
         self.core = LiveViewCore(p["max_points_per_s"], p["history_samples"])
         self.image = LiveRasterImage()    # the sender thread's, as the core
         self.queue = DropOldestQueue(p["queue_blocks"])
@@ -255,52 +136,21 @@ class LiveView(Node):
         sdk_log.addHandler(self.outbox_full)
         sdk_log.setLevel(logging.INFO)
         foxglove.set_log_level(logging.INFO)   # the SDK's own log, forwarded to Python's
-        self.fox_context = foxglove.Context()
         ns = self.get_namespace().rstrip("/")
-        self.channels = {name: foxglove.Channel(f"{ns}/view/{name}", schema=schema, context=self.fox_context)
-                         for name, schema in CHANNELS.items()}
-        self.listener = _Subscriptions()
-        # No capabilities: clients may subscribe, nothing else (no publishing, services or parameters).
-        try:
-            self.server = foxglove.start_server(
-                name=f"piezo {ns or '/'} live_view", host=p["view_host"], port=p["view_port"], capabilities=[],
-                server_listener=self.listener, context=self.fox_context,
-                message_backlog_size=p["client_backlog_messages"])
-        except Exception as exc:  # noqa: BLE001 - the SDK's error types are its own: say where it failed
-            raise OSError(f"cannot serve on {p['view_host']}:{p['view_port']}: {exc}") from exc
-        self.port = self.server.port
-        self.get_logger().info(f"Foxglove WebSocket server on ws://{p['view_host']}:{self.port} "
-                               f"(channels {ns}/view/...)")
-        self.page = None
-        if p["view_http_port"]:
-            folder = page_folder()
-            try:
-                self.page = PageServer(p["view_host"], p["view_http_port"], folder,
-                                       {"view_port": self.port, "namespace": ns or "/"})
-            except OSError as exc:
-                self.server.stop()
-                raise OSError(f"cannot serve the page on {p['view_host']}:{p['view_http_port']}: {exc}") from exc
-            if self.page.built:
-                self.get_logger().info(f"the view's page on http://{p['view_host']}:{self.page.port}/")
-            else:
-                self.diag.condition(WARN, f"the view's page was not built ({folder} lacks one of "
-                                          f"{', '.join(_PAGE_FILES)}: make build needs node and npm); it answers 503")
+        self._serve(ns, control)
+        self.page = self._serve_page(ns) if p["view_http_port"] else None
         self.sent = 0
         self.statuses: dict[str, dict] = {}
         self.drive_limits: dict | None = None
         self._reported = {"dropped_blocks": 0, "client_outbox_full": 0}
         self.image_reason = ""
         self.image_warnings: queue.SimpleQueue = queue.SimpleQueue()    # sender thread -> /diagnostics
-        self.diag.provide(lambda: {"view_port": self.port, "view_http_port": self.page.port if self.page else 0,
-                                   "page_requests": self.page.requests if self.page else 0,
-                                   "queued_blocks": len(self.queue), "dropped_blocks": self.queue.dropped,
-                                   "sent_messages": self.sent,
-                                   "subscriptions": self.listener.active,
-                                   "image_placed_samples": self.image.placed,
-                                   "image_unplaced_samples": self.image.unplaced,
-                                   "gap_samples": " ".join(f"{k} {v}" for k, v in self.core.gap_samples.items())
-                                   + f" height {self.image.gap_samples}",
-                                   "image": self.image_reason or "imaging"})
+        self.diag.provide(self._status_values)
+        if control:
+            reach = self.bridge.control
+            self.get_logger().info(f"clients may change the run-time parameters of {', '.join(reach.nodes)} in "
+                                   f"{ns or '/'} (named {reach.name_of('<node>', '<parameter>')})")
+            self.create_timer(0.1, self._report_control)
         self.stopping = threading.Event()
         self.worker = threading.Thread(target=self._work, name="live_view_sender", daemon=True)
         self.worker.start()
@@ -314,6 +164,64 @@ class LiveView(Node):
         self.create_subscription(TrackingReport, "tracking", self._on_tracking, 100)
         self.create_subscription(DiagnosticArray, "/diagnostics", self._on_diagnostics, 100)
         self.create_timer(0.5, self._tick)
+
+    def _serve(self, ns: str, control: bool) -> None:
+        """The channels and the Foxglove WebSocket server (with control: the parameters capability only)."""
+        p = self.params
+        self.fox_context = foxglove.Context()
+        self.channels = {name: foxglove.Channel(f"{ns}/view/{name}", schema=schema, context=self.fox_context)
+                         for name, schema in CHANNELS.items()}
+        # Never publishing or services: subscriptions only, and with control the parameters alone.
+        self.bridge = None
+        self.parameter_changes = 0
+        if control:
+            self.bridge = ParameterBridge(self, ViewParameters(ns or "/", NODE_PARAMETERS, self.get_name()),
+                                          p["view_control_timeout_s"])
+            self.listener = ControlListener(self.bridge, self.get_logger())
+            capabilities = [Capability.Parameters]
+        else:
+            self.listener = SubscriptionCounter()
+            capabilities = []
+        try:
+            self.server = foxglove.start_server(
+                name=f"piezo {ns or '/'} live_view", host=p["view_host"], port=p["view_port"],
+                capabilities=capabilities, server_listener=self.listener, context=self.fox_context,
+                message_backlog_size=p["client_backlog_messages"])
+        except Exception as exc:  # noqa: BLE001 - the SDK's error types are its own: say where it failed
+            raise OSError(f"cannot serve on {p['view_host']}:{p['view_port']}: {exc}") from exc
+        self.port = self.server.port
+        self.get_logger().info(f"Foxglove WebSocket server on ws://{p['view_host']}:{self.port} "
+                               f"(channels {ns}/view/...)")
+
+    def _serve_page(self, ns: str) -> PageServer:
+        """The page's HTTP server (the WebSocket server stopped if it cannot start)."""
+        p = self.params
+        folder = page_folder()
+        try:
+            page = PageServer(p["view_host"], p["view_http_port"], folder, {"view_port": self.port,
+                                                                            "namespace": ns or "/"})
+        except OSError as exc:
+            self.server.stop()
+            raise OSError(f"cannot serve the page on {p['view_host']}:{p['view_http_port']}: {exc}") from exc
+        if page.built:
+            self.get_logger().info(f"the view's page on http://{p['view_host']}:{page.port}/")
+        else:
+            self.diag.condition(WARN, f"the view's page was not built ({folder} lacks one of "
+                                      f"{', '.join(PAGE_FILES)}: make build needs node and npm); it answers 503")
+        return page
+
+    def _status_values(self) -> dict:
+        """The view's values on /diagnostics."""
+        page = self.page
+        return {"view_port": self.port, "view_http_port": page.port if page else 0,
+                "page_requests": page.requests if page else 0,
+                "queued_blocks": len(self.queue), "dropped_blocks": self.queue.dropped, "sent_messages": self.sent,
+                "subscriptions": self.listener.active,
+                "image_placed_samples": self.image.placed, "image_unplaced_samples": self.image.unplaced,
+                "gap_samples": " ".join(f"{k} {v}" for k, v in self.core.gap_samples.items())
+                + f" height {self.image.gap_samples}",
+                "image": self.image_reason or "imaging",
+                **({"parameter_changes": self.parameter_changes} if self.bridge is not None else {})}
 
     # ------------------------------------------------------------------ ROS side: copy and queue only
     def _put(self, item) -> None:
@@ -339,7 +247,7 @@ class LiveView(Node):
 
     def _on_tracking(self, msg: TrackingReport) -> None:
         # JSON has no NaN (a browser's JSON.parse refuses it): a value that is not finite goes as null.
-        self._put(("tracking", {f: _finite_or_none(getattr(msg, f)) for f in TRACKING_FIELDS}))
+        self._put(("tracking", {f: finite_or_none(getattr(msg, f)) for f in TRACKING_FIELDS}))
 
     def _on_diagnostics(self, msg: DiagnosticArray) -> None:
         for st in msg.status:
@@ -363,6 +271,20 @@ class LiveView(Node):
             if new > 0:
                 self._reported[kind] = now
                 self.diag.event(kind, f"{text} ({now} so far)", WARN, count=new)
+
+    def _report_control(self) -> None:
+        """What the clients' parameter requests changed and what was refused: logged, counted, reported."""
+        while self.bridge.outcomes:
+            kind, text, count = self.bridge.outcomes.popleft()
+            if kind == "changed":
+                self.parameter_changes += 1
+                self.get_logger().info(f"parameter changed by a view client: {text}")
+            elif kind == "unread":
+                self.get_logger().warning(f"a view client's parameters: {text}", throttle_duration_sec=1.0)
+            else:
+                # One event per request, whatever it refused: the log line is throttled, the count is not.
+                self.diag.event("parameter_refused", text, WARN, count=count)
+                self.server.publish_status(f"parameter change refused: {text}", StatusLevel.Warning)
 
     # ------------------------------------------------------------------ sender thread
     def _work(self) -> None:
