@@ -260,7 +260,19 @@ def _count(diags, node: str, key: str) -> int:
     return max(values or [0])
 
 
-STALL_S = float(os.environ.get("PIEZO_VIEW_STALL_S", "15"))
+STALL_S = float(os.environ.get("PIEZO_VIEW_STALL_S", "60"))
+
+
+class _RunningCount:
+    """:func:`_count` kept up to date as the list grows: each array is read once (the stall is long)."""
+
+    def __init__(self, diags, node: str, key: str):
+        self.diags, self.node, self.key, self.seen, self.value = diags, node, key, 0, 0
+
+    def __call__(self) -> int:
+        new, self.seen = self.diags[self.seen:], len(self.diags)
+        self.value = max([self.value] + [_count([a], self.node, self.key) for a in new])
+        return self.value
 
 
 def test_a_client_that_never_reads_costs_the_graph_nothing_and_the_view_counts_its_losses(
@@ -282,11 +294,13 @@ def test_a_client_that_never_reads_costs_the_graph_nothing_and_the_view_counts_i
         healthy = ViewClient(port, decode=False)
         pid = procs.procs["live_view"].pid
         assert test_node.spin_until(lambda: len(measured) >= 20, 120, procs)
-        rss, sent, start = [], [], time.monotonic()
+        outbox_full_now = _RunningCount(diags, "/piezo/live_view", "client_outbox_full")
+        rss, sent, full, start = [], [], [], time.monotonic()
         while time.monotonic() - start < STALL_S:
             test_node.spin_for(0.5)
             rss.append(_rss_kb(pid))
             sent.append(healthy.bytes)
+            full.append(outbox_full_now())
         n_healthy = healthy.count("measured")
         assert test_node.spin_until(lambda: healthy.count("measured") > n_healthy + 20, 30, procs)
         outbox_full = _count(diags, "/piezo/live_view", "client_outbox_full")
@@ -297,19 +311,24 @@ def test_a_client_that_never_reads_costs_the_graph_nothing_and_the_view_counts_i
     print(f"stalled {STALL_S:g} s: {len(measured)} measured blocks, RSS of live_view {rss[0]}..{max(rss)} kB "
           f"(first {rss[0]}, last {rss[-1]}), client_outbox_full {outbox_full}, view dropped_blocks "
           f"{_count(diags, '/piezo/live_view', 'dropped_blocks')}; RSS every 0.5 s {rss}")
+    half = len(full) // 2
+    grown = (max(rss[half:]) - rss[half]) * 1024
+    print(f"second half: RSS +{grown / 1e6:.1f} MB, {(sent[-1] - sent[half]) / 1e6:.1f} MB sent to the healthy "
+          f"client; outbox-full reports {full[half]} -> {full[-1]}")
     # The graph: no block lost on the way (contiguous, in order), no underrun, nothing lost in DDS.
     assert np.all(steps == BLOCK), sorted(set(steps.tolist()))[:5]
     for node in ("/piezo/tube_sim", "/piezo/amplifier", "/piezo/feedforward", "/piezo/tracking_monitor"):
         for key in ("underrun", "late_dropped", "messages_lost", "gap"):
             assert _count(diags, node, key) == 0, (node, key)
-    # The view: it said its client's outbox overflowed, and it kept serving the healthy client meanwhile.
-    assert outbox_full >= 1
-    # Memory: the outbox is bounded by the server (it reported it full, above, and drops the oldest);
-    # the view's own queue is bounded (unit-tested). RSS is printed, not asserted: within the first
-    # 15-25 s it still grows by several MB while the view's history buffers fill (as fast as the
-    # healthy client's data here), which a threshold cannot tell from an unbounded outbox; over 60 s
-    # (PIEZO_VIEW_STALL_S=60, by hand) it levels off.
-    assert sent[-1] > sent[0], "the healthy client was not served during the stall"
+    # The view: its count of the stalled client's drops grows through the stall (the server keeps
+    # dropping that client's oldest), and it kept serving the healthy client meanwhile.
+    assert 1 <= full[half] < full[-1], full
+    assert sent[-1] > sent[half] > sent[0], "the healthy client was not served during the stall"
+    # Memory bounded: over the second half of the stall the view's RSS grows by far less than what it
+    # sent the healthy client (an outbox that kept the stalled client's messages would grow by as much:
+    # both clients take every channel). In the first half the view's buffers still fill; over 180 s
+    # (PIEZO_VIEW_STALL_S=180) its RSS levels off after about 40 s (here: +28 MB, then flat).
+    assert grown < 0.5 * (sent[-1] - sent[half]), (grown, sent[-1] - sent[half], rss)
     assert healthy.errors == []
 
 

@@ -23,6 +23,9 @@ Measurements
   ``--node-cost-rate``): feedforward, amplifier and tube_sim, the core's share and the glue's, next
   to the relay node (``piezo_experiments.bench.node_costs``).
 - ``--soak``: a 10-minute trial of the full graph at the target rate.
+- The live view's cost (``piezo_experiments.bench.view_trials``): the graph at 63 kS/s without the
+  view, then with it and a headless browser on its page, side by side: underruns, late drops, lost
+  blocks, p99 latency, and the view node's CPU share (target 10 % of a core).
 - Two hosts (``piezo_bringup.hosts``; the whole benchmark then runs on host A of a rig it makes, and
   the loopback trials above run there with every node on host A): the same streaming search with the
   hardware side (amplifier, tube_sim) on host B across the link, per ``--split-blocks``; per-hop
@@ -57,6 +60,7 @@ from piezo_experiments.bench.node_costs import node_costs
 from piezo_experiments.bench.report import TARGETS, headline, render
 from piezo_experiments.bench.stats import RateSearch, nice_rate
 from piezo_experiments.bench.trials import Bench, TrialResult
+from piezo_experiments.bench.view_trials import view_trials
 
 __all__ = ["main", "parse_args", "run"]
 
@@ -105,6 +109,9 @@ def parse_args(argv=None):
     ap.add_argument("--stall-nodes", default="feedforward,amplifier,tube_sim",
                     help="nodes stalled, one trial each, comma separated")
     ap.add_argument("--skip-daq", action="store_true", help="skip the DAQ driver + emulator trials")
+    ap.add_argument("--view-s", type=float, default=30.0,
+                    help="live view trials: measurement window of each (without, then with a browser) [s]; 0 skips")
+    ap.add_argument("--view-rate", type=float, default=63_000.0, help="live view trials' rate [S/s]")
     ap.add_argument("--skip-split", action="store_true", help="skip the two-host trials (they need root)")
     ap.add_argument("--split-blocks", default="1024,4096", help="block sizes of the two-host search")
     ap.add_argument("--daq-prefill-blocks", type=int, default=4, help="the DAQ driver's FIFO depth in blocks")
@@ -144,6 +151,9 @@ def run(args) -> dict:
             _split_trials(bench, args, results)
             _write(out, results)
         _fixed_rate_trials(bench, args, results, out)
+        if args.view_s > 0:
+            view_trials(bench, args, results)
+            _write(out, results)
         if not args.skip_daq:
             _daq_trials(bench, args, results, out)
         _batch_trials(bench, args, results)

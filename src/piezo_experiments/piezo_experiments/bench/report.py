@@ -14,7 +14,7 @@ __all__ = ["BATCH_TARGETS", "TARGETS", "headline", "render"]
 # sustain 500 kS/s on one axis and 250 kS/s per axis on two.
 TARGETS = {"max_rate_sps": 200_000.0, "graph_relay_ratio": 0.7, "batch_realtime_factor": 20.0,
            "p99_hop_latency_ms": 2.0, "stall_return_s": 1.0, "daq_1axis_sps": 500_000.0,
-           "daq_2axes_sps": 250_000.0}
+           "daq_2axes_sps": 250_000.0, "view_cpu_percent": 10.0}
 BATCH_TARGETS = {1024: 20.0, 4096: 50.0}
 
 
@@ -143,6 +143,29 @@ def _daq_lines(results: dict) -> list[str]:
                                 "driver cpu", "emulator cpu", "others cpu", "load"]), ""]
 
 
+def _view_lines(results: dict) -> list[str]:
+    """The graph without the live view and with it (and a browser on its page), one trial after the other."""
+    rows = []
+    for t in results.get("view_trials") or []:
+        watcher = t.get("view") or {}
+        who = "without the view" if not watcher else (
+            f"view + {'headless browser' if watcher.get('mode') == 'browser' else 'protocol client'} "
+            f"({watcher.get('messages', 0)} messages{', ' + watcher['error'] if watcher.get('error') else ''})")
+        e2e = (t.get("latency") or {}).get("e2e", {})
+        rows.append([who, t["rate"], t["block"], t["duration_s"], t["underruns"],
+                     (t.get("diag_events") or {}).get("tube_sim.late_dropped", 0), t["lost_blocks"],
+                     _worst_hop(t.get("latency") or {}), e2e.get("p99_ms"),
+                     (t.get("cpu_percent") or {}).get("live_view"),
+                     "pass" if t["ok"] else t["reason"]])
+    if not rows:
+        return []
+    return ["The live view's cost: the graph without the view, then with it and a browser on its page, one trial "
+            "right after the other (same load); late = blocks tube_sim got after their due time; view cpu in % of "
+            f"one core (target <= {TARGETS['view_cpu_percent']:g}):", "",
+            format_table(rows, ["trial", "S/s", "block", "s", "underruns", "late", "lost", "p99 hop [ms]",
+                                "p99 e2e [ms]", "view cpu %", "verdict"]), ""]
+
+
 def _ratio(v) -> str:
     return f"x {v:.2f}" if v else ""
 
@@ -200,6 +223,11 @@ def _summary_rows(results: dict) -> list[list]:
              f"{_okay(h.get('split_defaults_ok_at_rate_1024'))} / {_okay(h.get('split_defaults_ok_at_rate_4096'))}",
              "", f"p99 {_fmt(h.get('split_defaults_p99_hop_latency_ms'))} ms"],
         ]
+    view = [t for t in results.get("view_trials") or [] if t.get("view")]
+    if view:
+        cpu = (view[-1].get("cpu_percent") or {}).get("live_view")
+        summary.append(["live view node with a browser at 63 kS/s [% of a core]", cpu,
+                        f"<= {t['view_cpu_percent']:g}", verdict(cpu, t["view_cpu_percent"], higher=False)])
     if results.get("soak"):
         s = results["soak"]
         summary.append([f"soak {s['duration_s']:.0f} s at {s['rate']:,.0f} S/s", s["reason"], "0 loss",
@@ -260,6 +288,7 @@ def render(results: dict) -> str:
                   format_table(cpu_rows, ["block", "chain", "S/s", "node", "cpu %"]), ""]
     lines += _node_cost_lines(results.get("node_costs"))
     lines += _daq_lines(results)
+    lines += _view_lines(results)
     summary = _summary_rows(results)
     lines += ["Summary:", "", format_table(summary, ["figure", "value", "target", "verdict"]), ""]
     return "\n".join(lines)

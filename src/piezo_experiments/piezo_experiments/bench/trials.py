@@ -32,6 +32,7 @@ from piezo_experiments.bench.stats import (
     relay_latencies,
     summarise,
 )
+from piezo_experiments.bench.view_trials import ViewWatcher, free_ports
 from piezo_msgs.msg import Waveform
 
 __all__ = ["NAMESPACE", "RELAY_PARAMETERS", "Bench", "TrialResult", "graph_overrides", "preview_samples"]
@@ -65,6 +66,7 @@ class TrialResult:
     stall: dict = dataclasses.field(default_factory=dict)
     hosts: str = "one"      # one: every node on one host; split: the hardware side across the rig's link
     profile: bool = True    # the shipped Fast DDS profile (False: Fast DDS's defaults)
+    view: dict = dataclasses.field(default_factory=dict)   # with the live view: what its watcher got
 
 
 def graph_overrides(fs: float, block: int, realtime: bool, preview: int, lead_margin_s: float,
@@ -171,11 +173,15 @@ class Bench:
         overrides, lead = graph_overrides(fs, block, realtime, preview, self.args.lead_margin_s, duration_s)
         return overrides, preview, lead
 
-    def graph_specs(self, fs, block, realtime, duration_s, probe_topics=TOPICS):
+    def graph_specs(self, fs, block, realtime, duration_s, probe_topics=TOPICS, view_ports=None):
+        """The bench graph; ``view_ports=(ws, http)`` adds the live view on those ports."""
         overrides, preview, lead = self._common(fs, block, realtime, duration_s)
+        if view_ports is not None:
+            overrides["live_view"] = {"view_port": view_ports[0], "view_http_port": view_ports[1]}
         extra = {t: 1 for t in probe_topics}   # the producers wait for the probe's readers too
         return positioning_graph("voltage", "optimal_inverse", overrides, extra_subscribers=extra,
-                                 realtime=realtime, params_files=self.params_files, namespace=NAMESPACE), preview, lead
+                                 realtime=realtime, params_files=self.params_files, namespace=NAMESPACE,
+                                 with_view=view_ports is not None), preview, lead
 
     def relay_specs(self, fs, block):
         overrides, _, lead = self._common(fs, block, True)
@@ -224,8 +230,11 @@ class Bench:
     # ------------------------------------------------------------------ trials
     def streaming_trial(self, kind: str, fs: float, block: int, window_s: float,
                         warmup_s: float | None = None, stall: tuple[str, float] | None = None,
-                        hosts: str = "one", profile: bool = True) -> TrialResult:
+                        hosts: str = "one", profile: bool = True, view: str | None = None) -> TrialResult:
         """Real-time trial; ``stall=(node, seconds)`` SIGSTOPs that node for that long in the middle of the window.
+
+        ``view='browser'`` (or ``'client'``) adds the live view and a headless browser on its page
+        (or a protocol client of ours), watching from the graph's start to the window's end.
 
         ``hosts="split"`` runs the hardware side (amplifier, tube_sim) on host B of the rig, the rest
         on host A with the benchmark; ``profile=False`` leaves Fast DDS at its defaults.
@@ -233,13 +242,13 @@ class Bench:
         saved = self.session.env
         self.session.env = self.trial_environment(hosts, profile)
         try:
-            res = self._streaming_trial(kind, fs, block, window_s, warmup_s, stall)
+            res = self._streaming_trial(kind, fs, block, window_s, warmup_s, stall, view)
         finally:
             self.session.env = saved
         res.hosts, res.profile = hosts, profile
         return res
 
-    def _streaming_trial(self, kind, fs, block, window_s, warmup_s, stall) -> TrialResult:
+    def _streaming_trial(self, kind, fs, block, window_s, warmup_s, stall, view=None) -> TrialResult:
         self.n_trial += 1
         log_dir = self.log_root / f"{self.n_trial:03d}_{kind}_{block}_{int(fs)}"
         factory = GraphProcesses
@@ -247,7 +256,8 @@ class Bench:
             specs, factory, lead = self.relay_specs(fs, block)
             preview = 0
         else:
-            specs, preview, lead = self.graph_specs(fs, block, True, 0.0)
+            ports = free_ports(2) if view else None
+            specs, preview, lead = self.graph_specs(fs, block, True, 0.0, view_ports=ports)
         res = TrialResult(kind=kind, rate=fs, block=block, duration_s=window_s, lead_s=lead, preview_samples=preview)
         rec, subs = self._listen()
         warm = self.args.warmup_s if warmup_s is None else warmup_s
@@ -256,6 +266,8 @@ class Bench:
         def after_start(procs):
             box["procs"] = procs
             box["start_deadline"] = time.monotonic() + self.args.start_timeout_s
+            if view:
+                box["watcher"] = ViewWatcher(*ports, prefer=view).start()
 
         def done():
             procs = box.get("procs")
@@ -286,6 +298,8 @@ class Bench:
             return res
         finally:
             res.wall_s = time.monotonic() - t_wall
+            if "watcher" in box:
+                res.view = box["watcher"].stop()
         if "cpu_start" in box:
             res.cpu_percent = _cpu_percent(box["cpu_start"], box["cpu_end"])
         t_start = rec["first_measured_t"] + warm
