@@ -115,7 +115,8 @@ class LiveRasterImage:
     Attributes
     ----------
     placed, unplaced, flyback : int
-        Height samples put in a pixel; without a known desired x; of the flyback (no pixel).
+        Height samples put in a pixel (some since replaced by a newer frame's); without a known
+        desired x; of the flyback (no pixel).
     last_sample : int or None
         The last height sample taken in (placed or not).
     gap_samples : int
@@ -200,12 +201,14 @@ class LiveRasterImage:
                 self._frame[di, jj] = newest
                 self._sum[di, jj] = 0.0
                 self._count[di, jj] = 0
-        current = f == self._frame[d, j]      # samples of an older frame than the line holds are stale
+        # Samples of an older frame than the line now holds were placed and are replaced already (a run
+        # of blocks that spans the frame's end): the image is as if they had come block by block.
+        current = f == self._frame[d, j]
         np.add.at(self._sum, (d[current], j[current], i[current]), h[current])
         np.add.at(self._count, (d[current], j[current], i[current]), 1)
-        self.placed += int(np.count_nonzero(current))
+        self.placed += len(h)
         self.changed = True
-        return int(np.count_nonzero(current))
+        return len(h)
 
     def height_um(self, direction: str) -> np.ndarray:
         """The image [um], shape (lines, pixels_per_line), line 0 first; NaN where no sample fell."""

@@ -37,7 +37,8 @@ import urllib.parse
 import numpy as np
 
 __all__ = ["DropOldestQueue", "LiveViewCore", "MinMaxDecimator", "SampleHistory", "bin_samples_for",
-           "content_type_for", "decimate_min_max", "is_loopback", "page_file_for", "series_message"]
+           "content_type_for", "decimate_min_max", "is_loopback", "merge_contiguous", "page_file_for",
+           "series_message"]
 
 #: The series the view carries, with the unit of their values (drive's unit follows the drive).
 SERIES = ("desired", "measured", "error", "drive", "current")
@@ -372,6 +373,49 @@ class LiveViewCore:
         return diff * scale
 
 
+def merge_contiguous(items: list) -> list:
+    """Blocks of one stream that follow on from each other, joined: fewer, longer blocks, in the same order.
+
+    ``items`` are the sender's: ``("block", stream, first, samples, fs, quantity, unit)``,
+    ``("height", first, samples, fs)`` and anything else (passed through where it stands). A block
+    joins the open run of its stream (same rate and unit) if it starts where that run ends; the run
+    keeps the place of its first block, so a stream's samples are sent no later than before and the
+    streams' order (desired before measured) holds. The decimation's result is the same (streaming
+    equals one long array); the view then sends one message per run instead of one per block.
+    """
+    out: list = []
+    runs: dict = {}          # key -> index in out of the run still open
+    for item in items:
+        kind = item[0]
+        if kind == "block":
+            key, first, samples = ("block", item[1], item[4], item[5], item[6]), item[2], item[3]
+        elif kind == "height":
+            key, first, samples = ("height", item[3]), item[1], item[2]
+        else:
+            out.append(item)
+            continue
+        k = runs.get(key)
+        if k is not None:
+            run = out[k]
+            run_first, run_parts = (run[2], run[3]) if kind == "block" else (run[1], run[2])
+            if run_first + sum(len(p) for p in run_parts) == first:
+                run_parts.append(samples)
+                continue
+        parts = [samples]
+        out.append((*item[:2], first, parts, *item[4:]) if kind == "block" else ("height", first, parts, item[3]))
+        runs[key] = len(out) - 1
+    # Join each run's parts into one array.
+    joined = []
+    for item in out:
+        if item[0] == "block" and isinstance(item[3], list):
+            joined.append((*item[:3], np.concatenate(item[3]) if len(item[3]) > 1 else item[3][0], *item[4:]))
+        elif item[0] == "height" and isinstance(item[2], list):
+            joined.append(("height", item[1], np.concatenate(item[2]) if len(item[2]) > 1 else item[2][0], item[3]))
+        else:
+            joined.append(item)
+    return joined
+
+
 class DropOldestQueue:
     """A bounded FIFO shared by threads: ``put`` never blocks; when full, the oldest entry is dropped and counted.
 
@@ -417,6 +461,16 @@ class DropOldestQueue:
             if self._latest:
                 return self._latest.pop(next(iter(self._latest)))
             return self._items.popleft() if self._items else None
+
+    def get_all(self, timeout_s: float | None = None) -> list:
+        """Every slot's value (oldest change first), then every entry, all taken at once; [] after ``timeout_s``."""
+        with self._cond:
+            if not self._items and not self._latest:
+                self._cond.wait(timeout_s)
+            out = list(self._latest.values()) + list(self._items)
+            self._latest.clear()
+            self._items.clear()
+            return out
 
     def pending(self) -> int:
         """Entries queued in the FIFO and slots set."""

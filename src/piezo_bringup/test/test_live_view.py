@@ -219,3 +219,35 @@ def test_a_block_lost_on_the_way_is_counted_per_stream_in_samples():
     core.add("desired", 0, np.zeros(1024), FS)
     core.add("desired", 512, np.zeros(1024), FS)       # an overlap (a restarted stream) is no loss
     assert core.gap_samples == {"desired": 0, "drive": 0, "measured": 2048}
+
+
+def test_contiguous_blocks_of_a_stream_are_joined_in_place_and_the_decimation_is_unchanged():
+    from piezo_bringup.live_view import merge_contiguous
+
+    rng = np.random.default_rng(3)
+    d = [rng.normal(size=1024) for _ in range(4)]
+    items = [("block", "desired", 0, d[0], FS, "position", "um"), ("limits", {"a": 1}),
+             ("block", "measured", 0, d[1], FS, "position", "um"),
+             ("block", "desired", 1024, d[2], FS, "position", "um"),
+             ("height", 0, d[3], FS), ("height", 1024, d[3], FS),
+             ("block", "desired", 4096, d[3], FS, "position", "um")]      # a gap: a run of its own
+    out = merge_contiguous(items)
+    assert [(i[0], i[1] if i[0] == "block" else None) for i in out] == [
+        ("block", "desired"), ("limits", None), ("block", "measured"), ("height", None), ("block", "desired")]
+    np.testing.assert_array_equal(out[0][3], np.concatenate([d[0], d[2]]))
+    assert out[0][2] == 0 and out[3][1] == 0 and len(out[3][2]) == 2048 and out[4][2] == 4096
+    # Decimated as one run or block by block: the same points.
+    one, two = LiveViewCore(2000.0), LiveViewCore(2000.0)
+    joined = one.add("desired", 0, out[0][3], FS)[0][1]
+    parts = [two.add("desired", 0, d[0], FS)[0][1], two.add("desired", 1024, d[2], FS)[0][1]]
+    assert joined["sample_index"] == parts[0]["sample_index"] + parts[1]["sample_index"]
+    assert joined["value"] == parts[0]["value"] + parts[1]["value"]
+
+
+def test_get_all_takes_the_slots_first_then_every_entry():
+    q = DropOldestQueue(4)
+    for k in range(3):
+        q.put(("block", k))
+    q.put_latest("limits", ("limits", 1))
+    assert q.get_all(0.0) == [("limits", 1), ("block", 0), ("block", 1), ("block", 2)]
+    assert q.get_all(0.0) == [] and q.pending() == 0

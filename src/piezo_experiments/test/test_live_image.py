@@ -155,3 +155,22 @@ def test_a_height_block_skipped_on_the_way_is_counted_as_a_gap():
     for k in (0, 1, 3):                      # block 2 lost
         image.add_height(k * BLOCK, np.ones(BLOCK), FS, history.take, history.end)
     assert image.gap_samples == BLOCK
+
+
+def test_one_long_block_across_a_frame_end_gives_the_image_of_block_by_block():
+    s = scan()
+    rng = np.random.default_rng(9)
+    n = s.frame_samples + 1500
+    height = rng.normal(0.0, 0.01, n)
+    history = SampleHistory(1 << 16)
+    history.add(0, s.fast.samples(0, n))
+    whole, blocks = LiveRasterImage(), LiveRasterImage()
+    for image in (whole, blocks):
+        image.set_geometry(geometry_of(s))
+    whole.add_height(0, height, FS, history.take, history.end)
+    for a in range(0, n, BLOCK):
+        blocks.add_height(a, height[a:a + BLOCK], FS, history.take, history.end)
+    for direction in ("trace", "retrace"):
+        np.testing.assert_allclose(whole.height_um(direction), blocks.height_um(direction), rtol=0, atol=1e-15,
+                                   equal_nan=True)
+    assert whole.placed == blocks.placed == n - 2 * 400

@@ -71,7 +71,7 @@ def find_running(context, names, namespace: str, wait_s: float = 1.0) -> list[st
 NAMESPACE_CHECKED_ENV = "PIEZO_NAMESPACE_CHECKED"
 
 
-def run_node(make_node, name: str, args=None, duplicate_check_s: float = 1.0) -> int:
+def run_node(make_node, name: str, args=None, duplicate_check_s: float = 1.0, executor_factory=None) -> int:
     """The ``main()`` of every node: init, refuse a duplicate, build, spin until SIGINT/SIGTERM, stop safely.
 
     - Refused parameters (ValueError/OSError/ParameterException while the node is built) print the
@@ -87,6 +87,7 @@ def run_node(make_node, name: str, args=None, duplicate_check_s: float = 1.0) ->
       ``/diagnostics`` (``callback_error``), and the node keeps running: every callback fails closed.
     - Before exit, ``node.prepare_stop()`` runs if the node has one (managed nodes deactivate,
       ramping their output to zero).
+    - ``executor_factory`` makes the executor (default: ``SingleThreadedExecutor``).
     """
     stop: list = []
     previous = {sig: signal.signal(sig, lambda signum, _frame: stop.append(signum))
@@ -120,7 +121,7 @@ def run_node(make_node, name: str, args=None, duplicate_check_s: float = 1.0) ->
         # collector's full passes, which otherwise walk it all, from stalling a block by tens of
         # milliseconds at run time.
         gc.freeze()
-        executor = SingleThreadedExecutor()
+        executor = (executor_factory or SingleThreadedExecutor)()
         executor.add_node(node)
         try:
             _spin(executor, node, lambda: bool(stop))
