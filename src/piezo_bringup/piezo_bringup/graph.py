@@ -42,6 +42,8 @@ __all__ = [
 ]
 
 FEEDFORWARD_MODES = FIR_MODES + ("iterative",)
+#: The waveforms the live view reads in its namespace.
+VIEW_TOPICS = ("desired_position", "drive", "measured_position")
 HARDWARE = ("sim", "external", "daq")
 DEFAULT_NAMESPACE = "/piezo"
 #: The recorder's default topics: its `topics` parameter's default, from its table.
@@ -285,8 +287,9 @@ def positioning_graph(drive_mode: str = "voltage", feedforward_mode: str = "dc_g
     namespace : str
         The graph's namespace (which sections of the files apply).
     with_view : bool
-        Include the ``live_view`` (the graph over the Foxglove WebSocket protocol). An observer only:
-        no producer waits for it, so a view that is slow or absent changes nothing upstream.
+        Include the ``live_view`` (the graph over the Foxglove WebSocket protocol). An observer: the
+        producers count its subscriptions among the readers they wait for at start (discovery), and
+        nothing waits for it once streaming, so a slow view changes nothing upstream.
 
     """
     _check_choices(drive_mode, feedforward_mode, hardware)
@@ -301,8 +304,14 @@ def positioning_graph(drive_mode: str = "voltage", feedforward_mode: str = "dc_g
     def in_force(node: str) -> dict:
         return resolve(node, namespace, params_files, overrides=overrides.get(node, {}))
 
-    waits = reader_counts(in_force, with_monitor, with_recorder, feedforward_mode, namespace,
-                          extra_subscribers or {})
+    readers = dict(extra_subscribers or {})
+    if with_view:
+        # Counted among the readers the producers wait for at start (its subscription would otherwise
+        # stand in for one of the graph's own, and a burst leave, say, the feedforward without its
+        # first blocks); once streaming, nothing waits for it.
+        for topic in VIEW_TOPICS:
+            readers[topic] = readers.get(topic, 0) + 1
+    waits = reader_counts(in_force, with_monitor, with_recorder, feedforward_mode, namespace, readers)
     # The simulated tube's hysteresis follows the amplifier in force (its R_L C_L, Fig. 1(b)).
     amplifier = resolve("amplifier", namespace, params_files,
                         overrides={"drive_mode": drive_mode, **overrides.get("amplifier", {})})

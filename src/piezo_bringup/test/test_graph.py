@@ -68,12 +68,18 @@ def test_launcher_counts_follow_p_and_params_files(tmp_path):
     assert _waits(specs)["amplifier"] == 2 and _waits(specs)["wait_for_topics"] == ["amplifier_input:2", "drive:2"]
 
 
-def test_launcher_view_adds_the_live_view_with_its_parameters_and_no_wait_for_it():
+def test_launcher_view_adds_the_live_view_with_its_parameters_and_its_readers_are_counted():
     specs, _ = _launcher_graph("--batch", "--view", "-p", "live_view.view_port:=9000")
     plain, _ = _launcher_graph("--batch")
     view = next(s for s in specs if s.name == "live_view")
     assert (view.package, view.executable, view.parameters) == ("piezo_bringup", "live_view", {"view_port": 9000})
-    assert _waits([s for s in specs if s.name != "live_view"]) == _waits(plain)
+    # Its readers of desired_position, drive and measured_position are waited for at start (else one of
+    # them could stand in for the feedforward's, the tube's or the monitor's); amplifier_input's are not.
+    expected = _waits(plain)
+    for node in ("trajectory_generator", "amplifier", "tube_sim"):
+        expected[node] += 1
+    expected["wait_for_topics"] = ["amplifier_input:1", "drive:2"]     # the generator waits for drive's too
+    assert _waits([s for s in specs if s.name != "live_view"]) == expected
     assert "live_view" not in {s.name for s in plain}
     with pytest.raises(ValueError, match="live_view: unknown parameter 'view_prot'"):
         _launcher_graph("--view", "-p", "live_view.view_prot:=9000")

@@ -170,7 +170,7 @@ def raster_graphs(drive: str, feedforward: str, files, overrides: dict | None, b
         run["tube_sim"] = {"publish_true_position": True}
     else:
         # The driver's height goes to the recorder and the experiment's probe, as probe_sim's does.
-        run["daq_driver"] = {"height_wait_for_subscribers": TOPOGRAPHY_READERS}
+        run["daq_driver"] = {"height_wait_for_subscribers": TOPOGRAPHY_READERS + with_view}
     x_over = merge_overrides(overrides, run)
     seed = resolve("tube_sim", AXIS_NAMESPACES["x"], files, overrides=x_over.get("tube_sim"))["seed"]
     # The two sensors' noises differ, as offline.
@@ -190,8 +190,10 @@ def raster_graphs(drive: str, feedforward: str, files, overrides: dict | None, b
                           namespace=AXIS_NAMESPACES["y"], hardware="sim" if hardware == "sim" else "external")
     graphs = {AXIS_NAMESPACES["x"]: x, AXIS_NAMESPACES["y"]: y}
     if hardware == "sim":
+        # The view's height subscription counts too (it would otherwise stand in for the recorder's).
         graphs[PROBE_NAMESPACE] = [NodeSpec("piezo_plant_sim", "probe_sim", "probe_sim",
-                                            {"wait_for_subscribers": TOPOGRAPHY_READERS, **probe}, lifecycle=True)]
+                                            {"wait_for_subscribers": TOPOGRAPHY_READERS + with_view, **probe},
+                                            lifecycle=True)]
     axes = {AXIS_NAMESPACES["x"]: x_over, AXIS_NAMESPACES["y"]: y_over}
     return GraphRaster(graphs, scan, frame_first - lead, frame_first, duration_s, axes, hardware)
 
