@@ -64,6 +64,7 @@ def test_the_image_channels_carry_the_offline_open_loop_image_and_a_misfit_raste
         assert proc.poll() is None, (tmp_path / "view.log").read_text()
         assert "image_lines 10 + at least one flyback line" in _statuses(diags, "no raster image")[-1]
         stop_process(proc)
+        port = free_port()      # a port of its own: a client must not reach the first view, were it still closing
         proc = start_executable("piezo_bringup", "live_view", "-p", f"view_port:={port}", "-p", "view_http_port:=0",
                                 "-p", f"image_topic:={HEIGHT_TOPIC}", "-p", "image_lines:=8",
                                 "-p", "image_pixels_per_line:=16", namespace=NS, log_path=tmp_path / "view.log")

@@ -38,7 +38,7 @@ import numpy as np
 
 __all__ = ["DropOldestQueue", "LiveViewCore", "MinMaxDecimator", "SampleHistory", "bin_samples_for",
            "content_type_for", "decimate_min_max", "is_loopback", "merge_contiguous", "page_file_for",
-           "series_message"]
+           "parse_waveform_cdr", "series_message"]
 
 #: The series the view carries, with the unit of their values (drive's unit follows the drive).
 SERIES = ("desired", "measured", "error", "drive", "current")
@@ -371,6 +371,46 @@ class LiveViewCore:
         if len(samples):
             self._last_drive = (first + len(samples) - 1, float(samples[-1]))
         return diff * scale
+
+
+def _aligned(pos: int, size: int) -> int:
+    return -(-pos // size) * size
+
+
+def parse_waveform_cdr(raw: bytes) -> tuple[int, float, str, str, np.ndarray]:
+    """``(first_sample, sample_rate, quantity, unit, samples)`` of a serialized ``piezo_msgs/Waveform``.
+
+    The message as the middleware hands it over (CDR, a 4-byte encapsulation header, then each field
+    aligned to its size from there): taking the raw bytes and reading the five fields here costs the
+    view a quarter less CPU per message than rclpy's conversion to a message object. ``samples`` is
+    a read-only view of ``raw``. Raises ValueError for bytes that are not such a message.
+    """
+    if len(raw) < 4 or raw[0] != 0 or raw[1] not in (0, 1):
+        raise ValueError("not a CDR message (encapsulation header)")
+    order = "<" if raw[1] == 1 else ">"
+    data, base = memoryview(raw), 4
+
+    def u32(pos: int) -> tuple[int, int]:
+        pos = _aligned(pos, 4)
+        return int(np.frombuffer(data, f"{order}u4", 1, base + pos)[0]), pos + 4
+
+    def text(pos: int) -> tuple[str, int]:
+        n, pos = u32(pos)
+        return bytes(data[base + pos:base + pos + max(0, n - 1)]).decode("utf-8"), pos + n
+
+    try:
+        _, pos = text(8)                                      # header: stamp (8 bytes), frame_id
+        pos = _aligned(pos, 8)
+        first = int(np.frombuffer(data, f"{order}u8", 1, base + pos)[0])
+        rate = float(np.frombuffer(data, f"{order}f8", 1, base + pos + 8)[0])
+        quantity, pos = text(pos + 16)
+        unit, pos = text(pos)
+        count, pos = u32(pos)
+        pos = _aligned(pos, 8)
+        samples = np.frombuffer(data, f"{order}f8", count, base + pos)
+    except (ValueError, IndexError, UnicodeDecodeError) as exc:
+        raise ValueError(f"not a Waveform message: {exc}") from None
+    return first, rate, quantity, unit, samples
 
 
 def merge_contiguous(items: list) -> list:

@@ -164,18 +164,19 @@ def test_launch_file_external_hardware_leaves_the_emulators_out(monkeypatch, tmp
     assert [f for f in created["functions"] if f.kwargs["function"].__name__ == "_start_bring_up"] == []
 
 
-def test_view_true_adds_the_live_view_and_no_producer_waits_for_it(monkeypatch, tmp_path):
+def test_view_true_adds_the_live_view_and_its_readers_are_counted(monkeypatch, tmp_path):
     without, _ = _run_setup(monkeypatch, tmp_path, hardware="sim")
     created, _ = _run_setup(monkeypatch, tmp_path, hardware="sim", view="true")
     nodes = {n.kwargs["executable"]: n for n in created["nodes"]}
     assert set(nodes) - {n.kwargs["executable"] for n in without["nodes"]} == {"live_view"}
     assert nodes["live_view"].kwargs["package"] == "piezo_bringup"
-    # started before the generator, like every reader; the producers' waits are those without it
+    # started before the generator, like every reader; the producers of what it reads (desired_position,
+    # drive, measured_position) count it at start, the feedforward (amplifier_input) does not
     order = [n.kwargs["executable"] for n in created["nodes"]]
     assert order.index("live_view") < order.index("trajectory_generator")
-    for name in ("trajectory_generator", "feedforward", "amplifier", "tube_sim"):
+    for name, more in (("trajectory_generator", 1), ("feedforward", 0), ("amplifier", 1), ("tube_sim", 1)):
         before = _own(next(n for n in without["nodes"] if n.kwargs["executable"] == name))
-        assert _own(nodes[name])["wait_for_subscribers"] == before["wait_for_subscribers"], name
+        assert _own(nodes[name])["wait_for_subscribers"] == before["wait_for_subscribers"] + more, name
 
 
 def test_launch_file_starts_only_the_nodes_asked_for_with_the_whole_graphs_counts(monkeypatch, tmp_path):

@@ -251,3 +251,23 @@ def test_get_all_takes_the_slots_first_then_every_entry():
     q.put_latest("limits", ("limits", 1))
     assert q.get_all(0.0) == [("limits", 1), ("block", 0), ("block", 1), ("block", 2)]
     assert q.get_all(0.0) == [] and q.pending() == 0
+
+
+@pytest.mark.parametrize(("frame_id", "quantity", "unit", "n"), [
+    ("", "position", "um", 1024), ("x", "voltage", "V", 1), ("abcdefg", "", "", 0), ("äö", "charge", "C", 7)])
+def test_a_serialized_waveform_is_read_back_field_for_field(frame_id, quantity, unit, n):
+    from piezo_bringup.live_view import parse_waveform_cdr
+    from rclpy.serialization import serialize_message
+
+    from piezo_msgs.msg import Waveform
+
+    rng = np.random.default_rng(n)
+    msg = Waveform(first_sample=(1 << 63) - 5, sample_rate=62500.0, quantity=quantity, unit=unit,
+                   samples=rng.normal(size=n).tolist())
+    msg.header.frame_id = frame_id
+    msg.header.stamp.sec, msg.header.stamp.nanosec = 1797841033, 946732178
+    first, rate, q, u, samples = parse_waveform_cdr(serialize_message(msg))
+    assert (first, rate, q, u) == ((1 << 63) - 5, 62500.0, quantity, unit)
+    np.testing.assert_array_equal(samples, np.array(msg.samples))
+    with pytest.raises(ValueError, match="not a"):
+        parse_waveform_cdr(serialize_message(msg)[:20] if n else b"\x00\x07xx")
