@@ -32,9 +32,11 @@ import math
 
 import numpy as np
 
-__all__ = ["DIRECTIONS", "LiveRasterImage", "RasterGeometry", "raster_geometry"]
+__all__ = ["DIRECTIONS", "MAX_PIXELS", "LiveRasterImage", "RasterGeometry", "raster_geometry"]
 
 DIRECTIONS = ("trace", "retrace")
+#: Pixels of an image at most (two directions of sums and counts: 32 MB; 1024 x 1024).
+MAX_PIXELS = 1 << 20
 
 
 class RasterGeometry:
@@ -83,13 +85,17 @@ def raster_geometry(kind: str, sample_rate: float, frequency_hz: float, period_s
     Raises
     ------
     ValueError
-        With the reason: not a fast raster axis, no period, a line that is not a whole number of
-        samples, or fewer lines per frame than ``lines`` + 1 flyback line.
+        With the reason: not a fast raster axis, more than :data:`MAX_PIXELS`, no finite period,
+        a line that is not a whole number of samples, or fewer lines per frame than ``lines`` + 1
+        flyback line.
 
     """
     if kind != "raster_fast":
         raise ValueError(f"the trajectory is {kind!r}, not a raster's fast axis (raster_fast): no image")
-    if not (period_samples > 0 and frequency_hz > 0 and sample_rate > 0):
+    if int(lines) * int(pixels_per_line) > MAX_PIXELS:
+        raise ValueError(f"an image of {lines} x {pixels_per_line} pixels is more than the view keeps ({MAX_PIXELS})")
+    if not (math.isfinite(sample_rate) and math.isfinite(frequency_hz) and period_samples > 0 and frequency_hz > 0
+            and sample_rate > 0):
         raise ValueError("the raster_fast trajectory announces no period: no image")
     cycles = round(period_samples * frequency_hz / sample_rate)
     if cycles < 2 or period_samples % cycles:

@@ -129,6 +129,11 @@ def test_a_new_raster_restarts_the_image_and_the_reasons_of_no_image():
         raster_geometry("raster_fast", FS, freq, axis.period_samples, 2.0, 0.0, 10, 16)
     with pytest.raises(ValueError, match="no period"):
         raster_geometry("raster_fast", FS, 0.0, 0, 2.0, 0.0, 8, 16)
+    for absurd in (float("inf"), float("nan")):        # finite checks come before any arithmetic
+        with pytest.raises(ValueError, match="no period"):
+            raster_geometry("raster_fast", FS, absurd, axis.period_samples, 2.0, 0.0, 8, 16)
+    with pytest.raises(ValueError, match="4096 x 4096 pixels is more than the view keeps"):
+        raster_geometry("raster_fast", FS, freq, axis.period_samples, 2.0, 0.0, 4096, 4096)
     g = raster_geometry("raster_fast", FS, freq, axis.period_samples, 2.0, 0.5, 8, 16)
     assert (g.line_samples, g.frame_samples, g.x_low_um, g.x_high_um) == (400, 4000, -1.5, 2.5)
 
