@@ -42,15 +42,18 @@ def test_a_run_time_trajectory_change_is_followed_by_the_monitor(test_node, tmp_
 
     reports = test_node.collect(TrackingReport, "tracking")
     infos = test_node.collect(TrajectoryInfo, "trajectory", qos=latched_qos())
-    overrides = {"trajectory_generator": {"frequency_hz": 10.0, "duration_s": 0.0},
-                 "tube_sim": {"hysteresis_enabled": False, "sensor_noise_rms": 0.002}}
+    # Paced by the wall clock (the generator real time, tube_sim as fast as its input comes): an
+    # endless batch run would leave any reader slower than the chain (the monitor, on a loaded
+    # machine) behind by more than the writers' history, and it would lose blocks.
+    overrides = {"trajectory_generator": {"frequency_hz": 10.0, "duration_s": 0.0, "realtime": True},
+                 "tube_sim": {"hysteresis_enabled": False, "sensor_noise_rms": 0.002, "realtime": False}}
     with graph(test_node, overrides=overrides, log_dir=tmp_path) as procs:
         assert test_node.spin_until(lambda: len(reports) >= 3, 60, procs)
         req = SetParameters.Request(parameters=[Parameter(name="frequency_hz", value=ParameterValue(
             type=ParameterType.PARAMETER_DOUBLE, double_value=25.0))])
         res = test_node.lifecycle()._call(SetParameters, "/piezo/trajectory_generator/set_parameters", req, 30.0)
         assert res.results[0].successful, res.results[0].reason
-        # The generator announces where the new trajectory starts (batch mode: far ahead of the monitor).
+        # The generator announces where the new trajectory starts (its lead ahead of the monitor).
         assert test_node.spin_until(lambda: infos and infos[-1].period_samples == 2520, 30, procs)
         change = infos[-1].first_sample + infos[-1].transition_samples
         assert test_node.spin_until(lambda: sum(r.first_sample >= change for r in reports) >= 5, 90, procs)

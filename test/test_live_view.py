@@ -281,9 +281,13 @@ def test_a_client_that_never_reads_costs_the_graph_nothing_and_the_view_counts_i
     measured = test_node.collect(Waveform, "measured_position")
     diags = test_node.collect(DiagnosticArray, "/diagnostics", 1000)
     # Batch: the graph as fast as it goes, so a lost block is a hole in the stream, never a late one (a
-    # real-time graph on a loaded machine underruns with or without the view).
+    # real-time graph on a loaded machine underruns with or without the view). The chain's flow control
+    # keeps generator, feedforward, amplifier and tube_sim lossless; a reader outside it that is slower
+    # than the chain (this test's, the monitor, on a loaded machine) falls behind by more than the
+    # writers' history in a batch this long, so the monitor is left out and the graph's losses are
+    # counted where they would happen, at each node's intake.
     # A short queue (128 blocks, about 1 MB): what the view holds is full within the first seconds.
-    with view_graph(test_node, port, {"queue_blocks": 128}, log_dir=tmp_path) as procs:
+    with view_graph(test_node, port, {"queue_blocks": 128}, log_dir=tmp_path, with_monitor=False) as procs:
         assert test_node.spin_until(lambda: _view_serving(diags, port), 60, procs), "live_view never said it serves"
         # A small receive buffer, and websockets stops reading after one queued message: the server's
         # writes to this client stall within a second or two.
@@ -306,8 +310,6 @@ def test_a_client_that_never_reads_costs_the_graph_nothing_and_the_view_counts_i
         outbox_full = _count(diags, "/piezo/live_view", "client_outbox_full")
         healthy.close()
         stalled.ws.close_socket()
-    firsts = np.array([m.first_sample for m in measured])
-    steps = np.diff(firsts)
     print(f"stalled {STALL_S:g} s: {len(measured)} measured blocks, RSS of live_view {rss[0]}..{max(rss)} kB "
           f"(first {rss[0]}, last {rss[-1]}), client_outbox_full {outbox_full}, view dropped_blocks "
           f"{_count(diags, '/piezo/live_view', 'dropped_blocks')}; RSS every 0.5 s {rss}")
@@ -315,9 +317,10 @@ def test_a_client_that_never_reads_costs_the_graph_nothing_and_the_view_counts_i
     grown = (max(rss[half:]) - rss[half]) * 1024
     print(f"second half: RSS +{grown / 1e6:.1f} MB, {(sent[-1] - sent[half]) / 1e6:.1f} MB sent to the healthy "
           f"client; outbox-full reports {full[half]} -> {full[-1]}")
-    # The graph: no block lost on the way (contiguous, in order), no underrun, nothing lost in DDS.
-    assert np.all(steps == BLOCK), sorted(set(steps.tolist()))[:5]
-    for node in ("/piezo/tube_sim", "/piezo/amplifier", "/piezo/feedforward", "/piezo/tracking_monitor"):
+    # The graph: every block went through (each node's intake saw its whole input stream: no gap, nothing
+    # lost in DDS), and no underrun or late drop.
+    assert _count(diags, "/piezo/tube_sim", "blocks_published") > 1000
+    for node in ("/piezo/tube_sim", "/piezo/amplifier", "/piezo/feedforward"):
         for key in ("underrun", "late_dropped", "messages_lost", "gap"):
             assert _count(diags, node, key) == 0, (node, key)
     # The view: its count of the stalled client's drops grows through the stall (the server keeps
