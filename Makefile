@@ -78,18 +78,17 @@ unit: build
 	./env.sh python -m pytest -q src
 
 graph: build
-	./env.sh python -m pytest -q -n 2 --dist worksteal test
+	./env.sh python -m pytest -q test
 
 test: build browser
 	./env.sh ruff check src test tools
 	./env.sh lint-imports
 	./env.sh python tools/param_reference.py --check   # docs/parameters.md is what the tables generate
-	# Both halves on two workers (xdist; each graph test's worker leases a ROS domain of its own).
-	# The graph tests wait for conditions, never for a fixed time, so two graphs side by side only
-	# take longer; worksteal keeps a worker from idling behind the other's long tests. The slowest
-	# are listed at the end.
+	# The cores' unit tests share the two cores (xdist); the graph tests run one at a time: with two
+	# graphs side by side (-n 2, tried 2026-12-21: 14.5 min against 24) four tests still failed
+	# (docs/limitations.md). The slowest are listed at the end.
 	./env.sh python -m pytest -q -n 2 src
-	./env.sh python -m pytest -q -n 2 --dist worksteal --durations=15 test
+	./env.sh python -m pytest -q --durations=15 test
 
 bench: build
 	./env.sh python -m piezo_experiments.bench --out $(OUT)/bench $(BENCH_ARGS)
