@@ -37,6 +37,14 @@ def trajectory_info(scan: RasterScan) -> TrajectoryInfo:
                           amplitude_um=axis.amplitude_um, offset_um=axis.offset_um)
 
 
+def _publishers(diags, port: int) -> dict:
+    """The ``publishers`` of the last status of the view on ``port``: each stream's writers, as its readers see."""
+    values = [v.get("publishers", "") for a in diags for st in a.status if st.name.endswith("live_view")
+              for v in [{kv.key: kv.value for kv in st.values}] if v.get("view_port") == str(port)]
+    words = values[-1].split() if values else []
+    return {k: int(v) for k, v in zip(words[::2], words[1::2])}
+
+
 def _statuses(diags, key: str) -> list[str]:
     return [st.message for a in diags for st in a.status if st.name.endswith("live_view") and key in st.message]
 
@@ -71,6 +79,12 @@ def test_the_image_channels_carry_the_offline_open_loop_image_and_a_misfit_raste
         readers = (info, desired, heights)
         assert test_node.spin_until(lambda: all(p.get_subscription_count() >= 1 for p in readers)
                                     or proc.poll() is not None, 60), (tmp_path / "view.log").read_text()
+        # And the view's readers have matched these writers from their side: a writer counts a reader
+        # before that reader knows the writer, and what it sends meanwhile may never arrive (one run lost
+        # desired block 0 of the burst: height block 0 had no x, 1024 samples unplaced).
+        assert test_node.spin_until(lambda: _publishers(diags, port) == {"desired": 1, "drive": 0, "measured": 0,
+                                                                         "height": 1}
+                                    or proc.poll() is not None, 60), _publishers(diags, port)
         client = _connect(port, test_node)
         # All at once, as a batch run's burst: the view must take every height block (none replaced).
         for k in range(0, n, BLOCK):

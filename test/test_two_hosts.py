@@ -163,6 +163,16 @@ def holes(firsts) -> list[tuple[int, int]]:
     return [(a + BLOCK, b - a - BLOCK) for a, b in zip(f, f[1:]) if b - a > BLOCK]
 
 
+def longest_run(firsts) -> int:
+    """The most consecutive blocks (no sample missing between them) among ``firsts``."""
+    f = sorted(set(firsts))
+    best = run = min(len(f), 1)
+    for a, b in zip(f, f[1:]):
+        run = run + 1 if b - a == BLOCK else 1
+        best = max(best, run)
+    return best
+
+
 def start_split_graph(rig, tmp_path):
     bag = tmp_path / "bag"
     hw = launch(rig, "B", HOST_B_NODES, tmp_path / "host_b.log")
@@ -273,8 +283,16 @@ def test_host_b_killed_and_started_again_is_followed_by_host_a(rig, tmp_path):
         time.sleep(2.0)   # host B stays off for a while (the behaviour under test)
         t_restart = time.time()
         hw = launch(rig, "B", HOST_B_NODES, tmp_path / "host_b_again.log")
-        n = len(probe.measured)
-        probe.wait_blocks(int(3.0 * FS / BLOCK), 120, since=n)
+        # Streaming again, and contiguous once settled: while the restarted nodes start on loaded cores,
+        # the DAQ drops the blocks that reach it after their due time (a quiet clean-clone run had a
+        # 3-block hole after the first 5; one beside a second graph a 92-block hole after 64), so the
+        # condition is 2 s of contiguous blocks, however long the start took (up to 120 s).
+        settled = int(2.0 * FS / BLOCK)
+        end = time.monotonic() + 120
+        while longest_run(f for f, _, t in probe.measured if t > t_restart) < settled:
+            assert time.monotonic() < end and ws.poll() is None, (holes(
+                f for f, _, t in probe.measured if t > t_restart)[:5], logs(tmp_path))
+            time.sleep(0.1)
         assert ws.poll() is None, logs(tmp_path)  # host A never stopped
     finally:
         codes = (stop(ws), stop(hw))
@@ -282,11 +300,6 @@ def test_host_b_killed_and_started_again_is_followed_by_host_a(rig, tmp_path):
     after = sorted(f for f, _, t in probe.measured if t > t_restart)
     print(f"after the restart: {len(after)} blocks from sample {after[0]}, holes {holes(after)[:3]}")
     assert codes == (0, 0), logs(tmp_path)
-    # Streaming again, contiguous once settled: the restarted DAQ's first second may still drop blocks
-    # that reached it after their due time while its nodes were starting on the loaded cores (one
-    # quiet clean-clone run had a 3-block hole after the first 5); the last 2 s of the 3 have none.
-    settled = after[int(1.0 * FS / BLOCK):]
-    assert len(settled) >= int(1.9 * FS / BLOCK) and holes(settled) == [], holes(after)[:5]
     assert after[0] > max(f for f, _, t in probe.measured if t < t_restart)   # on the workstation's clock
     assert (probe.counter("tracking_monitor", "measured_gap") or 0) >= 1
     assert load_waveforms(bag, ["/piezo/measured_position"])["/piezo/measured_position"].gaps

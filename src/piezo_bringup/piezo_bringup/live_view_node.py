@@ -146,6 +146,9 @@ class LiveView(Node):
             self.diag.condition(WARN, exposed)
         self.core = LiveViewCore(p["max_points_per_s"], p["history_samples"])
         self.image = LiveRasterImage()    # the sender thread's, as the core
+        # Each stream's reader, for its publisher count on /diagnostics: the writers this side has
+        # matched (a writer may count this reader before, and what it sends meanwhile may not arrive).
+        self.readers: dict = {}
         self.queue = DropOldestQueue(p["queue_blocks"])
         self.outbox_full = _OutboxFullCounter()
         sdk_log = logging.getLogger("foxglove")
@@ -172,11 +175,12 @@ class LiveView(Node):
         self.worker.start()
         for topic, stream in (("desired_position", "desired"), ("drive", "drive"),
                               ("measured_position", "measured")):
-            subscribe_waveform(self, topic, lambda m, s=stream: self._on_block(s, m), self.diag, raw=True)
+            self.readers[stream] = subscribe_waveform(self, topic, lambda m, s=stream: self._on_block(s, m),
+                                                      self.diag, raw=True)
         self.create_subscription(DriveLimits, "drive_limits", self._on_limits, latched_qos())
         self.create_subscription(TrajectoryInfo, "trajectory", self._on_trajectory, latched_qos())
         if p["image_topic"]:
-            subscribe_waveform(self, p["image_topic"], self._on_height, self.diag, raw=True)
+            self.readers["height"] = subscribe_waveform(self, p["image_topic"], self._on_height, self.diag, raw=True)
         self.create_subscription(TrackingReport, "tracking", self._on_tracking, 100)
         self.create_subscription(DiagnosticArray, "/diagnostics", self._on_diagnostics, 100)
         self.create_timer(0.5, self._tick)
@@ -236,6 +240,7 @@ class LiveView(Node):
                 "image_placed_samples": self.image.placed, "image_unplaced_samples": self.image.unplaced,
                 "gap_samples": " ".join(f"{k} {v}" for k, v in self.core.gap_samples.items())
                 + f" height {self.image.gap_samples}",
+                "publishers": " ".join(f"{k} {r.get_publisher_count()}" for k, r in self.readers.items()),
                 "image": self.image_reason or "imaging",
                 **({"parameter_changes": self.parameter_changes} if self.bridge is not None else {})}
 
