@@ -361,9 +361,14 @@ def test_a_huge_real_time_block_does_not_silence_the_output(test_node, tmp_path)
     assert all(b < 40 + 1024 for b in played)       # (what played of the huge block: at its own indices)
     # ... and the output goes on from there, in order, 100 blocks and more.
     assert after == sorted(set(after)) and after[-1] >= 41 + 99, after[:5]
-    # Every block of the stream missing before the re-anchor is counted as late, never played late.
-    skipped_head = (played[0] - 40) if played else 0
-    assert ((40 - len(before)) + skipped_head) * BLOCK <= late, (len(before), played[:1], kinds)
+    # Every sample of the old stream (blocks 0-39 and the huge one) that did not play is counted: late
+    # (never played late), or dropped from the FIFO at the re-anchor (restart_discarded). Under load block
+    # 39 was still queued then: a CI run found it dropped and, before tube_sim counted the drop, in no count.
+    # (An underrun's held output is measured too, so what played lies between the two bounds.)
+    discarded, held = count(diags, fqn, "restart_discarded"), count(diags, fqn, "underrun_samples")
+    missing = 40 * BLOCK + (1 << 20) - sum(len(m.samples) for m in measured[:restart])
+    assert discarded <= missing + held and missing <= late + discarded, \
+        (missing, held, late, discarded, len(before), played[:1], kinds)
     # The oddity is reported: one restart of the stream, one re-anchored clock.
     assert count(diags, fqn, "restart") == 1 and count(diags, fqn, "clock_reanchored") == 1, kinds
 

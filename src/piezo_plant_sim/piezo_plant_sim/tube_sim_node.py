@@ -136,12 +136,18 @@ class TubeSim(ManagedWaveformNode):
             self._publish(accepted.first_sample, *self.core.simulate_with_truth(accepted.samples))
             return
         now = time.monotonic()
+        before = dict(self.fifo.counts)
         if accepted.verdict.kind == "restart":
             self.fifo.restart()
             self.diag.event("clock_reanchored", f"drive restarted at sample {accepted.first_sample}: the DAQ "
                             "clock starts again after the prefill", WARN)
-        before = dict(self.fifo.counts)
         verdict = self.fifo.push(accepted.first_sample, accepted.samples, now)
+        # A restart (the stream's, or a block beyond the FIFO's horizon) drops what the FIFO still held of
+        # the old stream: counted, as the DAQ driver counts it, so that no sample goes unaccounted.
+        discarded = self.fifo.counts["restart_discarded_samples"] - before.get("restart_discarded_samples", 0)
+        if discarded:
+            self.diag.event("restart_discarded", f"{discarded} queued samples of the old stream dropped at the "
+                            f"restart at sample {accepted.first_sample}", WARN, discarded)
         if verdict == "late":
             n = self.fifo.counts["late_samples"] - before.get("late_samples", 0)
             self.diag.event("late_dropped", f"{n} samples of block {accepted.first_sample} arrived after their due "
