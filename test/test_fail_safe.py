@@ -310,6 +310,14 @@ def test_after_a_stall_the_real_time_graph_returns_to_its_lead(test_node, tmp_pa
 # ---------------------------------------------------------------------------------------------
 # 3d. A 2^20-sample drive block in real time: output goes on, the oddity is reported.
 # ---------------------------------------------------------------------------------------------
+def _after_restart(measured) -> int:
+    """How far the re-anchored output has come, in blocks from the last block 41 on (0 before it)."""
+    f = [int(m.first_sample) // BLOCK for m in measured]
+    if 41 not in f:
+        return 0
+    return f[-1] - 41 + 1
+
+
 def test_a_huge_real_time_block_does_not_silence_the_output(test_node, tmp_path):
     # Block 40 has 2^20 samples (max_block_samples: accepted), so the stream's expected position
     # jumps 2^20 samples ahead; the regular block 41 that follows lies 2^20 - 1024 samples behind
@@ -339,7 +347,7 @@ def test_a_huge_real_time_block_does_not_silence_the_output(test_node, tmp_path)
         t_next = time.monotonic()
         end = time.monotonic() + 120.0
         # A producer at real-time pace, 4 blocks ahead, until 100 measured blocks came after the restart.
-        while not (at_restart and len(measured) >= at_restart[0] + 100) and time.monotonic() < end:
+        while not (at_restart and _after_restart(measured) >= 100) and time.monotonic() < end:
             while time.monotonic() >= t_next - 4 * BLOCK / FS:
                 n = (1 << 20) if nxt == 40 * BLOCK else BLOCK
                 pub.publish(waveform(nxt, np.full(n, 10.0), FS, "voltage", "V"))

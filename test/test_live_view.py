@@ -398,10 +398,19 @@ def test_with_control_a_client_changes_a_dynamic_parameter_and_every_other_chang
             assert test_node.spin_until(read_amplitude, 60, procs), client.statuses
             # The value the node holds; the amplifier's limit is not reachable, so it is absent.
             assert got == {AMPLITUDE: old}
-            # All names: exactly the dynamic parameters of the generator, the feedforward and the monitor.
-            everything = _reply(test_node, client, client.send_parameters_op("getParameters", parameterNames=[]),
-                                procs)
-            assert set(everything) == set(ViewParameters("/piezo", NODE_PARAMETERS).reachable)
+            # All names: exactly the dynamic parameters of the generator, the feedforward and the monitor
+            # (read until each node's service is ready on the view's side: one CI run under load had only
+            # the generator's and the monitor's at the first full read).
+            reachable = set(ViewParameters("/piezo", NODE_PARAMETERS).reachable)
+            everything: dict = {}
+
+            def read_all() -> bool:
+                everything.clear()
+                everything.update(_reply(test_node, client, client.send_parameters_op(
+                    "getParameters", parameterNames=[]), procs))
+                return set(everything) >= reachable
+            assert test_node.spin_until(read_all, 60, procs), sorted(reachable - set(everything))
+            assert set(everything) == reachable
             assert everything["/piezo/feedforward.mode"] == "dc_gain"
             assert everything["/piezo/tracking_monitor.range_um"] == 4.0
 
